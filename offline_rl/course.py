@@ -1,0 +1,144 @@
+"""The course: lessons, exercises and their checks, and what a lesson needs to report its claims.
+
+A lesson is a `# %%` cell script in `lessons/`. It reads its options with `lesson_args()`, so the same
+file runs as `python lessons/NN_name.py --quick`, as `offline-rl lesson N --quick`, and in Jupyter.
+It reports through a `LessonReport`: numbers, and a claim {name: true|false} for each statement it
+makes, written to `OUT/summary.json`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from offline_rl.utils import configure_threads, get_device, seed_everything, versions, write_json
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Lesson:
+    number: int
+    file: str
+    title: str
+
+
+@dataclass(frozen=True)
+class Exercise:
+    number: int
+    file: str
+    title: str
+    check: str  # module with `check(exercise_module, solution_module) -> CheckResult`
+
+
+LESSONS = [
+    Lesson(0, "00_recap_irl_bc.py", "Recap: inverse RL (projection, MaxEnt) and behavioral cloning"),
+    Lesson(1, "01_distribution_shift.py", "Distribution shift: naive offline DQN overestimates and fails"),
+    Lesson(2, "02_cql.py", "Conservative Q-learning keeps Q grounded"),
+    Lesson(3, "03_iql.py", "Implicit Q-learning: expectiles, never querying unseen actions"),
+    Lesson(4, "04_decision_transformer.py", "The Decision Transformer: RL as sequence modelling"),
+    Lesson(5, "05_iql_adroit_pen.py", "IQL on the Adroit hand pen (continuous control, Minari)"),
+]
+
+EXERCISES = [
+    Exercise(1, "ex1_naive_vs_conservative.py", "Naive fails, conservative saves it", "offline_rl.checks.ex1"),
+    Exercise(2, "ex2_cql_alpha_sweep.py", "The cql_alpha sweep and its U-shape", "offline_rl.checks.ex2"),
+    Exercise(3, "ex3_return_dial.py", "The Decision Transformer's return dial", "offline_rl.checks.ex3"),
+]
+
+
+def lesson_path(lesson: Lesson) -> Path:
+    return REPO_ROOT / "lessons" / lesson.file
+
+
+def exercise_path(ex: Exercise, tree: str = "exercises") -> Path:
+    return REPO_ROOT / tree / ex.file
+
+
+@dataclass
+class LessonArgs:
+    number: int
+    quick: bool
+    seed: int
+    device: str
+    out: Path
+
+    @property
+    def torch_device(self):
+        return get_device(self.device)
+
+
+def lesson_args(number: int, argv: list[str] | None = None) -> LessonArgs:
+    """Parse the lesson's options; unknown arguments (Jupyter's own) are ignored."""
+    p = argparse.ArgumentParser(description=f"lesson {number}")
+    p.add_argument("--quick", action="store_true", help="a small budget (seconds to a minute)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--out", default=None, help=f"output folder (default results/lesson_{number:02d})")
+    argv = sys.argv[1:] if argv is None else argv
+    if "ipykernel" in sys.modules and argv is sys.argv[1:]:
+        argv = []
+    a, _ = p.parse_known_args(argv)
+    out = Path(a.out) if a.out else Path("results") / f"lesson_{number:02d}"
+    out.mkdir(parents=True, exist_ok=True)
+    configure_threads()
+    seed_everything(a.seed)
+    get_device(a.device)  # fail early with a clear message when cuda is asked for and absent
+    return LessonArgs(number=number, quick=a.quick, seed=a.seed, device=a.device, out=out)
+
+
+class LessonReport:
+    """Collects a lesson's measured numbers and claims; `save()` writes summary.json and prints them."""
+
+    def __init__(self, args: LessonArgs):
+        self.args = args
+        self.numbers: dict[str, Any] = {}
+        self.claims: dict[str, bool] = {}
+        self.claim_details: dict[str, str] = {}
+        self.figures: list[str] = []
+        self.t0 = time.perf_counter()
+
+    def add(self, name: str, value: Any) -> None:
+        self.numbers[name] = value
+
+    def claim(self, name: str, holds: bool, detail: str) -> bool:
+        """Record a statement and whether the measurement supports it; a failed claim is printed as such."""
+        holds = bool(holds)
+        self.claims[name] = holds
+        self.claim_details[name] = detail
+        print(f"  [{'holds' if holds else 'DOES NOT HOLD'}] {name}: {detail}")
+        return holds
+
+    def figure(self, path: Path | str) -> None:
+        self.figures.append(str(path))
+        print(f"  figure saved: {path}")
+
+    def save(self) -> Path:
+        path = self.args.out / "summary.json"
+        write_json(path, {"lesson": self.args.number, "quick": self.args.quick, "seed": self.args.seed,
+                          "device": self.args.device, "seconds": time.perf_counter() - self.t0,
+                          "numbers": self.numbers, "claims": self.claims, "claim_details": self.claim_details,
+                          "figures": self.figures, "versions": versions()})
+        n_ok = sum(self.claims.values())
+        print(f"\n{n_ok}/{len(self.claims)} claims hold; summary written to {path}")
+        return path
+
+
+@dataclass
+class CheckResult:
+    """The outcome of `offline-rl check N`: each property with whether it held and why."""
+
+    items: list[tuple[str, bool, str]]
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.items) and all(ok for _, ok, _ in self.items)
+
+    def report(self) -> str:
+        lines = [f"  [{'ok' if ok else 'FAIL'}] {name}: {why}" for name, ok, why in self.items]
+        lines.append("Your answer holds." if self.ok else "Your answer does not hold yet (see FAIL above).")
+        return "\n".join(lines)

@@ -1,0 +1,157 @@
+"""The 5x5 gridworld of the episode: 4 moves, walls by clipping, a reward per cell, value iteration.
+
+Cells are numbered row-major, `s = row * size + col`; cell (4, 4) = 24 is the bottom-right corner.
+Actions: 0 up, 1 down, 2 left, 3 right. Moving into a wall leaves you where you are.
+The reward is received for the cell you *land in*: r(s, a) = R[next_state(s, a)].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+ACTIONS = {0: (-1, 0), 1: (1, 0), 2: (0, -1), 3: (0, 1)}
+ACTION_NAMES = ("up", "down", "left", "right")
+
+
+@dataclass
+class ValueIterationResult:
+    values: np.ndarray  # V*(s), shape (S,)
+    q: np.ndarray  # Q*(s, a), shape (S, A)
+    policy: np.ndarray  # greedy action per state, shape (S,)
+    iterations: int
+
+
+class GridWorld:
+    """A deterministic `size` x `size` grid with a reward per cell and an optional absorbing goal."""
+
+    n_actions = 4
+
+    def __init__(self, size: int = 5, goal: int | None = None, reward: np.ndarray | None = None,
+                 terminal_goal: bool = False):
+        self.size = size
+        self.n_states = size * size
+        self.goal = self.n_states - 1 if goal is None else goal
+        if reward is None:
+            reward = np.zeros(self.n_states)
+            reward[self.goal] = 1.0
+        reward = np.asarray(reward, dtype=np.float64).reshape(-1)
+        if reward.shape != (self.n_states,):
+            raise ValueError(f"reward must have one entry per cell ({self.n_states}), got shape {reward.shape}")
+        self.reward = reward
+        self.terminal_goal = terminal_goal
+        # next_state[s, a]: the transition table, built once with array arithmetic.
+        rows, cols = np.divmod(np.arange(self.n_states), size)
+        dr = np.array([ACTIONS[a][0] for a in range(4)])
+        dc = np.array([ACTIONS[a][1] for a in range(4)])
+        nr = np.clip(rows[:, None] + dr[None, :], 0, size - 1)
+        nc = np.clip(cols[:, None] + dc[None, :], 0, size - 1)
+        self.next_state = (nr * size + nc).astype(np.int64)
+
+    def coords(self, s: int | np.ndarray) -> tuple:
+        return np.divmod(s, self.size)
+
+    def step(self, s: int | np.ndarray, a: int | np.ndarray):
+        """(next state, reward) for arrays or scalars of states and actions."""
+        s2 = self.next_state[s, a]
+        return s2, self.reward[s2]
+
+    def value_iteration(self, gamma: float = 0.9, reward: np.ndarray | None = None, tol: float = 1e-10,
+                        max_iterations: int = 10_000) -> ValueIterationResult:
+        """Q(s,a) = R[s'(s,a)] + gamma * V(s'), V = max_a Q, iterated to `tol`, all states at once.
+
+        With `terminal_goal`, the goal is absorbing: no reward or value flows out of it.
+        """
+        r = self.reward if reward is None else np.asarray(reward, dtype=np.float64)
+        v = np.zeros(self.n_states)
+        not_terminal = np.ones(self.n_states)
+        if self.terminal_goal:
+            not_terminal[self.goal] = 0.0
+        for it in range(1, max_iterations + 1):
+            q = (r[self.next_state] + gamma * v[self.next_state]) * not_terminal[:, None]
+            v_new = q.max(axis=1)
+            if np.max(np.abs(v_new - v)) < tol:
+                v = v_new
+                break
+            v = v_new
+        q = (r[self.next_state] + gamma * v[self.next_state]) * not_terminal[:, None]
+        return ValueIterationResult(values=v, q=q, policy=q.argmax(axis=1), iterations=it)
+
+    def rollout(self, policy: np.ndarray, start: int, length: int) -> list[tuple[int, int, float, int]]:
+        """Follow a deterministic table policy for `length` steps: a list of (s, a, r, s')."""
+        traj, s = [], int(start)
+        for _ in range(length):
+            a = int(policy[s])
+            s2, r = self.step(s, a)
+            traj.append((s, a, float(r), int(s2)))
+            s = int(s2)
+            if self.terminal_goal and s == self.goal:
+                break
+        return traj
+
+    def steps_to_goal(self, policy: np.ndarray, start: int, max_steps: int = 100) -> int | None:
+        """How many steps the policy needs from `start` to the goal (None if it never arrives)."""
+        s = int(start)
+        for t in range(max_steps + 1):
+            if s == self.goal:
+                return t
+            s = int(self.next_state[s, policy[s]])
+        return None
+
+    def manhattan_to_goal(self) -> np.ndarray:
+        r, c = np.divmod(np.arange(self.n_states), self.size)
+        gr, gc = divmod(self.goal, self.size)
+        return np.abs(r - gr) + np.abs(c - gc)
+
+
+class GridWorldEnv(gym.Env):
+    """The grid as a gymnasium env, so the same agents run on it and on CartPole.
+
+    Observation: one-hot of the cell (float32, length size*size). Reward +1 on reaching the goal, which
+    ends the episode (terminated); a time limit of `max_steps` truncates. Starts are uniform over non-goal
+    cells unless `start` is given.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, size: int = 5, max_steps: int = 50, start: int | None = None, goal: int | None = None,
+                 step_reward: float = 0.0):
+        self.grid = GridWorld(size=size, goal=goal, terminal_goal=True)
+        self.max_steps = max_steps
+        self.start = start
+        self.step_reward = step_reward
+        n = self.grid.n_states
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(n,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(4)
+        self._s = 0
+        self._t = 0
+
+    def _obs(self) -> np.ndarray:
+        o = np.zeros(self.grid.n_states, dtype=np.float32)
+        o[self._s] = 1.0
+        return o
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if options and "start" in options:
+            self._s = int(options["start"])
+        elif self.start is not None:
+            self._s = int(self.start)
+        else:
+            choices = [s for s in range(self.grid.n_states) if s != self.grid.goal]
+            self._s = int(self.np_random.choice(choices))
+        self._t = 0
+        return self._obs(), {"state": self._s}
+
+    def step(self, action):
+        self._s = int(self.grid.next_state[self._s, int(action)])
+        self._t += 1
+        terminated = self._s == self.grid.goal
+        reward = 1.0 if terminated else self.step_reward
+        truncated = (not terminated) and self._t >= self.max_steps
+        return self._obs(), reward, terminated, truncated, {"state": self._s}
+
+
+gym.register(id="offline_rl/GridWorld-v0", entry_point="offline_rl.gridworld:GridWorldEnv")

@@ -1,0 +1,141 @@
+"""Networks shared by every algorithm: MLPs, Q-networks, a batched twin Q, and the two policy heads."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256), activation: type[nn.Module] = nn.ReLU,
+        dropout: float = 0.0, output_activation: type[nn.Module] | None = None) -> nn.Sequential:
+    """in -> [Linear, activation, (Dropout)] * len(hidden) -> Linear -> out."""
+    layers: list[nn.Module] = []
+    d = in_dim
+    for h in hidden:
+        layers += [nn.Linear(d, h), activation()]
+        if dropout > 0:
+            layers.append(nn.Dropout(dropout))
+        d = h
+    layers.append(nn.Linear(d, out_dim))
+    if output_activation is not None:
+        layers.append(output_activation())
+    return nn.Sequential(*layers)
+
+
+class EnsembleLinear(nn.Module):
+    """`n` independent linear layers applied in one batched matmul: (n, B, in) -> (n, B, out)."""
+
+    def __init__(self, n: int, in_dim: int, out_dim: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_dim))
+        # Same init as n separate nn.Linear layers (kaiming-uniform with a=sqrt(5), i.e. U(+-1/sqrt(in))).
+        bound = 1.0 / math.sqrt(in_dim)
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleQ(nn.Module):
+    """`n` critics Q_i(s, a) (continuous actions) evaluated together; forward returns (n, B)."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: Sequence[int] = (256, 256), n: int = 2):
+        super().__init__()
+        self.n = n
+        dims = [obs_dim + action_dim, *hidden]
+        self.layers = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.out = EnsembleLinear(n, dims[-1], 1)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([obs, action], -1).unsqueeze(0).expand(self.n, -1, -1)
+        for layer in self.layers:
+            x = F.relu(layer(x))
+        return self.out(x).squeeze(-1)
+
+
+class DiscreteQ(nn.Module):
+    """Q(s, .) for discrete actions: an MLP from observation to one value per action."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: Sequence[int] = (256, 256)):
+        super().__init__()
+        self.net = mlp(obs_dim, n_actions, hidden)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+
+class CategoricalActor(nn.Module):
+    """pi(a | s) over discrete actions: logits from an MLP."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: Sequence[int] = (256, 256), dropout: float = 0.0):
+        super().__init__()
+        self.net = mlp(obs_dim, n_actions, hidden, dropout=dropout)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return torch.log_softmax(self(obs), -1).gather(-1, actions.long().view(-1, 1)).squeeze(-1)
+
+    def act(self, obs: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        logits = self(obs)
+        if deterministic:
+            return logits.argmax(-1)
+        return torch.distributions.Categorical(logits=logits).sample()
+
+
+_LOG2 = math.log(2.0)
+
+
+class TanhNormalActor(nn.Module):
+    """A tanh-squashed Normal policy: u ~ N(mu(s), sigma(s)), a = tanh(u), actions in (-1, 1).
+
+    sigma(s) = scale_lb + softplus(raw) keeps the scale above `scale_lb` (0.1 in the reference tutorial).
+    log pi(a|s) = log N(u; mu, sigma) - sum_i log(1 - tanh(u_i)^2)   (change of variables)
+    with log(1 - tanh(u)^2) = 2 * (log 2 - u - softplus(-2u)), numerically stable for large |u|.
+    The deterministic action (evaluation) is tanh(mu(s)).
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: Sequence[int] = (256, 256), dropout: float = 0.0,
+                 scale_lb: float = 0.1, max_action: float = 1.0):
+        super().__init__()
+        self.net = mlp(obs_dim, 2 * action_dim, hidden, dropout=dropout)
+        self.scale_lb = scale_lb
+        self.max_action = max_action
+
+    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, raw_scale = self.net(obs).chunk(2, -1)
+        return loc, self.scale_lb + F.softplus(raw_scale)
+
+    @staticmethod
+    def _atanh(a: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+        a = a.clamp(-1 + eps, 1 - eps)
+        return 0.5 * (torch.log1p(a) - torch.log1p(-a))
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log pi(a|s) summed over action dimensions, for dataset actions a in [-1, 1]."""
+        loc, scale = self.distribution(obs)
+        u = self._atanh(actions / self.max_action)
+        normal_lp = -0.5 * ((u - loc) / scale) ** 2 - torch.log(scale) - 0.5 * math.log(2 * math.pi)
+        log_det = 2.0 * (_LOG2 - u - F.softplus(-2.0 * u))  # log(1 - tanh(u)^2)
+        return (normal_lp - log_det).sum(-1) - actions.shape[-1] * math.log(self.max_action)
+
+    def act(self, obs: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        loc, scale = self.distribution(obs)
+        u = loc if deterministic else loc + scale * torch.randn_like(loc)
+        return self.max_action * torch.tanh(u)
+
+    forward = act
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """target <- (1 - tau) * target + tau * source, for every parameter, in one fused call."""
+    t_params, s_params = list(target.parameters()), list(source.parameters())
+    torch._foreach_lerp_(t_params, s_params, tau)

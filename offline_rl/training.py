@@ -1,0 +1,258 @@
+"""The one training loop every trainer shares: batches, logging, evaluation, checkpoints, divergence.
+
+An *agent* is any object with
+- `config`: a dataclass holding every hyper-parameter (written to summary.json),
+- `train_step(batch) -> dict[str, Tensor]`: one gradient update; metrics as 0-d tensors still on the
+  device (`q_mean`, `q_max`, `v_mean`, `adv_mean`, losses...). Reading them is left to this loop, which
+  syncs only once per `log_every` steps,
+- `policy() -> Policy`: the deterministic evaluation policy (see `offline_rl.evaluation`),
+- `state_dict()` / `load_state_dict()`: nets, target nets, optimizers and anything else it learns.
+
+The loop writes `checkpoint.pt` atomically every `checkpoint_every` steps (and on SIGINT/SIGTERM), so
+a run killed at any moment resumes from its last good checkpoint and ends with exactly the parameters
+of an uninterrupted run on the CPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from offline_rl.evaluation import EvalResult, evaluate
+from offline_rl.utils import atomic_write_bytes, rng_state, set_rng_state
+
+CHECKPOINT_FORMAT = 1
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss, metric or parameter became non-finite (or |Q| passed --max-abs-q)."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT/SIGTERM arrived; a checkpoint was written before stopping."""
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
+    """torch.save into memory, then an atomic rename: a crash leaves the previous checkpoint intact."""
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load a checkpoint; a missing, truncated or corrupt file gives an error that names it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as e:  # noqa: BLE001 - torch/pickle/zip errors all mean "unreadable file"
+        raise ValueError(f"checkpoint {path} is corrupt or truncated and cannot be loaded "
+                         f"({type(e).__name__}); delete it or resume from an earlier copy") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint {path} is not an offline-rl checkpoint (format {CHECKPOINT_FORMAT})")
+    return payload
+
+
+def eval_seed(seed: int, step: int) -> int:
+    """Evaluation env seed at a training step. It depends only on (seed, step), so a resumed run
+    evaluates on exactly the same episodes, and `offline-rl evaluate` can replay the final evaluation
+    (which uses step = steps + 1)."""
+    return seed * 1_000_003 + step
+
+
+def _non_finite_tensor(state: Any, prefix: str = "") -> str | None:
+    """Name of the first non-finite floating tensor in a nested state dict, or None."""
+    if isinstance(state, torch.Tensor):
+        if state.is_floating_point() and not bool(torch.isfinite(state).all()):
+            return prefix or "tensor"
+        return None
+    if isinstance(state, dict):
+        items = state.items()
+    elif isinstance(state, (list, tuple)):
+        items = enumerate(state)
+    else:
+        return None
+    for k, v in items:
+        bad = _non_finite_tensor(v, f"{prefix}.{k}" if prefix else str(k))
+        if bad:
+            return bad
+    return None
+
+
+@dataclass
+class TrainLog:
+    """Curves logged by the loop: `metrics[name]` is one value per log window (the window's mean)."""
+
+    steps: list[int] = field(default_factory=list)
+    metrics: dict[str, list[float]] = field(default_factory=dict)
+    eval_steps: list[int] = field(default_factory=list)
+    eval_return_mean: list[float] = field(default_factory=list)
+    eval_return_std: list[float] = field(default_factory=list)
+    eval_normalized_mean: list[float] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = None,
+          eval_env: str | Callable | None = None, eval_every: int = 0, eval_episodes: int = 10,
+          eval_num_envs: int = 8, final_episodes: int = 0, seed: int = 0, log_every: int = 100,
+          checkpoint_every: int = 0, resume: bool = False, max_abs_q: float | None = None,
+          ref_min_score: float | None = None, ref_max_score: float | None = None,
+          extra_checkpoint: dict | None = None, progress: bool = True,
+          on_log: Callable[[int, dict[str, float]], None] | None = None) -> dict[str, Any]:
+    """Train `agent` for `steps` updates on batches from `sampler`; return the run's results.
+
+    Returns a dict with `log` (TrainLog as a dict), `train_steps_per_s`, `final` (EvalResult summary or
+    None), `final_eval` (the EvalResult) and `steps_done`. Raises TrainingDiverged (after keeping the last
+    good checkpoint) and TrainingInterrupted (after writing one).
+    """
+    ckpt_path = Path(out_dir) / "checkpoint.pt" if out_dir is not None else None
+    log, start = TrainLog(), 0
+    train_seconds = 0.0
+    if resume:
+        if ckpt_path is None or not ckpt_path.exists():
+            raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
+        payload = load_checkpoint(ckpt_path, map_location="cpu")
+        agent.load_state_dict(payload["agent"])
+        sampler.load_state_dict(payload["sampler"])
+        set_rng_state(payload["rng"])
+        log = TrainLog(**payload["log"])
+        start, train_seconds = int(payload["step"]), float(payload.get("train_seconds", 0.0))
+
+    def checkpoint(step: int) -> None:
+        if ckpt_path is None:
+            return
+        state = agent.state_dict()
+        bad = _non_finite_tensor(state)
+        if bad:
+            raise TrainingDiverged(f"parameter '{bad}' is not finite at step {step}; the last good "
+                                   f"checkpoint ({ckpt_path}) was kept")
+        save_checkpoint(ckpt_path, {"format": CHECKPOINT_FORMAT, "agent": state, "sampler": sampler.state_dict(),
+                                    "rng": rng_state(), "step": step, "log": log.as_dict(),
+                                    "train_seconds": train_seconds, **(extra_checkpoint or {})})
+
+    def run_eval(n_episodes: int, step: int) -> EvalResult:
+        return evaluate(agent.policy(), eval_env, episodes=n_episodes, num_envs=eval_num_envs,
+                        seed=eval_seed(seed, step), ref_min_score=ref_min_score, ref_max_score=ref_max_score)
+
+    stop = {"signal": None}
+
+    def handler(signum, _frame):
+        stop["signal"] = signal.Signals(signum).name
+
+    old_handlers = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread: no signal handling
+        old_handlers = {}
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, initial=start, desc="train", dynamic_ncols=True, mininterval=1.0)
+    window: list[dict[str, torch.Tensor]] = []
+    window_start = start
+    last_return = log.eval_return_mean[-1] if log.eval_return_mean else float("nan")
+    try:
+        t0 = time.perf_counter()
+        for step in range(start + 1, steps + 1):
+            window.append(agent.train_step(sampler.sample()))
+            at_log = step % log_every == 0 or step == steps
+            at_ckpt = checkpoint_every > 0 and step % checkpoint_every == 0
+            at_eval = eval_every > 0 and eval_env is not None and step % eval_every == 0
+            if at_log or at_ckpt or at_eval or stop["signal"]:
+                names = list(window[0])
+                values = torch.stack([torch.stack([m[k].detach().float() for k in names]) for m in window]).cpu()
+                finite = torch.isfinite(values)
+                if not bool(finite.all()):
+                    row, col = map(int, (~finite).nonzero()[0])
+                    raise TrainingDiverged(
+                        f"'{names[col]}' became {values[row, col].item()} at step {window_start + row + 1}; "
+                        f"training stopped" + (f", the last good checkpoint ({ckpt_path}) was kept"
+                                               if ckpt_path is not None and ckpt_path.exists() else ""))
+                if max_abs_q is not None:
+                    for qname in ("q_max", "q_min"):
+                        if qname in names:
+                            col = names.index(qname)
+                            over = (values[:, col].abs() > max_abs_q).nonzero()
+                            if len(over):
+                                row = int(over[0])
+                                raise TrainingDiverged(
+                                    f"'{qname}' = {values[row, col].item():.4g} passed --max-abs-q {max_abs_q} at "
+                                    f"step {window_start + row + 1}; training stopped" +
+                                    (f", the last good checkpoint ({ckpt_path}) was kept"
+                                     if ckpt_path is not None and ckpt_path.exists() else ""))
+                means = dict(zip(names, values.mean(0).tolist()))
+                log.steps.append(step)
+                for k, v in means.items():
+                    log.metrics.setdefault(k, []).append(v)
+                window, window_start = [], step
+                train_seconds += time.perf_counter() - t0
+                if at_eval:
+                    res = run_eval(eval_episodes, step)
+                    log.eval_steps.append(step)
+                    log.eval_return_mean.append(res.mean)
+                    log.eval_return_std.append(res.std)
+                    if res.normalized is not None:
+                        log.eval_normalized_mean.append(float(res.normalized.mean()))
+                    last_return = res.mean
+                if on_log is not None:
+                    on_log(step, means)
+                if bar is not None:
+                    loss_key = next((k for k in means if k.startswith("loss")), names[0])
+                    bar.set_postfix({loss_key: f"{means[loss_key]:.4g}", "return": f"{last_return:.1f}"},
+                                    refresh=False)
+                    bar.update(step - bar.n)
+                if at_ckpt or stop["signal"]:
+                    checkpoint(step)
+                if stop["signal"]:
+                    raise TrainingInterrupted(
+                        f"{stop['signal']} at step {step}: " + (f"checkpoint saved to {ckpt_path}; continue with "
+                                                                 f"--resume {ckpt_path.parent}" if ckpt_path
+                                                                 else "no output directory, nothing saved"))
+                t0 = time.perf_counter()
+        train_seconds += time.perf_counter() - t0 if window else 0.0
+    finally:
+        if bar is not None:
+            bar.close()
+        for sig, h in old_handlers.items():
+            signal.signal(sig, h)
+
+    final = None
+    if final_episodes > 0 and eval_env is not None:
+        final = run_eval(final_episodes, steps + 1)
+    checkpoint(steps)
+    done = steps - start
+    return {"log": log.as_dict(), "steps_done": steps,
+            "train_steps_per_s": (steps / train_seconds) if train_seconds > 0 and done > 0 else None,
+            "train_seconds": train_seconds, "final": final.summary() if final else None, "final_eval": final}
+
+
+def smooth(x: list[float] | np.ndarray, k: int = 5) -> np.ndarray:
+    """Moving average over k points (edges averaged over what exists), for noisy curves."""
+    x = np.asarray(x, dtype=np.float64)
+    if len(x) == 0 or k <= 1:
+        return x
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    out = np.empty_like(x)
+    for i in range(len(x)):
+        lo, hi = max(0, i - k // 2), min(len(x), i + k // 2 + 1)
+        out[i] = (c[hi] - c[lo]) / (hi - lo)
+    return out
+
+
+def is_finite_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
