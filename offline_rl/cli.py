@@ -150,7 +150,6 @@ def cmd_train(args) -> int:
     from offline_rl.training import TrainingDiverged, TrainingInterrupted, train
     from offline_rl.utils import configure_threads, get_device, prepare_out_dir, read_json, seed_everything
 
-    algo = algos.get_algo(args.algo)
     out = Path(args.resume or args.out or _default_out(args.algo, args.dataset, args.seed))
     run_file = out / "run.json"
     if args.resume:
@@ -161,6 +160,7 @@ def cmd_train(args) -> int:
                   "final_episodes", "checkpoint_every", "max_abs_q", "log_every", "batch"):
             setattr(args, k, run["args"][k])
     prepare_out_dir(out, overwrite=args.overwrite, resume=bool(args.resume))
+    algo = algos.get_algo(args.algo)
     configure_threads()
     seed_everything(args.seed)
     device = get_device(args.device)

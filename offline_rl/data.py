@@ -394,6 +394,8 @@ class OfflineDataset:
             episodes.append({"observations": obs, "actions": acts, "rewards": ep["rewards"],
                              "terminations": ep["terminations"].astype(bool),
                              "truncations": ep["truncations"].astype(bool)})
+        if env is None and self.metadata.get("env_id"):
+            env = self.recover_environment().spec if hasattr(self, "_minari") else self.metadata["env_id"]
         return write_minari(dataset_id, episodes, env=env, minari_path=minari_path,
                             observation_space=self.observation_space, action_space=self.action_space,
                             algorithm_name=algorithm_name, description=description, author=author,
@@ -467,6 +469,8 @@ def write_minari(dataset_id: str, episodes: list[dict[str, np.ndarray]], env=Non
 
     with _with_minari_path(minari_path):
         target = _minari_root() / dataset_id
+        for i, ep in enumerate(episodes):  # Minari itself would store a malformed episode silently
+            validate_episode(ep, i, observation_space, action_space)
         if target.exists():
             raise FileExistsError(f"Minari dataset '{dataset_id}' already exists at {target}; delete it "
                                   "(minari.delete_dataset) or choose another id")
@@ -476,9 +480,10 @@ def write_minari(dataset_id: str, episodes: list[dict[str, np.ndarray]], env=Non
                    for i, ep in enumerate(episodes)]
         try:
             return minari.create_dataset_from_buffers(
-                dataset_id=dataset_id, buffer=buffers, env=env, algorithm_name=algorithm_name or "offline-rl",
+                dataset_id=dataset_id, buffer=buffers, env=env, eval_env=env, algorithm_name=algorithm_name or "offline-rl",
                 author=author, author_email="offline-rl@example.invalid", code_permalink="offline-rl",
-                observation_space=observation_space, action_space=action_space, description=description,
+                observation_space=observation_space, action_space=action_space,
+                description=description or f"written by offline-rl ({len(episodes)} episodes)",
                 ref_min_score=ref_min_score, ref_max_score=ref_max_score, data_format="hdf5")
         except BaseException:
             shutil.rmtree(target, ignore_errors=True)  # never leave a half-written dataset

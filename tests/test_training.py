@@ -1,0 +1,127 @@
+"""The shared training loop: exact resume, kill -9, SIGINT, divergence, corrupt checkpoints."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from offline_rl.training import TrainingDiverged, load_checkpoint, save_checkpoint, train
+
+sys.path.insert(0, str(Path(__file__).parent))
+from toy_agent import make_run  # noqa: E402
+
+TOY = str(Path(__file__).parent / "toy_agent.py")
+
+
+def _params(agent):
+    return {k: v.clone() for k, v in agent.net.state_dict().items()}
+
+
+def _same(a, b):
+    return all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resumed_run_equals_uninterrupted_run(tmp_path):
+    agent, sampler, spec = make_run()
+    full = train(agent, sampler, 300, out_dir=tmp_path / "full", checkpoint_every=100, log_every=20,
+                 eval_env=spec.make_env, eval_every=100, eval_episodes=2, progress=False)
+    ref = _params(agent)
+
+    # A run that stopped after its checkpoint at step 200 ...
+    agent, sampler, spec = make_run()
+    train(agent, sampler, 200, out_dir=tmp_path / "part", checkpoint_every=100, log_every=20,
+          eval_env=spec.make_env, eval_every=100, eval_episodes=2, progress=False)
+    # ... resumed by a fresh process (fresh agent, scrambled global RNGs: the checkpoint restores them).
+    agent, sampler, spec = make_run(seed=0)
+    torch.manual_seed(12345)
+    resumed = train(agent, sampler, 300, out_dir=tmp_path / "part", checkpoint_every=100, log_every=20,
+                    eval_env=spec.make_env, eval_every=100, eval_episodes=2, resume=True, progress=False)
+    assert _same(_params(agent), ref)
+    assert resumed["log"]["metrics"] == full["log"]["metrics"]
+    assert resumed["log"]["eval_return_mean"] == full["log"]["eval_return_mean"]
+
+
+def test_same_seed_same_losses_step_for_step(tmp_path):
+    logs = []
+    for _ in range(2):
+        agent, sampler, _ = make_run(seed=3)
+        logs.append(train(agent, sampler, 60, log_every=1, progress=False)["log"]["metrics"]["loss_ce"])
+    assert logs[0] == logs[1]
+
+
+def _wait_for(proc, text, timeout=60):
+    t0 = time.time()
+    lines = []
+    while time.time() - t0 < timeout:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if text in line:
+            return lines
+    raise AssertionError(f"did not see {text!r}; got {lines[-5:]}")
+
+
+def test_sigkill_between_checkpoints_then_resume_gives_identical_parameters(tmp_path):
+    env = {**os.environ, "OFFLINE_RL_THREADS": "1"}
+    full = tmp_path / "full"
+    subprocess.run([sys.executable, TOY, str(full), "400"], check=True, env=env, capture_output=True)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, TOY, str(killed), "400"], stdout=subprocess.PIPE, text=True, env=env)
+    _wait_for(proc, "step 270")  # past the checkpoints at 50..250, before the one at 300
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    step_at_kill = load_checkpoint(killed / "checkpoint.pt")["step"]
+    assert step_at_kill < 400
+    subprocess.run([sys.executable, TOY, str(killed), "400", "--resume"], check=True, env=env, capture_output=True)
+    a, b = load_checkpoint(full / "checkpoint.pt"), load_checkpoint(killed / "checkpoint.pt")
+    assert a["step"] == b["step"] == 400
+    assert _same(a["agent"]["net"], b["agent"]["net"])
+    assert a["log"] == b["log"]
+
+
+def test_sigint_saves_a_checkpoint_and_exits_cleanly(tmp_path):
+    env = {**os.environ, "OFFLINE_RL_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, TOY, str(tmp_path), "100000"], stdout=subprocess.PIPE, text=True,
+                            env=env)
+    _wait_for(proc, "step 120")
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "SIGINT at step" in out and "--resume" in out
+    ck = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert 120 <= ck["step"] < 100000
+
+
+def test_overflowing_loss_stops_with_message_and_last_checkpoint_loads(tmp_path):
+    agent, sampler, _ = make_run(blow_up_at=137)
+    with pytest.raises(TrainingDiverged, match=r"'loss_ce' became inf at step 137.*last good checkpoint"):
+        train(agent, sampler, 1000, out_dir=tmp_path, checkpoint_every=50, log_every=25, progress=False)
+    ck = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert ck["step"] == 100
+    assert all(torch.isfinite(v).all() for v in ck["agent"]["net"].values())
+
+
+def test_max_abs_q_stops_training(tmp_path):
+    agent, sampler, _ = make_run()
+    with pytest.raises(TrainingDiverged, match=r"'q_max' = .* passed --max-abs-q 0.001 at step 1"):
+        train(agent, sampler, 100, max_abs_q=1e-3, progress=False)
+
+
+def test_truncated_or_foreign_checkpoint_gives_a_clear_error(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"format": 1, "agent": {"w": torch.ones(1000)}})
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match=r"checkpoint .*checkpoint\.pt is corrupt or truncated"):
+        load_checkpoint(path)
+    torch.save({"something": 1}, path)
+    with pytest.raises(ValueError, match="not an offline-rl checkpoint"):
+        load_checkpoint(path)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_checkpoint(tmp_path / "nope.pt")
