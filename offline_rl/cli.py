@@ -156,9 +156,12 @@ def cmd_train(args) -> int:
         if not run_file.exists():
             _fail(f"--resume {out}: no run.json there; start a new run with --out")
         run = read_json(run_file)
+        steps = args.steps  # --steps with --resume extends (or shortens) the run; the rest is the run's own
         for k in ("dataset", "minari_path", "preset", "steps", "seed", "eval_every", "eval_episodes",
                   "final_episodes", "checkpoint_every", "max_abs_q", "log_every", "batch"):
             setattr(args, k, run["args"][k])
+        if steps is not None:
+            args.steps = steps
     prepare_out_dir(out, overwrite=args.overwrite, resume=bool(args.resume))
     algo = algos.get_algo(args.algo)
     configure_threads()
@@ -170,8 +173,11 @@ def cmd_train(args) -> int:
     ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path, device=device,
                                     clip_actions=args.clip_actions)
     spec = DatasetSpec.from_dataset(ds)
-    overrides = {"batch_size": args.batch} if args.batch else {}
-    agent = algo.make_agent(spec, device=device, preset=args.preset, dataset=ds, **overrides)
+    if args.resume:  # rebuild exactly the agent that was checkpointed
+        agent = algo.make_agent(spec, device=device, dataset=ds, **run["config"])
+    else:
+        overrides = {"batch_size": args.batch} if args.batch else {}
+        agent = algo.make_agent(spec, device=device, preset=args.preset, dataset=ds, **overrides)
     sampler = (algo.make_sampler(ds, agent, args.seed) if hasattr(algo, "make_sampler")
                else EpochSampler(ds, agent.config.batch_size, seed=args.seed))
     run = {"algo": args.algo, "args": {k: getattr(args, k) for k in (
@@ -317,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dataset", required=False, help="Minari dataset id, e.g. D4RL/pen/human-v2")
     s.add_argument("--minari-path", default=None, help="folder of local Minari datasets (MINARI_DATASETS_PATH)")
     s.add_argument("--preset", default=None, help="named hyper-parameter preset of the algorithm")
-    s.add_argument("--steps", type=int, default=50_000)
+    s.add_argument("--steps", type=int, default=None, help="training steps (default 50,000)")
     s.add_argument("--batch", type=int, default=None, help="batch size (default: the algorithm's)")
     s.add_argument("--eval-every", type=int, default=1000, help="0: no evaluation during training")
     s.add_argument("--eval-episodes", type=int, default=20)
@@ -364,8 +370,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "train" and not args.resume and not args.dataset:
-        _fail("train needs --dataset ID (or --resume DIR)")
+    if args.command == "train" and not args.resume:
+        if not args.dataset:
+            _fail("train needs --dataset ID (or --resume DIR)")
+        if args.steps is None:
+            args.steps = 50_000
     from offline_rl.data import DatasetNotFoundError
 
     try:
