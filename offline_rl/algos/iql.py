@@ -36,3 +36,16 @@ def make_agent(spec, device="cpu", preset: str | None = None, dataset=None, **ov
     else:
         from offline_rl.algos.iql_continuous import make_agent as make
     return make(spec, device=device, preset=preset, dataset=dataset, **overrides)
+
+
+def make_sampler(dataset, agent, seed: int = 0):
+    """The sampler of the chosen agent: its module's `make_sampler` if it has one, else an EpochSampler."""
+    import importlib
+
+    from offline_rl.data import EpochSampler
+
+    mod = importlib.import_module("offline_rl.algos.iql_discrete" if dataset.discrete
+                                  else "offline_rl.algos.iql_continuous")
+    if hasattr(mod, "make_sampler"):
+        return mod.make_sampler(dataset, agent, seed)
+    return EpochSampler(dataset, agent.config.batch_size, seed=seed)

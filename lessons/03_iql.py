@@ -1,0 +1,152 @@
+# %% [markdown]
+# # Lesson 3 — Implicit Q-learning: expectiles, never querying unseen actions
+#
+# CQL lets Q be evaluated at any action and then pushes the unseen ones down. IQL never asks Q about
+# an action the data did not take. It learns a state value V by *expectile regression* on Q at the
+# data's actions, bootstraps Q from V, and only at the end extracts a policy:
+#
+#     L_V  = E_(s,a)~D [ |tau - 1(u < 0)| * u^2 ],   u = Q_target(s, a) - V(s)
+#     L_Q  = E [ (r + gamma * V(s') * (1 - terminal) - Q(s, a))^2 ]
+#     L_pi = -E [ min(exp(beta * (Q_target(s, a) - V(s))), 100) * log pi(a | s) ]
+#
+# The expectile loss weighs errors above V by tau and below by 1 - tau. tau = 0.5 is plain regression:
+# V is the *mean* of Q over the data's actions (the behaviour's value). As tau -> 1, V moves up to the
+# *maximum* over the data's actions: Q-learning's max, restricted to what was actually done. The
+# policy is advantage-weighted regression: copy the data's actions, weighting the ones with A > 0 more.
+
+# %%
+import numpy as np
+import torch
+
+from offline_rl import experiments as X
+from offline_rl import plotting
+from offline_rl.course import LessonReport, lesson_args
+
+args = lesson_args(3)
+report = LessonReport(args)
+SEEDS = [args.seed + i for i in range(3)]
+TAUS = (0.5, 0.7, 0.9)
+STEPS = 300 if args.quick else 3000
+BATCH = 64 if args.quick else 256
+EVAL_EPISODES = 4 if args.quick else 20
+LOG_EVERY = 25 if args.quick else 100
+common = dict(batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES, device=args.device)
+datasets = {s: X.cartpole_dataset(seed=s) for s in SEEDS}
+facts = {s: X.dataset_facts(ds) for s, ds in datasets.items()}
+behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
+
+# %% [markdown]
+# ## An expectile on real numbers first
+# Every CartPole episode starts near the same upright state, so the discounted returns the behaviour
+# policy obtained from its first step are samples of "what can follow from s0". Their tau-expectile,
+# found by gradient descent on the expectile loss exactly as IQL fits V, slides from their mean
+# (tau = 0.5) towards their maximum.
+
+# %%
+ds0 = datasets[SEEDS[0]]
+g0 = ds0.discounted_returns(X.GAMMA)[ds0.episode_starts].float().cpu()
+taus_toy = (0.5, 0.7, 0.9, 0.99)
+toy = {tau: float(X.fit_expectile(g0[None, :], tau, steps=2000, lr=0.5)[0]) for tau in taus_toy}
+fig, ax = plotting.new_figure(ncols=2)
+ax[0].hist(g0.numpy(), bins=20, color="lightgray", edgecolor="gray")
+for i, (tau, v) in enumerate(toy.items()):
+    ax[0].axvline(v, color=f"C{i}", label=f"tau={tau}: {v:.1f}")
+ax[0].axvline(float(g0.mean()), color="k", ls=":", label=f"mean {float(g0.mean()):.1f}")
+ax[0].axvline(float(g0.max()), color="k", ls="--", label=f"max {float(g0.max()):.1f}")
+ax[0].set_xlabel("discounted return from the first step")
+ax[0].set_title("expectiles of the data's returns from s0")
+ax[0].legend(fontsize=7)
+report.add("toy_expectiles", {str(k): v for k, v in toy.items()})
+
+# %% [markdown]
+# ## IQL with tau = 0.5, 0.7, 0.9, three seeds each
+# After training we measure, over every state of the dataset, V(s) and what V regresses onto: the
+# target Q at the data's action (its mean is what tau = 0.5 aims at) and max_a Q_target(s, a) (with 70%
+# random actions both actions occur all over the data, so this max is over in-data actions). The plot
+# shows where V sits between them, (V - mean) / (max - mean): 0 at the mean, 1 at the max. The
+# higher tau, the higher V should sit — and, since Q bootstraps from V(s'), the more
+# optimistic the whole backup becomes (from the behaviour's value towards Q-learning's). If V lies
+# *below* the mean, it has not caught up with Q yet within this budget: the two are learned together.
+
+# %%
+iql = {tau: [X.run("iql", datasets[s], STEPS, seed=s, expectile=tau, keep_agent=True, extra_policies=("greedy",),
+                   **common) for s in SEEDS] for tau in TAUS}
+
+
+def expectile_position(run: X.RunResult, ds) -> dict[str, float]:
+    """V against the mean and the max of the target Q over the data's states."""
+    agent = run.agent
+    obs, actions = ds.observations.to(agent.device), ds.actions.to(agent.device)
+    with torch.no_grad():
+        q_all = agent.q_target(agent._norm(obs))
+    q_data = q_all.gather(1, actions.view(-1, 1)).squeeze(1)
+    v = agent.values(obs)
+    mean_q, max_q, v_mean = float(q_data.mean()), float(q_all.max(-1).values.mean()), float(v.mean())
+    return {"q_data_mean": mean_q, "q_max_mean": max_q, "v_mean": v_mean,
+            "position": (v_mean - mean_q) / max(max_q - mean_q, 1e-8)}
+
+
+positions = {tau: [expectile_position(r, datasets[r.seed]) for r in rs] for tau, rs in iql.items()}
+for tau in TAUS:
+    p = positions[tau]
+    print(f"tau={tau}: V {X.mean_std([x['v_mean'] for x in p], 3)}, mean Q_target(s,a_data) "
+          f"{X.mean_std([x['q_data_mean'] for x in p], 3)}, mean max_a Q_target "
+          f"{X.mean_std([x['q_max_mean'] for x in p], 3)}, "
+          f"(V - mean)/(max - mean) {X.mean_std([x['position'] for x in p])}")
+plotting.sweep(ax[1], TAUS, np.array([[x["position"] for x in positions[t]] for t in TAUS]).T,
+               xlabel="expectile tau", ylabel="(V - mean Q) / (max Q - mean Q)",
+               title="trained IQL: where V sits (0 = mean, 1 = max)")
+ax[1].axhline(0, color="k", ls=":", lw=1)
+ax[1].axhline(1, color="k", ls="--", lw=1)
+path = plotting.save(fig, args.out / "expectiles.png")
+report.figure(path)
+
+# %% [markdown]
+# ## IQL against CQL and the behaviour policy
+# IQL (tau = 0.7, AWR policy, beta = 3) and, for comparison, IQL's greedy argmax_a Q; CQL with
+# cql_alpha = 1 on the same data and budget.
+
+# %%
+cql = [X.run("cql", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
+naive = [X.run("naive-dqn", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
+ret = {"behaviour": behaviour, "naive DQN": [r.final_return for r in naive], "CQL": [r.final_return for r in cql],
+       "IQL (AWR)": [r.final_return for r in iql[0.7]],
+       "IQL (greedy Q)": [r.extra_returns["greedy"] for r in iql[0.7]]}
+for k, v in ret.items():
+    print(f"{k:15s} return {X.mean_std(v)}")
+fig, ax = plotting.new_figure(ncols=1, width=6)
+plotting.bars(ax, ret, ylabel="episode return", title="CartPole return (same data and budget)")
+ax.tick_params(axis="x", labelsize=8)
+path = plotting.save(fig, args.out / "iql_returns.png")
+report.figure(path)
+
+# %% [markdown]
+# ## The claims, measured
+
+# %%
+for k, v in ret.items():
+    report.add(f"{k} return", v)
+report.add("expectile_positions", {str(t): positions[t] for t in TAUS})
+report.add("iql_tau_returns", {str(t): [r.final_return for r in iql[t]] for t in TAUS})
+report.add("steps", STEPS)
+v_by_tau = np.array([[x["v_mean"] for x in positions[t]] for t in TAUS])  # (taus, seeds)
+report.claim("v_increases_with_tau", bool((np.diff(v_by_tau, axis=0) > 0).all()),
+             f"mean V(s) over the data per tau {dict(zip(TAUS, [X.mean_std(v, 3) for v in v_by_tau]))}; "
+             "increasing in tau on every seed")
+report.claim("toy_expectile_moves_to_max", toy[0.5] < toy[0.7] < toy[0.9] <= float(g0.max()) + 1e-3
+             and abs(toy[0.5] - float(g0.mean())) < 0.05,
+             f"expectiles {toy} vs mean {float(g0.mean()):.2f}, max {float(g0.max()):.2f}")
+report.claim("iql_beats_behaviour", np.mean(ret["IQL (AWR)"]) > np.mean(behaviour),
+             f"IQL {X.mean_std(ret['IQL (AWR)'])} vs behaviour {X.mean_std(behaviour)}")
+report.claim("iql_beats_naive", np.mean(ret["IQL (AWR)"]) > np.mean(ret["naive DQN"]),
+             f"IQL {X.mean_std(ret['IQL (AWR)'])} vs naive {X.mean_std(ret['naive DQN'])}")
+report.claim("cql_beats_behaviour", np.mean(ret["CQL"]) > np.mean(behaviour),
+             f"CQL {X.mean_std(ret['CQL'])} vs behaviour {X.mean_std(behaviour)}")
+report.add("iql_vs_cql", f"IQL {X.mean_std(ret['IQL (AWR)'])} vs CQL {X.mean_std(ret['CQL'])}")
+report.save()
+
+# %% [markdown]
+# ## Take-away
+# IQL's only "max" is the expectile, and it is taken over actions that exist in the data; there is
+# nothing for the Q-function to exploit. The price: V can only be as good as the best *logged*
+# behaviour from each state, stitched together across states.

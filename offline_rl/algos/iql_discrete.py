@@ -1,0 +1,151 @@
+"""Implicit Q-Learning for discrete actions (Kostrikov, Nair & Levine, 2021).
+
+Three networks, three losses, and not one of them evaluates Q at an action the data did not take:
+
+    L_V  = E_(s,a)~D [ L2_tau( Q_target(s, a) - V(s) ) ]            expectile regression, tau = 0.7
+    L_Q  = E_(s,a,r,s')~D [ ( r + gamma * V(s') * (1 - terminal) - Q(s, a) )^2 ]
+    L_pi = -E_(s,a)~D [ min(exp(beta * (Q_target(s, a) - V(s))), 100) * log pi(a | s) ]   (AWR)
+
+V(s) is the tau-expectile of Q over the actions the data took in s: tau = 0.5 gives their mean (the
+behaviour's value, SARSA-like), tau -> 1 their maximum (Q-learning restricted to the data). Q
+bootstraps from V(s'), so no `max` over unseen actions ever enters a target. The policy is then
+extracted by advantage-weighted regression: behaviour cloning that copies good actions (A > 0) more.
+For comparison, `policy_extraction="greedy"` acts with argmax_a Q(s, a) instead.
+
+The three losses touch disjoint parameters (V(s') in L_Q, Q_target in L_V and the weights in L_pi are
+all detached), so summing them and taking one Adam step over all parameters is the same update as
+three separate optimizers (Adam's statistics are per parameter) with a third of the kernel launches.
+The shared pieces (`expectile_loss`, `advantage_weights`) live in offline_rl.algos.iql.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from offline_rl.algos.iql import advantage_weights, expectile_loss
+from offline_rl.algos.naive_dqn import make_adam, make_config
+from offline_rl.data import Batch, DatasetSpec
+from offline_rl.evaluation import TorchPolicy
+from offline_rl.networks import CategoricalActor, DiscreteQ, mlp, polyak_update
+from offline_rl.utils import get_device
+
+EXTRACTIONS = ("awr", "greedy")
+
+
+@dataclass
+class IQLDiscreteConfig:
+    """Every hyper-parameter of discrete IQL."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    lr: float = 3e-4
+    gamma: float = 0.99
+    batch_size: int = 256
+    expectile: float = 0.7  # tau: 0.5 = mean of in-data Q, -> 1 = its maximum
+    beta: float = 3.0  # inverse temperature of the advantage weights exp(beta * A)
+    max_weight: float = 100.0  # clip on exp(beta * A), as in the IQL paper
+    target_tau: float = 0.005  # Polyak rate of Q_target
+    policy_extraction: str = "awr"  # "awr": argmax of pi; "greedy": argmax of Q
+    normalize_obs: bool = True
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "greedy": {"policy_extraction": "greedy"},
+    "sarsa": {"expectile": 0.5},
+}
+
+
+class IQLAgent:
+    """Discrete IQL: Q(s, .), its Polyak target, V(s), and a categorical policy pi(a | s)."""
+
+    def __init__(self, spec: DatasetSpec, config: IQLDiscreteConfig | None = None,
+                 device: str | torch.device = "cpu"):
+        if not spec.discrete:
+            raise ValueError("this IQLAgent is for discrete actions; use offline_rl.algos.iql for continuous ones")
+        self.config = c = config or IQLDiscreteConfig()
+        if c.policy_extraction not in EXTRACTIONS:
+            raise ValueError(f"policy_extraction must be one of {EXTRACTIONS}, got '{c.policy_extraction}'")
+        if not 0.0 < c.expectile < 1.0:
+            raise ValueError(f"expectile must be in (0, 1), got {c.expectile}")
+        self.device = get_device(str(device))
+        self.spec = spec
+        self.obs_mean, self.obs_std = spec.obs_stats(self.device)
+        if not c.normalize_obs:
+            self.obs_mean, self.obs_std = torch.zeros_like(self.obs_mean), torch.ones_like(self.obs_std)
+        self.q = DiscreteQ(spec.obs_dim, spec.n_actions, c.hidden).to(self.device)
+        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        self.v = mlp(spec.obs_dim, 1, c.hidden).to(self.device)
+        self.actor = CategoricalActor(spec.obs_dim, spec.n_actions, c.hidden).to(self.device)
+        params = itertools.chain(self.q.parameters(), self.v.parameters(), self.actor.parameters())
+        self.optimizer = make_adam(params, c.lr)
+
+    def _norm(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.obs_mean) / self.obs_std
+
+    def losses(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """The three losses (with graphs) and the metrics (detached), on one batch."""
+        c = self.config
+        obs, next_obs = self._norm(batch.observations), self._norm(batch.next_observations)
+        a = batch.actions.view(-1, 1)
+        # V(s) and V(s') in one forward pass.
+        v_both = self.v(torch.cat([obs, next_obs])).squeeze(-1)
+        B = obs.shape[0]
+        v, v_next = v_both[:B], v_both[B:].detach()
+        with torch.no_grad():
+            q_target_data = self.q_target(obs).gather(1, a).squeeze(1)  # the *target* Q at the data's action
+        loss_v = expectile_loss(q_target_data - v, c.expectile)
+        q_all = self.q(obs)
+        q_data = q_all.gather(1, a).squeeze(1)
+        y = batch.rewards + c.gamma * (1.0 - batch.terminations) * v_next
+        loss_q = (q_data - y).pow(2).mean()
+        adv = q_target_data - v.detach()
+        weights = advantage_weights(adv, c.beta, c.max_weight)
+        loss_pi = -(weights * self.actor.log_prob(obs, batch.actions)).mean()
+        q_det = q_all.detach()
+        return {"loss_v": loss_v, "loss_q": loss_q, "loss_pi": loss_pi,
+                "q_mean": q_data.detach().mean(), "q_max": q_det.max(), "q_min": q_det.min(),
+                "v_mean": v.detach().mean(), "adv_mean": adv.mean(), "weight_mean": weights.mean()}
+
+    def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
+        out = self.losses(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        (out["loss_v"] + out["loss_q"] + out["loss_pi"]).backward()
+        self.optimizer.step()
+        polyak_update(self.q_target, self.q, self.config.target_tau)
+        return {k: t.detach() for k, t in out.items()}
+
+    def q_values(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q(s, .) for raw (unnormalized) observations, no gradient."""
+        with torch.no_grad():
+            return self.q(self._norm(obs.to(self.device)))
+
+    def values(self, obs: torch.Tensor) -> torch.Tensor:
+        """V(s) for raw observations, no gradient."""
+        with torch.no_grad():
+            return self.v(self._norm(obs.to(self.device))).squeeze(-1)
+
+    def policy(self, extraction: str | None = None) -> TorchPolicy:
+        """The deterministic policy: argmax pi(a|s) (AWR) or argmax Q(s, a) ("greedy")."""
+        extraction = extraction or self.config.policy_extraction
+        if extraction not in EXTRACTIONS:
+            raise ValueError(f"extraction must be one of {EXTRACTIONS}, got '{extraction}'")
+        fn = (lambda x: self.actor(x).argmax(-1)) if extraction == "awr" else (lambda x: self.q(x).argmax(-1))
+        return TorchPolicy(fn, self.device, self.obs_mean, self.obs_std)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"q": self.q.state_dict(), "q_target": self.q_target.state_dict(), "v": self.v.state_dict(),
+                "actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in ("q", "q_target", "v", "actor", "optimizer"):
+            getattr(self, name).load_state_dict(state[name])
+
+
+def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,
+               dataset=None, **overrides) -> IQLAgent:
+    """Called by offline_rl.algos.iql.make_agent for discrete datasets (`offline-rl train iql`)."""
+    return IQLAgent(spec, make_config(IQLDiscreteConfig, preset, PRESETS, overrides), device)

@@ -1,0 +1,255 @@
+"""Shared experiment code for lessons 1-3, exercises 1-2 and their checks: datasets and multi-seed runs.
+
+Everything here is built from the toolbox (collector, OfflineDataset, the shared training loop, the
+batched evaluator) and the agents in offline_rl.algos; lessons call these functions rather than
+repeating them, so a lesson, a solution and a check measure exactly the same thing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from offline_rl import algos
+from offline_rl.collect import collect
+from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset
+from offline_rl.evaluation import evaluate
+from offline_rl.training import eval_seed, train
+from offline_rl.utils import configure_threads, seed_everything
+
+ENV_ID = "CartPole-v1"
+GAMMA = 0.99
+Q_POSSIBLE_MAX = 1.0 / (1.0 - GAMMA)  # reward 1 per step: no discounted return exceeds sum_t gamma^t = 100
+
+
+def weak_heuristic(obs: np.ndarray, rng: np.random.Generator) -> int:
+    """A poor CartPole controller: push towards the side the pole leans to, ignoring its angular
+    velocity (about 40 steps on its own, against 500 for the collector's heuristic)."""
+    return int(obs[2] > 0)
+
+
+BEHAVIOURS: dict[str, Callable | None] = {
+    "mixed": None,  # the collector's default: 70% random, 30% the good heuristic
+    "weak": weak_heuristic,  # 70% random, 30% the poor heuristic: the mode of the data is mediocre too
+}
+
+
+@functools.lru_cache(maxsize=16)
+def _cartpole_episodes(behaviour: str, episodes: int, random_fraction: float, seed: int):
+    if behaviour not in BEHAVIOURS:
+        raise ValueError(f"unknown behaviour '{behaviour}'; choose from {', '.join(BEHAVIOURS)}")
+    return collect(ENV_ID, episodes=episodes, random_fraction=random_fraction, seed=seed,
+                   act_fn=BEHAVIOURS[behaviour])
+
+
+def cartpole_dataset(seed: int = 0, episodes: int = 100, random_fraction: float = 0.7, behaviour: str = "mixed",
+                     device: str | torch.device = "cpu") -> OfflineDataset:
+    """A CartPole-v1 log of the mediocre behaviour policy (random with probability `random_fraction`,
+    otherwise a heuristic), as an OfflineDataset. Reproducible by `seed`; cached in memory."""
+    c = _cartpole_episodes(behaviour, episodes, float(random_fraction), seed)
+    env = gym.make(ENV_ID)
+    meta = {"env_id": ENV_ID, "max_episode_steps": env.spec.max_episode_steps, "behaviour_policy": behaviour,
+            "random_fraction": random_fraction, "seed": seed}
+    ds = OfflineDataset.from_episodes(c.episodes, env.observation_space, env.action_space, device=device,
+                                      metadata=meta)
+    env.close()
+    return ds
+
+
+def dataset_facts(ds: OfflineDataset, gamma: float = GAMMA) -> dict[str, float]:
+    """What the data itself says: its returns (the behaviour policy's) and Monte-Carlo discounted returns."""
+    ret = ds.episode_returns().double().cpu().numpy()
+    mc = ds.discounted_returns(gamma).double().cpu().numpy()
+    return {"transitions": len(ds), "episodes": ds.n_episodes, "behaviour_return_mean": float(ret.mean()),
+            "behaviour_return_std": float(ret.std()), "behaviour_return_max": float(ret.max()),
+            "mc_return_mean": float(mc.mean()), "mc_return_max": float(mc.max()),
+            "q_possible_max": 1.0 / (1.0 - gamma)}
+
+
+@dataclass
+class RunResult:
+    """One training run: the logged curves, the final evaluation, and the trained agent."""
+
+    algo: str
+    seed: int
+    steps: list[int]
+    metrics: dict[str, list[float]]
+    final_return: float
+    final_returns: list[float]
+    steps_per_s: float | None
+    config: dict[str, Any]
+    extra_returns: dict[str, float] = field(default_factory=dict)  # e.g. IQL's greedy-Q policy
+    agent: Any = None
+
+    def final(self, name: str) -> float:
+        """The last logged value of a metric."""
+        return self.metrics[name][-1]
+
+    def peak(self, name: str) -> float:
+        """The largest logged value of a metric (window means, every `log_every` steps)."""
+        return float(np.max(self.metrics[name]))
+
+
+def evaluate_policy(policy, ds: OfflineDataset, episodes: int, seed: int) -> np.ndarray:
+    """Returns of `episodes` CartPole episodes (the data's env, its 500-step limit), seeded."""
+    spec = DatasetSpec.from_dataset(ds)
+    return evaluate(policy, spec.make_env, episodes=episodes, num_envs=min(8, episodes), seed=seed).returns
+
+
+def run(algo: str, ds: OfflineDataset, steps: int, seed: int = 0, batch_size: int = 256, log_every: int = 100,
+        eval_episodes: int = 10, device: str | torch.device = "cpu", keep_agent: bool = False,
+        extra_policies: Sequence[str] = (), **overrides) -> RunResult:
+    """Train `algo` ("naive-dqn", "cql", "iql") on `ds` through the shared loop; evaluate the final policy.
+
+    `extra_policies` names other extractions to evaluate too (IQL: "greedy"), on the same episodes.
+    """
+    configure_threads()  # one torch thread unless $OFFLINE_RL_THREADS says otherwise
+    seed_everything(seed)
+    spec = DatasetSpec.from_dataset(ds)
+    agent = algos.get_algo(algo).make_agent(spec, device=device, batch_size=batch_size, **overrides)
+    sampler = EpochSampler(ds.to(agent.device), batch_size, seed=seed)
+    res = train(agent, sampler, steps, eval_env=spec.make_env, final_episodes=eval_episodes, seed=seed,
+                log_every=log_every, progress=False)
+    extra = {}
+    for name in extra_policies:
+        extra[name] = float(evaluate(agent.policy(name), spec.make_env, episodes=eval_episodes,
+                                     num_envs=min(8, eval_episodes), seed=eval_seed(seed, steps + 1)).mean)
+    final = res["final"]
+    return RunResult(algo=algo, seed=seed, steps=res["log"]["steps"], metrics=res["log"]["metrics"],
+                     final_return=final["return_mean"], final_returns=final["returns"],
+                     steps_per_s=res["train_steps_per_s"], config=dataclasses.asdict(agent.config),
+                     extra_returns=extra, agent=agent if keep_agent else None)
+
+
+def run_seeds(algo: str, seeds: Sequence[int], steps: int, dataset_kwargs: dict | None = None,
+              **run_kwargs) -> list[RunResult]:
+    """`run` once per seed; seed k trains on the dataset collected with seed k (data and training vary)."""
+    return [run(algo, cartpole_dataset(seed=s, **(dataset_kwargs or {})), steps, seed=s, **run_kwargs)
+            for s in seeds]
+
+
+def curves(results: Sequence[RunResult], name: str) -> np.ndarray:
+    """(seeds, log points) array of one metric."""
+    return np.array([r.metrics[name] for r in results], dtype=np.float64)
+
+
+def mean_std(values: Sequence[float], digits: int = 1) -> str:
+    """ "mean +- std" over seeds (population std, as numpy's default)."""
+    v = np.asarray(values, dtype=np.float64)
+    return f"{v.mean():.{digits}f} +- {v.std():.{digits}f}"
+
+
+# ---------------------------------------------------------------------- V as an expectile (lesson 3)
+def fit_expectile(q_samples: torch.Tensor, tau: float, steps: int = 500, lr: float = 0.1) -> torch.Tensor:
+    """The tau-expectile of each row of `q_samples` (S, K), found the way IQL finds V: by gradient descent
+    on the expectile loss (offline_rl.algos.iql.expectile_loss), one scalar v per row."""
+    from offline_rl.algos.iql import expectile_loss
+
+    v = q_samples.mean(1).clone().requires_grad_(True)
+    opt = torch.optim.Adam([v], lr=lr)
+    for _ in range(steps):
+        loss = expectile_loss(q_samples - v[:, None], tau)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return v.detach()
+
+
+# ---------------------------------------------------------------------- exercise harness
+class LossFnAgent:
+    """A Q-learning agent whose loss is supplied by the caller (the learner's code in exercise 1).
+
+    `loss_fn(q_all, q_next, batch) -> loss` gets Q(s, .) (with gradient), Q(s', .) (from the target
+    network if `target_network`, else from the online network, detached) and the batch.
+    """
+
+    @dataclass
+    class Config:
+        lr: float = 1e-3
+        gamma: float = GAMMA
+        batch_size: int = 256
+        target_network: bool = False
+        target_tau: float = 0.005  # as CQLAgent
+        hidden: tuple[int, ...] = (256, 256)
+
+    def __init__(self, spec: DatasetSpec, loss_fn: Callable, config: "LossFnAgent.Config", device="cpu"):
+        import copy
+
+        from offline_rl.networks import DiscreteQ
+
+        self.config, self.loss_fn, self.device = config, loss_fn, torch.device(device)
+        self.obs_mean, self.obs_std = spec.obs_stats(self.device)
+        self.q = DiscreteQ(spec.obs_dim, spec.n_actions, config.hidden).to(self.device)
+        self.q_target = copy.deepcopy(self.q).requires_grad_(False) if config.target_network else None
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr)
+
+    def train_step(self, batch) -> dict[str, torch.Tensor]:
+        from offline_rl.networks import polyak_update
+
+        obs = (batch.observations - self.obs_mean) / self.obs_std
+        next_obs = (batch.next_observations - self.obs_mean) / self.obs_std
+        q_all = self.q(obs)
+        with torch.no_grad():
+            q_next = (self.q_target if self.q_target is not None else self.q)(next_obs)
+        loss = self.loss_fn(q_all, q_next, batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        if self.q_target is not None:
+            polyak_update(self.q_target, self.q, self.config.target_tau)
+        q = q_all.detach()
+        return {"loss": loss.detach(), "q_max": q.max(), "q_min": q.min(),
+                "q_mean": q.gather(1, batch.actions.view(-1, 1)).mean()}
+
+    def policy(self):
+        from offline_rl.evaluation import TorchPolicy
+
+        return TorchPolicy(lambda x: self.q(x).argmax(-1), self.device, self.obs_mean, self.obs_std)
+
+    def state_dict(self) -> dict:
+        return {"q": self.q.state_dict(), "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.q.load_state_dict(state["q"])
+        self.optimizer.load_state_dict(state["optimizer"])
+
+
+def run_loss_fn(loss_fn: Callable, ds: OfflineDataset, steps: int, seed: int = 0, eval_episodes: int = 10,
+                log_every: int = 50, **config) -> RunResult:
+    """Train a LossFnAgent with `loss_fn` on `ds` through the shared loop; evaluate its greedy policy."""
+    configure_threads()
+    seed_everything(seed)
+    spec = DatasetSpec.from_dataset(ds)
+    agent = LossFnAgent(spec, loss_fn, LossFnAgent.Config(**config))
+    res = train(agent, EpochSampler(ds, agent.config.batch_size, seed=seed), steps, eval_env=spec.make_env,
+                final_episodes=eval_episodes, seed=seed, log_every=log_every, progress=False)
+    final = res["final"]
+    return RunResult(algo="custom", seed=seed, steps=res["log"]["steps"], metrics=res["log"]["metrics"],
+                     final_return=final["return_mean"], final_returns=final["returns"],
+                     steps_per_s=res["train_steps_per_s"], config=dataclasses.asdict(agent.config))
+
+
+# ---------------------------------------------------------------------- plots of Q spanning decades
+def plot_q_curves(ax, runs: dict[str, Sequence[RunResult]], metric: str = "q_max", title: str = "",
+                  hlines: dict[str, float] | None = None) -> None:
+    """One thin line per seed (a colour per agent) on a log axis: Q spans 1 to 10^7 here, and a
+    mean +- std band over seeds that differ by decades would hide more than it shows."""
+    for i, (name, rs) in enumerate(runs.items()):
+        for j, r in enumerate(rs):
+            ax.plot(r.steps, np.maximum(np.asarray(r.metrics[metric]), 1e-3), color=f"C{i}", lw=1.2, alpha=0.8,
+                    label=f"{name} ({len(rs)} seeds)" if j == 0 else None)
+    for k, (label, y) in enumerate((hlines or {}).items()):
+        ax.axhline(y, color="k", ls=("--", ":", "-.")[k % 3], lw=1, label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("training step")
+    ax.set_ylabel(metric)
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)

@@ -1,0 +1,95 @@
+"""Exercise 1 — naive fails, conservative saves it (reference solution).
+
+Task. On a frozen CartPole-v1 log of a mediocre behaviour policy (70% random actions), train a
+Q-network twice with the *same* code and your loss:
+  - naive:        alpha = 0, no target network (y from the network being trained), Adam 1e-3;
+  - conservative: alpha = 1, a Polyak target network, Adam 3e-4,
+and log the maximum predicted Q during training. Show that naive Q passes the largest return the
+environment can pay, 1 / (1 - gamma) = 100, and that its greedy policy fails, while the conservative
+one stays grounded and balances the pole longer than the behaviour policy.
+
+You write three functions (marked YOUR CODE HERE in exercises/ex1_naive_vs_conservative.py):
+  td_target(q_next, rewards, terminations, gamma)  y = r + gamma * max_a' Q(s', a') * (1 - terminal)
+  conservative_penalty(q_all, actions)             mean_B( logsumexp_a Q(s, a) - Q(s, a_data) )
+  q_loss(q_all, q_next, batch, gamma, alpha)       mean_B (Q(s, a_data) - y)^2 + alpha * penalty
+Everything else (data, network, training loop, evaluation) comes from the package.
+Run:   python exercises/ex1_naive_vs_conservative.py [--quick]
+Check: offline-rl check 1
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from offline_rl import experiments as X
+
+GAMMA = 0.99
+NAIVE = dict(alpha=0.0, target_network=False, lr=1e-3)
+CONSERVATIVE = dict(alpha=1.0, target_network=True, lr=3e-4)
+
+
+def td_target(q_next: torch.Tensor, rewards: torch.Tensor, terminations: torch.Tensor, gamma: float) -> torch.Tensor:
+    """y = r + gamma * max_a' Q(s', a') * (1 - terminal), with no gradient. q_next: (B, A); others (B,)."""
+    return (rewards + gamma * (1.0 - terminations) * q_next.max(dim=-1).values).detach()
+
+
+def conservative_penalty(q_all: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """mean over the batch of logsumexp_a Q(s, a) - Q(s, a_data). q_all: (B, A); actions: (B,) long."""
+    q_data = q_all.gather(1, actions.long().view(-1, 1)).squeeze(1)
+    return (torch.logsumexp(q_all, dim=-1) - q_data).mean()
+
+
+def q_loss(q_all: torch.Tensor, q_next: torch.Tensor, batch, gamma: float = GAMMA, alpha: float = 0.0) -> torch.Tensor:
+    """The TD loss mean (Q(s, a_data) - y)^2, plus alpha times the conservative penalty."""
+    q_data = q_all.gather(1, batch.actions.long().view(-1, 1)).squeeze(1)
+    y = td_target(q_next, batch.rewards, batch.terminations, gamma)
+    return (q_data - y).pow(2).mean() + alpha * conservative_penalty(q_all, batch.actions)
+
+
+# ---------------------------------------------------------------------- provided: the experiment
+def train(alpha: float, target_network: bool, lr: float, seed: int = 0, steps: int = 3000, batch_size: int = 256,
+          eval_episodes: int = 10, log_every: int = 100) -> X.RunResult:
+    """Train a Q-network with `q_loss(alpha)` on the seed's CartPole log; log q_max; evaluate greedily."""
+    ds = X.cartpole_dataset(seed=seed)
+    return X.run_loss_fn(lambda q_all, q_next, batch: q_loss(q_all, q_next, batch, GAMMA, alpha), ds, steps,
+                         seed=seed, eval_episodes=eval_episodes, log_every=log_every, lr=lr,
+                         target_network=target_network, batch_size=batch_size)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="results/exercise_01")
+    a, _ = p.parse_known_args(argv)
+    steps, batch, episodes = (600, 128, 4) if a.quick else (3000, 256, 20)
+    seeds = [a.seed + i for i in range(3)]
+    runs = {name: [train(seed=s, steps=steps, batch_size=batch, eval_episodes=episodes,
+                         log_every=max(steps // 30, 1), **cfg) for s in seeds]
+            for name, cfg in (("naive", NAIVE), ("conservative", CONSERVATIVE))}
+    behaviour = [X.dataset_facts(X.cartpole_dataset(seed=s))["behaviour_return_mean"] for s in seeds]
+    for name, rs in runs.items():
+        print(f"{name:12s} peak q_max per seed {[round(r.peak('q_max'), 1) for r in rs]}, "
+              f"return {X.mean_std([r.final_return for r in rs])}")
+    print(f"behaviour    return {X.mean_std(behaviour)}")
+
+    from pathlib import Path
+
+    from offline_rl import plotting
+
+    fig, ax = plotting.new_figure(ncols=2)
+    X.plot_q_curves(ax[0], runs, "q_max", title="max Q during training",
+                    hlines={"1/(1-gamma) = 100": X.Q_POSSIBLE_MAX})
+    plotting.bars(ax[1], {"behaviour": behaviour, **{k: [r.final_return for r in v] for k, v in runs.items()}},
+                  ylabel="episode return", title="greedy policy return")
+    path = plotting.save(fig, Path(a.out) / "naive_vs_conservative.png")
+    print(f"figure: {path}")
+    print(f"mean return: naive {np.mean([r.final_return for r in runs['naive']]):.1f}, "
+          f"conservative {np.mean([r.final_return for r in runs['conservative']]):.1f}")
+
+
+if __name__ == "__main__":
+    main()
