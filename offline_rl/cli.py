@@ -76,7 +76,8 @@ def _lesson_argv(args) -> list[str]:
 def cmd_lesson(args) -> int:
     lesson = _find(course.LESSONS, args.number, "lesson")
     print(f"Lesson {lesson.number}: {lesson.title}\n")
-    return _run_script(course.lesson_path(lesson), _lesson_argv(args), f"lesson {lesson.number}")
+    return _run_script(course.lesson_path(lesson), _lesson_argv(args) + list(getattr(args, "lesson_extra", [])),
+                       f"lesson {lesson.number}")
 
 
 def cmd_exercise(args, tree: str = "exercises") -> int:
@@ -369,7 +370,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # only a lesson takes options of its own (e.g. lesson 5's --dataset/--minari-path)
+        if args.command != "lesson":
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.lesson_extra = extra
     if args.command == "train" and not args.resume:
         if not args.dataset:
             _fail("train needs --dataset ID (or --resume DIR)")
