@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.util
-import json
 import runpy
 import sys
 import time
@@ -185,7 +184,7 @@ def cmd_train(args) -> int:
         "dataset", "minari_path", "preset", "steps", "seed", "eval_every", "eval_episodes", "final_episodes",
         "checkpoint_every", "max_abs_q", "log_every", "batch")}, "device": str(device),
         "config": dataclasses.asdict(agent.config), "spec": dataclasses.asdict(spec)}
-    from offline_rl.utils import write_json, versions
+    from offline_rl.utils import versions, write_json
 
     write_json(run_file, run)
     print(f"training {args.algo} on {args.dataset} ({len(ds)} transitions, {ds.n_episodes} episodes) for "
@@ -216,7 +215,8 @@ def cmd_train(args) -> int:
     _plot_run(out, res["log"], args.algo)
     msg = f"done: {res['train_steps_per_s']:.0f} train steps/s" if res["train_steps_per_s"] else "done"
     if final:
-        msg += f"; final return {final['return_mean']:.1f} +- {final['return_std']:.1f} over {final['episodes']} episodes"
+        msg += (f"; final return {final['return_mean']:.1f} +- {final['return_std']:.1f} "
+                f"over {final['episodes']} episodes")
         if final.get("normalized_mean") is not None:
             msg += f" (normalized {final['normalized_mean']:.1f})"
     print(f"{msg}\nsummary: {out / 'summary.json'}")

@@ -128,6 +128,19 @@ class LessonReport:
         return path
 
 
+def call_learner(items: list[tuple[str, bool, str]], name: str, exercise_file: str, fn, *args, **kwargs):
+    """Run one of the learner's functions for a check: (result, True), or (None, False) after recording
+    a helpful failure in `items` (a stub still raising NotImplementedError, or any error it raised)."""
+    try:
+        return fn(*args, **kwargs), True
+    except NotImplementedError:
+        items.append((name, False, "still a stub (raises NotImplementedError): write the part marked "
+                                   f"YOUR CODE HERE in exercises/{exercise_file}"))
+    except Exception as e:  # noqa: BLE001 - any error in the learner's code becomes a message
+        items.append((name, False, f"raised {type(e).__name__}: {e}"))
+    return None, False
+
+
 @dataclass
 class CheckResult:
     """The outcome of `offline-rl check N`: each property with whether it held and why."""

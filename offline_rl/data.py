@@ -480,7 +480,8 @@ def write_minari(dataset_id: str, episodes: list[dict[str, np.ndarray]], env=Non
                    for i, ep in enumerate(episodes)]
         try:
             return minari.create_dataset_from_buffers(
-                dataset_id=dataset_id, buffer=buffers, env=env, eval_env=env, algorithm_name=algorithm_name or "offline-rl",
+                dataset_id=dataset_id, buffer=buffers, env=env, eval_env=env,
+                algorithm_name=algorithm_name or "offline-rl",
                 author=author, author_email="offline-rl@example.invalid", code_permalink="offline-rl",
                 observation_space=observation_space, action_space=action_space,
                 description=description or f"written by offline-rl ({len(episodes)} episodes)",

@@ -69,15 +69,17 @@ class GridWorld:
         not_terminal = np.ones(self.n_states)
         if self.terminal_goal:
             not_terminal[self.goal] = 0.0
-        for it in range(1, max_iterations + 1):
+        iterations = 0
+        while iterations < max_iterations:
+            iterations += 1
             q = (r[self.next_state] + gamma * v[self.next_state]) * not_terminal[:, None]
             v_new = q.max(axis=1)
-            if np.max(np.abs(v_new - v)) < tol:
-                v = v_new
-                break
+            converged = np.max(np.abs(v_new - v)) < tol
             v = v_new
+            if converged:
+                break
         q = (r[self.next_state] + gamma * v[self.next_state]) * not_terminal[:, None]
-        return ValueIterationResult(values=v, q=q, policy=q.argmax(axis=1), iterations=it)
+        return ValueIterationResult(values=v, q=q, policy=q.argmax(axis=1), iterations=iterations)
 
     def rollout(self, policy: np.ndarray, start: int, length: int) -> list[tuple[int, int, float, int]]:
         """Follow a deterministic table policy for `length` steps: a list of (s, a, r, s')."""

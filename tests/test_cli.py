@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 
@@ -46,9 +47,9 @@ def test_dataset_collect_and_info(minari_tmp, capsys):
 
 
 def test_missing_dataset_is_a_clear_error(minari_tmp):
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(minari_tmp)}
     r = subprocess.run([sys.executable, "-m", "offline_rl.cli", "dataset", "info", "nobody/none-v0",
-                        "--no-download"], capture_output=True, text=True, env={**__import__("os").environ,
-                                                                                 "MINARI_DATASETS_PATH": str(minari_tmp)})
+                        "--no-download"], capture_output=True, text=True, env=env)
     assert r.returncode == 1
     assert "MINARI_DATASETS_PATH" in r.stderr and "Traceback" not in r.stderr
 

@@ -4,8 +4,14 @@ import pytest
 import torch
 
 from offline_rl.collect import collect, save_collection
-from offline_rl.data import (DatasetNotFoundError, EpochSampler, OfflineDataset, UniformSampler, load_minari,
-                             write_minari)
+from offline_rl.data import (
+    DatasetNotFoundError,
+    EpochSampler,
+    OfflineDataset,
+    UniformSampler,
+    load_minari,
+    write_minari,
+)
 
 
 def _episode(T=5, obs_dim=3, seed=0, discrete=True, terminated=True):

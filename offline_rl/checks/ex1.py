@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import math
 from types import ModuleType
-from typing import Callable
 
 import torch
 
-from offline_rl.course import CheckResult
+from offline_rl.course import CheckResult, call_learner
 from offline_rl.data import Batch
 from offline_rl.experiments import Q_POSSIBLE_MAX
 
@@ -24,16 +23,8 @@ ATOL = 1e-5
 STEPS, BATCH, EPISODES, SEED = 600, 128, 4, 0  # the --quick budget of the exercise: seconds per run
 
 
-def _call(items: list, name: str, fn: Callable, *args, **kwargs):
-    """Run one learner function; record a helpful failure instead of raising."""
-    try:
-        return fn(*args, **kwargs), True
-    except NotImplementedError:
-        items.append((name, False, "still a stub (raises NotImplementedError): write the part marked "
-                                   "YOUR CODE HERE in exercises/ex1_naive_vs_conservative.py"))
-    except Exception as e:  # noqa: BLE001 - any error in the learner's code becomes a message
-        items.append((name, False, f"raised {type(e).__name__}: {e}"))
-    return None, False
+def _call(items: list, name: str, fn, *args, **kwargs):
+    return call_learner(items, name, "ex1_naive_vs_conservative.py", fn, *args, **kwargs)
 
 
 def _close(a, b) -> bool:

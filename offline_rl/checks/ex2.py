@@ -14,7 +14,7 @@ from types import ModuleType
 
 import numpy as np
 
-from offline_rl.course import CheckResult
+from offline_rl.course import CheckResult, call_learner
 
 ALPHAS = [0.0, 1.0, 20.0]
 BUDGET = dict(steps=400, batch_size=128, eval_episodes=4)  # a few seconds per run on one core
@@ -22,14 +22,7 @@ SEEDS = [0]
 
 
 def _call(items: list, name: str, fn, *args, **kwargs):
-    try:
-        return fn(*args, **kwargs), True
-    except NotImplementedError:
-        items.append((name, False, "still a stub (raises NotImplementedError): write the part marked "
-                                   "YOUR CODE HERE in exercises/ex2_cql_alpha_sweep.py"))
-    except Exception as e:  # noqa: BLE001 - any error in the learner's code becomes a message
-        items.append((name, False, f"raised {type(e).__name__}: {e}"))
-    return None, False
+    return call_learner(items, name, "ex2_cql_alpha_sweep.py", fn, *args, **kwargs)
 
 
 def check(learner: ModuleType, solution: ModuleType) -> CheckResult:
