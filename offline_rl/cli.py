@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.util
+import json
 import runpy
 import sys
 import time
@@ -141,6 +142,20 @@ def cmd_dataset_info(args) -> int:
 
 
 # ---------------------------------------------------------------------- training and evaluation
+def parse_overrides(items: Sequence[str] | None) -> dict:
+    """`--set cql_alpha=5 --set hidden=[64,64]`: config fields, values read as JSON (else as strings)."""
+    out = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects KEY=VALUE (a config field), got '{item}'")
+        try:
+            out[key.strip().replace("-", "_")] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key.strip().replace("-", "_")] = raw
+    return out
+
+
 def _default_out(algo: str, dataset_id: str, seed: int) -> str:
     return str(Path("runs") / f"{algo}_{dataset_id.replace('/', '_')}_seed{seed}")
 
@@ -177,6 +192,7 @@ def cmd_train(args) -> int:
         agent = algo.make_agent(spec, device=device, dataset=ds, **run["config"])
     else:
         overrides = {"batch_size": args.batch} if args.batch else {}
+        overrides.update(parse_overrides(args.set))
         agent = algo.make_agent(spec, device=device, preset=args.preset, dataset=ds, **overrides)
     sampler = (algo.make_sampler(ds, agent, args.seed) if hasattr(algo, "make_sampler")
                else EpochSampler(ds, agent.config.batch_size, seed=args.seed))
@@ -324,6 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dataset", required=False, help="Minari dataset id, e.g. D4RL/pen/human-v2")
     s.add_argument("--minari-path", default=None, help="folder of local Minari datasets (MINARI_DATASETS_PATH)")
     s.add_argument("--preset", default=None, help="named hyper-parameter preset of the algorithm")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one config field, e.g. --set cql_alpha=5 (repeatable; see run.json for the fields)")
     s.add_argument("--steps", type=int, default=None, help="training steps (default 50,000)")
     s.add_argument("--batch", type=int, default=None, help="batch size (default: the algorithm's)")
     s.add_argument("--eval-every", type=int, default=1000, help="0: no evaluation during training")

@@ -97,3 +97,24 @@ def test_resume_equals_uninterrupted_and_run_folder_is_complete(algo, kind, data
     assert main(["evaluate", str(tmp_path / "full"), "--episodes", "3"]) == 0
     ev = json.loads((tmp_path / "full" / "evaluate_3ep.json").read_text())
     assert ev["returns"] == pytest.approx(summary["final_returns"])
+
+
+def test_config_overrides_and_divergence_stop_through_the_cli(datasets, tmp_path, capsys):
+    ds, root = datasets["discrete"], datasets["root"]
+    if "cql" not in algos.available():
+        pytest.skip("cql not implemented")
+    _train("cql", ds, root, tmp_path / "a", 20, "--set", "cql_alpha=5", "--set", "hidden=[32, 32]")
+    cfg = json.loads((tmp_path / "a" / "run.json").read_text())["config"]
+    assert cfg["cql_alpha"] == 5 and cfg["hidden"] == [32, 32]
+    with pytest.raises(SystemExit) as e:
+        main(["train", "cql", "--dataset", ds, "--minari-path", root, "--steps", "5", "--out", str(tmp_path / "b"),
+              "--set", "no_such_field=1"])
+    assert e.value.code == 1 and "no_such_field" in capsys.readouterr().err
+    # A bound on |Q| turns into a clean stop: exit status 1, the loss/metric and step named, a checkpoint kept.
+    argv = ["train", "naive-dqn", "--dataset", ds, "--minari-path", root, "--steps", "200", "--eval-every", "0",
+            "--final-episodes", "0", "--checkpoint-every", "50", "--log-every", "10", "--out", str(tmp_path / "c"),
+            "--max-abs-q", "3.0"]
+    capsys.readouterr()
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "training diverged" in err and "passed --max-abs-q 3.0 at step" in err
