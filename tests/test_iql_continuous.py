@@ -201,3 +201,24 @@ def test_unknown_preset_and_field_are_refused(pen):
         make_agent(spec, preset="nope")
     with pytest.raises(ValueError, match="unknown iql config"):
         make_agent(spec, expectiles=0.7)
+
+
+def test_a_torch_without_the_private_fused_kernel_falls_back_to_adam(pen, monkeypatch):
+    _, ds, spec = pen
+    flats = []
+    for broken in (False, True):
+        if broken:
+            def no_kernel(*args, **kwargs):
+                raise TypeError("_fused_adam_() got an unexpected keyword argument")
+
+            import offline_rl.algos.iql_continuous as iqlc
+
+            monkeypatch.setattr(iqlc, "_fused_adam_kernel", no_kernel)
+        torch.manual_seed(0)
+        agent = make_agent(spec, preset="tutorial", hidden=(32, 32))
+        s = PackedSampler(ds, 32, seed=0)
+        for _ in range(5):
+            agent.train_step(s.sample())
+        assert agent._fast_adam is not broken
+        flats.append(torch.cat([p.detach().reshape(-1) for p in agent.parameters()]))
+    assert torch.allclose(flats[0], flats[1], atol=1e-6)

@@ -40,6 +40,10 @@ from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import EnsembleQ, TanhNormalActor, mlp, polyak_update
 
+# The private kernel behind torch.optim.Adam(fused=True); called directly in `_adam_step` (a torch
+# without it, or with another signature, falls back to optimizer.step()).
+_fused_adam_kernel = getattr(torch, "_fused_adam_", None)
+
 
 @dataclass
 class IQLContinuousConfig:
@@ -160,6 +164,7 @@ class IQLContinuousAgent(nn.Module):
                 self.optimizer.state[f] = {"step": torch.zeros((), device=self.device),
                                            "exp_avg": torch.zeros_like(f), "exp_avg_sq": torch.zeros_like(f)}
         self._adam_lists = None
+        self._fast_adam = True  # call the fused kernel directly (see _adam_step); off if this torch lacks it
         self._losses = torch.compile(self._compute_losses, dynamic=False) if c.compile else self._compute_losses
 
     # ------------------------------------------------------------------ the three losses
@@ -207,8 +212,12 @@ class IQLContinuousAgent(nn.Module):
             self.optimizer.param_groups[-1]["lr"] = self._actor_lr()
         torch._foreach_zero_(self._grads)  # zero the flat gradients in place (their views must survive)
         (loss_v + loss_q + loss_pi).backward()  # disjoint parameters: the same gradients as three backwards
-        if self.config.fused_adam:
-            self._adam_step()
+        if self.config.fused_adam and self._fast_adam:
+            try:
+                self._adam_step()
+            except (AttributeError, RuntimeError, TypeError):  # a torch whose private kernel differs
+                self._fast_adam = False
+                self.optimizer.step()
         else:
             self.optimizer.step()
         polyak_update(*self._polyak, self.config.tau)  # one lerp over the flat critic
@@ -227,9 +236,13 @@ class IQLContinuousAgent(nn.Module):
         for params, grads, exp_avgs, exp_avg_sqs, steps, g in self._adam_lists:
             torch._foreach_add_(steps, 1)
             beta1, beta2 = g["betas"]
-            torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=g["lr"],
-                               beta1=beta1, beta2=beta2, weight_decay=g["weight_decay"], eps=g["eps"],
-                               maximize=False)
+            try:
+                _fused_adam_kernel(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=g["lr"],
+                                   beta1=beta1, beta2=beta2, weight_decay=g["weight_decay"], eps=g["eps"],
+                                   maximize=False)
+            except (AttributeError, RuntimeError, TypeError):
+                torch._foreach_sub_(steps, 1)  # leave the state as it was; train_step falls back to Adam.step
+                raise
 
     # ------------------------------------------------------------------ acting and saving
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
