@@ -59,6 +59,10 @@ def _run_script(path: Path, argv: Sequence[str], what: str) -> int:
         runpy.run_path(str(path), run_name="__main__")
     except SystemExit as e:
         return int(e.code or 0) if not isinstance(e.code, str) else (print(e.code, file=sys.stderr) or 1)
+    except NotImplementedError as e:  # an exercise stub: say what to write, not a traceback
+        sys.stderr.write(f"\n{what}: a part is still a stub: {e}\nFill in the `# YOUR CODE HERE` parts of {path}, "
+                         f"then run it again (or `offline-rl check {what.split()[-1]}`).\n")
+        return 1
     finally:
         sys.argv, sys.path[:] = old_argv, old_path
     return 0
