@@ -247,7 +247,7 @@ def test_make_agent_round_trip_and_continuous_head():
     a1, a2 = p1.act(obs), p2.act(obs)
     np.testing.assert_allclose(a1, a2)
     assert a1.shape == (3, 2) and np.abs(a1).max() <= 1.0
-    with pytest.raises(ValueError, match="unknown DTConfig"):
+    with pytest.raises(ValueError, match="unknown dt config field"):
         dt.make_agent(spec, "cpu", embedding=3)
 
 

@@ -139,7 +139,7 @@ def test_metrics_are_device_tensors_and_config_round_trips(module, spec, ds):
     again.load_state_dict(agent.state_dict())
     obs = ds.observations[:16].numpy()
     assert (again.policy().act(obs) == agent.policy().act(obs)).all()
-    with pytest.raises(ValueError, match="no field"):
+    with pytest.raises(ValueError, match="unknown .* config field"):
         module.make_agent(spec, not_a_field=1)
 
 

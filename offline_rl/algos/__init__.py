@@ -9,8 +9,10 @@ EpochSampler over transitions with the agent's `config.batch_size`).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from types import ModuleType
+from typing import Any
 
 ALGOS: dict[str, str] = {
     "naive-dqn": "offline_rl.algos.naive_dqn",
@@ -40,3 +42,19 @@ def get_algo(name: str) -> ModuleType:
             raise ValueError(f"algorithm '{name}' is not implemented yet; available: "
                              f"{', '.join(available()) or 'none yet'}") from None
         raise
+
+
+def make_config(cls, preset: str | None, presets: dict[str, dict], overrides: dict[str, Any],
+                name: str = "", base: dict[str, Any] | None = None):
+    """`cls(**base, **presets[preset], **overrides)` (defaults < preset < overrides), with a clear error
+    for an unknown preset or field. JSON lists (how `offline-rl evaluate` reads tuples back) become tuples.
+    """
+    name = name or cls.__name__
+    if preset is not None and preset not in presets:
+        raise ValueError(f"unknown {name} preset '{preset}'; presets: {', '.join(presets) or 'none'}")
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown {name} config field(s) {', '.join(unknown)}; fields: {', '.join(sorted(fields))}")
+    kwargs = {**(base or {}), **(presets.get(preset, {}) if preset else {}), **overrides}
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()})

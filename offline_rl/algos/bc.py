@@ -15,13 +15,13 @@ Presets: `tutorial` (the reference IQL tutorial's BC baseline) and `corl` (CORL'
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 
+from offline_rl.algos import make_config
 from offline_rl.data import Batch, DatasetSpec, OfflineDataset
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import CategoricalActor, TanhNormalActor
@@ -151,20 +151,12 @@ def make_agent(spec: DatasetSpec, device: str | torch.device | None = "cpu", pre
     With `normalize_obs`, the statistics come from `dataset` when given, else from the spec (both are the
     dataset's mean/std); `offline-rl evaluate` then overwrites them from the checkpoint's state_dict.
     """
-    if preset is not None and preset not in PRESETS:
-        raise ValueError(f"unknown bc preset '{preset}'; choose from {', '.join(PRESETS)}")
-    fields = {f.name for f in dataclasses.fields(BCConfig)}
-    unknown = set(overrides) - fields
-    if unknown:
-        raise ValueError(f"unknown bc config field(s): {', '.join(sorted(unknown))}")
     max_action = 1.0
     if not spec.discrete and spec.action_high is not None:
         max_action = float(max(max(abs(x) for x in spec.action_high), max(abs(x) for x in spec.action_low)))
     kw: dict[str, Any] = {"obs_dim": spec.obs_dim, "discrete": spec.discrete, "n_actions": spec.n_actions,
                           "action_dim": spec.action_dim, "max_action": max_action}
-    kw.update(PRESETS.get(preset, {}) if preset else {})
-    kw.update(overrides)
-    config = BCConfig(**kw)
+    config = make_config(BCConfig, preset, PRESETS, overrides, "bc", base=kw)
     device = get_device(device)
     if dataset is not None:
         mean, std = dataset.obs_stats()

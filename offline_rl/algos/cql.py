@@ -23,7 +23,8 @@ from typing import Any
 
 import torch
 
-from offline_rl.algos.naive_dqn import bellman_loss, make_adam, make_config, q_metrics
+from offline_rl.algos import make_config
+from offline_rl.algos.naive_dqn import bellman_loss, make_adam, q_metrics
 from offline_rl.data import Batch, DatasetSpec
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import DiscreteQ, polyak_update
@@ -113,4 +114,4 @@ class CQLAgent:
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,
                dataset=None, **overrides) -> CQLAgent:
     """The `offline-rl train cql` entry point (see offline_rl.algos)."""
-    return CQLAgent(spec, make_config(CQLConfig, preset, PRESETS, overrides), device)
+    return CQLAgent(spec, make_config(CQLConfig, preset, PRESETS, overrides, "cql"), device)

@@ -28,7 +28,6 @@ episodes shorter than the context are kept (left-padding + attention mask); the 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +37,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from offline_rl.algos import make_config
 from offline_rl.data import DatasetSpec, OfflineDataset
 
 
@@ -417,17 +417,7 @@ def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: st
     spec and stored in the config, so `offline-rl evaluate` (make_agent(spec, **saved_config)) rebuilds
     the same agent without the dataset. States are normalized with spec.obs_mean / obs_std.
     """
-    fields = {f.name for f in dataclasses.fields(DTConfig)}
-    values: dict[str, Any] = {}
-    if preset is not None:
-        if preset not in PRESETS:
-            raise ValueError(f"unknown dt preset '{preset}'; known: {', '.join(PRESETS)}")
-        values.update(PRESETS[preset])
-    unknown = set(overrides) - fields
-    if unknown:
-        raise ValueError(f"unknown DTConfig field(s) {sorted(unknown)}; known: {sorted(fields)}")
-    values.update(overrides)
-    config = DTConfig(**values)
+    config = make_config(DTConfig, preset, PRESETS, overrides, "dt")
     if config.rtg_scale is None:
         config.rtg_scale = default_rtg_scale(spec.return_max)
     if config.target_return is None:

@@ -27,7 +27,6 @@ log-std; here both presets keep the tanh-Normal actor.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -35,6 +34,7 @@ from typing import Any
 import torch
 import torch.nn as nn
 
+from offline_rl.algos import make_config
 from offline_rl.algos.iql import EXP_ADV_MAX, advantage_weights, expectile_loss
 from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset
 from offline_rl.evaluation import TorchPolicy
@@ -291,13 +291,7 @@ def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: st
 
     `dataset` is not needed: the observation statistics come from `spec` and are stored in the agent.
     """
-    if preset is not None and preset not in PRESETS:
-        raise ValueError(f"unknown iql preset '{preset}'; presets: {', '.join(PRESETS)}")
-    fields = {f.name for f in dataclasses.fields(IQLContinuousConfig)}
-    unknown = set(overrides) - fields
-    if unknown:
-        raise ValueError(f"unknown iql config field(s) {sorted(unknown)}; fields: {sorted(fields)}")
-    config = IQLContinuousConfig(**{**PRESETS.get(preset or "tutorial", {}), **overrides})
+    config = make_config(IQLContinuousConfig, preset or "tutorial", PRESETS, overrides, "iql")
     return IQLContinuousAgent(spec, config, device=device)
 
 

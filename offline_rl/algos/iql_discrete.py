@@ -27,8 +27,9 @@ from typing import Any
 
 import torch
 
+from offline_rl.algos import make_config
 from offline_rl.algos.iql import advantage_weights, expectile_loss
-from offline_rl.algos.naive_dqn import make_adam, make_config
+from offline_rl.algos.naive_dqn import make_adam
 from offline_rl.data import Batch, DatasetSpec
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import CategoricalActor, DiscreteQ, mlp, polyak_update
@@ -148,4 +149,4 @@ class IQLAgent:
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,
                dataset=None, **overrides) -> IQLAgent:
     """Called by offline_rl.algos.iql.make_agent for discrete datasets (`offline-rl train iql`)."""
-    return IQLAgent(spec, make_config(IQLDiscreteConfig, preset, PRESETS, overrides), device)
+    return IQLAgent(spec, make_config(IQLDiscreteConfig, preset, PRESETS, overrides, "iql"), device)

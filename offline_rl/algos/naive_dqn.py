@@ -17,13 +17,13 @@ trained, which makes the feedback loop tighter. `target_network=True` adds a Pol
 from __future__ import annotations
 
 import copy
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 import torch.nn as nn
 
+from offline_rl.algos import make_config
 from offline_rl.data import Batch, DatasetSpec
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import DiscreteQ, polyak_update
@@ -46,22 +46,6 @@ class NaiveDQNConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     "target": {"target_network": True},
 }
-
-
-def make_config(cls, preset: str | None, presets: dict[str, dict], overrides: dict[str, Any]):
-    """`cls(**presets[preset], **overrides)`, with a clear error for an unknown preset or field.
-
-    Lists (JSON's spelling of tuples, as `offline-rl evaluate` reads them back) become tuples again.
-    """
-    if preset is not None and preset not in presets:
-        raise ValueError(f"unknown preset '{preset}'; presets: {', '.join(presets) or 'none'}")
-    fields = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"{cls.__name__} has no field(s) {', '.join(unknown)}; fields: {', '.join(sorted(fields))}")
-    kwargs = {**(presets.get(preset, {}) if preset else {}), **overrides}
-    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
-    return cls(**kwargs)
 
 
 def td_target(q_next: torch.Tensor, rewards: torch.Tensor, terminations: torch.Tensor,
@@ -161,4 +145,4 @@ class NaiveDQN:
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,
                dataset=None, **overrides) -> NaiveDQN:
     """The `offline-rl train naive-dqn` entry point (see offline_rl.algos)."""
-    return NaiveDQN(spec, make_config(NaiveDQNConfig, preset, PRESETS, overrides), device)
+    return NaiveDQN(spec, make_config(NaiveDQNConfig, preset, PRESETS, overrides, "naive-dqn"), device)
