@@ -101,8 +101,8 @@ def speed_ab(args) -> dict:
     sys.path.insert(0, str(HERE))
     import torchrl_iql_baseline as trl
 
-    from offline_rl.algos.iql_continuous import PackedSampler, make_agent
-    from offline_rl.data import DatasetSpec, OfflineDataset
+    from offline_rl.algos.iql_continuous import make_agent
+    from offline_rl.data import DatasetSpec, OfflineDataset, PackedSampler
     from offline_rl.evaluation import evaluate
     from offline_rl.utils import configure_threads
 

@@ -24,7 +24,7 @@ import argparse
 import numpy as np
 import torch
 
-from offline_rl import experiments as X
+from offline_rl.course import cartpole
 
 GAMMA = 0.99
 NAIVE = dict(alpha=0.0, target_network=False, lr=1e-3)
@@ -51,10 +51,10 @@ def q_loss(q_all: torch.Tensor, q_next: torch.Tensor, batch, gamma: float = GAMM
 
 # ---------------------------------------------------------------------- provided: the experiment
 def train(alpha: float, target_network: bool, lr: float, seed: int = 0, steps: int = 3000, batch_size: int = 256,
-          eval_episodes: int = 10, log_every: int = 100) -> X.RunResult:
+          eval_episodes: int = 10, log_every: int = 100) -> cartpole.RunResult:
     """Train a Q-network with `q_loss(alpha)` on the seed's CartPole log; log q_max; evaluate greedily."""
-    ds = X.cartpole_dataset(seed=seed)
-    return X.run_loss_fn(lambda q_all, q_next, batch: q_loss(q_all, q_next, batch, GAMMA, alpha), ds, steps,
+    ds = cartpole.dataset(seed=seed)
+    return cartpole.run_loss_fn(lambda q_all, q_next, batch: q_loss(q_all, q_next, batch, GAMMA, alpha), ds, steps,
                          seed=seed, eval_episodes=eval_episodes, log_every=log_every, lr=lr,
                          target_network=target_network, batch_size=batch_size)
 
@@ -70,19 +70,19 @@ def main(argv=None) -> None:
     runs = {name: [train(seed=s, steps=steps, batch_size=batch, eval_episodes=episodes,
                          log_every=max(steps // 30, 1), **cfg) for s in seeds]
             for name, cfg in (("naive", NAIVE), ("conservative", CONSERVATIVE))}
-    behaviour = [X.dataset_facts(X.cartpole_dataset(seed=s))["behaviour_return_mean"] for s in seeds]
+    behaviour = [cartpole.dataset_facts(cartpole.dataset(seed=s))["behaviour_return_mean"] for s in seeds]
     for name, rs in runs.items():
         print(f"{name:12s} peak q_max per seed {[round(r.peak('q_max'), 1) for r in rs]}, "
-              f"return {X.mean_std([r.final_return for r in rs])}")
-    print(f"behaviour    return {X.mean_std(behaviour)}")
+              f"return {cartpole.mean_std([r.final_return for r in rs])}")
+    print(f"behaviour    return {cartpole.mean_std(behaviour)}")
 
     from pathlib import Path
 
     from offline_rl import plotting
 
     fig, ax = plotting.new_figure(ncols=2)
-    X.plot_q_curves(ax[0], runs, "q_max", title="max Q during training",
-                    hlines={"1/(1-gamma) = 100": X.Q_POSSIBLE_MAX})
+    cartpole.plot_q_curves(ax[0], runs, "q_max", title="max Q during training",
+                    hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX})
     plotting.bars(ax[1], {"behaviour": behaviour, **{k: [r.final_return for r in v] for k, v in runs.items()}},
                   ylabel="episode return", title="greedy policy return")
     path = plotting.save(fig, Path(a.out) / "naive_vs_conservative.png")

@@ -9,8 +9,8 @@ over 3 seeds and say what you see; it may not come out cleanly, and that is a re
 
 You write three functions (marked YOUR CODE HERE in exercises/ex2_cql_alpha_sweep.py):
   train_and_evaluate(alpha, seed, steps, batch_size, eval_episodes, behaviour) -> {"return", "q_max"}
-      CQL with `cql_alpha=alpha` on `X.cartpole_dataset(seed=seed, behaviour=behaviour)` through
-      `X.run("cql", ...)` (pass it seed, batch_size and eval_episodes too);
+      CQL with `cql_alpha=alpha` on `cartpole.dataset(seed=seed, behaviour=behaviour)` through
+      `cartpole.run("cql", ...)` (pass it seed, batch_size and eval_episodes too);
       "return" is the final greedy return, "q_max" the peak logged q_max.
   sweep(alphas, seeds, **kwargs) -> {"return": array (seeds, alphas), "q_max": array (seeds, alphas)}
   u_shape(alphas, returns) -> {"best_alpha", "best_return", "ends_return", "is_u"} on the seed means:
@@ -26,17 +26,18 @@ from pathlib import Path
 
 import numpy as np
 
-from offline_rl import experiments as X
+from offline_rl.course import cartpole
 
 ALPHAS = [0.0, 0.1, 1.0, 5.0, 20.0]
 
 
 def train_and_evaluate(alpha: float, seed: int = 0, steps: int = 3000, batch_size: int = 256,
                        eval_episodes: int = 10, behaviour: str = "mixed") -> dict[str, float]:
-    """One CQL run on `X.cartpole_dataset(seed=seed, behaviour=behaviour)`:
+    """One CQL run on `cartpole.dataset(seed=seed, behaviour=behaviour)`:
     {"return": final greedy return, "q_max": peak logged q_max}."""
     # YOUR CODE HERE
-    raise NotImplementedError("train_and_evaluate: X.run('cql', ..., cql_alpha=alpha); return its return, peak q_max")
+    raise NotImplementedError("train_and_evaluate: cartpole.run('cql', ..., cql_alpha=alpha); "
+                              "return its return, peak q_max")
 
 
 def sweep(alphas, seeds, **kwargs) -> dict[str, np.ndarray]:
@@ -57,18 +58,18 @@ def main(argv=None) -> None:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results/exercise_02")
-    p.add_argument("--behaviour", default="mixed", choices=sorted(X.BEHAVIOURS),
+    p.add_argument("--behaviour", default="mixed", choices=sorted(cartpole.BEHAVIOURS),
                    help="mixed: the collector's 70%% random + good heuristic; weak: 70%% random + a poor heuristic")
     a, _ = p.parse_known_args(argv)
     steps, batch, episodes = (400, 128, 4) if a.quick else (3000, 256, 20)
     seeds = [a.seed + i for i in range(3)]
     res = sweep(ALPHAS, seeds, steps=steps, batch_size=batch, eval_episodes=episodes, behaviour=a.behaviour)
-    behaviour = [X.dataset_facts(X.cartpole_dataset(seed=s, behaviour=a.behaviour))["behaviour_return_mean"]
+    behaviour = [cartpole.dataset_facts(cartpole.dataset(seed=s, behaviour=a.behaviour))["behaviour_return_mean"]
                  for s in seeds]
     for j, alpha in enumerate(ALPHAS):
-        print(f"alpha {alpha:5.1f}: return {X.mean_std(res['return'][:, j])}, peak q_max "
-              f"{X.mean_std(res['q_max'][:, j])}")
-    print(f"behaviour   : return {X.mean_std(behaviour)}")
+        print(f"alpha {alpha:5.1f}: return {cartpole.mean_std(res['return'][:, j])}, peak q_max "
+              f"{cartpole.mean_std(res['q_max'][:, j])}")
+    print(f"behaviour   : return {cartpole.mean_std(behaviour)}")
     shape = u_shape(ALPHAS, res["return"])
     best = ALPHAS.index(shape["best_alpha"])
     noise = float(res["return"][:, best].std())

@@ -21,7 +21,7 @@
 #
 # Things to try once it passes: pass `sample_actions=False` (argmax acting) to `train_dt` and see what
 # becomes of the dial; build data without the heuristic episodes (`random_fractions=(1.0, 0.9, 0.7, 0.5)`
-# in `dt.mixed_cartpole_dataset`) and see where the ceiling moves.
+# in `cartpole.mixed_quality_dataset`) and see where the ceiling moves.
 
 # %%
 from __future__ import annotations
@@ -33,7 +33,7 @@ import numpy as np
 
 from offline_rl import plotting
 from offline_rl.algos import decision_transformer as dt
-from offline_rl.course import lesson_args
+from offline_rl.course import cartpole, lesson_args
 from offline_rl.data import DatasetSpec, OfflineDataset
 from offline_rl.evaluation import evaluate  # noqa: F401 - for return_dial
 from offline_rl.training import train  # noqa: F401 - for train_dt
@@ -93,7 +93,7 @@ if __name__ == "__main__":
     try:
         runs_by_seed = []
         for seed in seeds:
-            data = dt.mixed_cartpole_dataset(4 if quick else 10, seed=seed)
+            data = cartpole.mixed_quality_dataset(4 if quick else 10, seed=seed)
             best = float(data.episode_returns().max())
             agent = train_dt(data, steps, seed=seed, device=args.device, **config)
             targets = dial_targets(best)

@@ -12,11 +12,10 @@
 #    data never shows.
 #
 # Run it with `offline-rl lesson 0` (or `--quick`, well under a minute). Each experiment also exists as
-# a stand-alone script in `solutions/recap_*.py`; all of them call `offline_rl.recap`.
+# a stand-alone script in `solutions/recap_*.py`; all of them call `offline_rl.course.recap`.
 
 # %%
-from offline_rl import recap
-from offline_rl.course import LessonReport, lesson_args
+from offline_rl.course import LessonReport, lesson_args, recap
 
 args = lesson_args(0)
 report = LessonReport(args)

@@ -23,9 +23,8 @@
 # %%
 import numpy as np
 
-from offline_rl import experiments as X
 from offline_rl import plotting
-from offline_rl.course import LessonReport, lesson_args
+from offline_rl.course import LessonReport, cartpole, lesson_args
 
 args = lesson_args(1)
 report = LessonReport(args)
@@ -42,8 +41,8 @@ LOG_EVERY = 25 if args.quick else 100
 # are what Q(s, a) of the behaviour policy equals on the data.
 
 # %%
-datasets = {s: X.cartpole_dataset(seed=s) for s in SEEDS}
-facts = {s: X.dataset_facts(ds) for s, ds in datasets.items()}
+datasets = {s: cartpole.dataset(seed=s) for s in SEEDS}
+facts = {s: cartpole.dataset_facts(ds) for s, ds in datasets.items()}
 behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
 mc_max = max(facts[s]["mc_return_max"] for s in SEEDS)
 for s in SEEDS:
@@ -59,7 +58,7 @@ report.add("dataset", facts)
 # actions) every `LOG_EVERY` steps. We do *not* stop it when Q passes 100: the point is to see it.
 
 # %%
-naive = [X.run("naive-dqn", datasets[s], STEPS, seed=s, batch_size=BATCH, log_every=LOG_EVERY,
+naive = [cartpole.run("naive-dqn", datasets[s], STEPS, seed=s, batch_size=BATCH, log_every=LOG_EVERY,
                eval_episodes=EVAL_EPISODES, device=args.device) for s in SEEDS]
 for r in naive:
     print(f"seed {r.seed}: q_max {r.final('q_max'):.3g}, q_mean {r.final('q_mean'):.3g}, "
@@ -73,8 +72,8 @@ for r in naive:
 
 # %%
 fig, ax = plotting.new_figure(ncols=2)
-X.plot_q_curves(ax[0], {"naive DQN q_max": naive}, "q_max", title="naive offline DQN: Q over training",
-                hlines={"1/(1-gamma) = 100": X.Q_POSSIBLE_MAX, "data's best Monte-Carlo return": mc_max})
+cartpole.plot_q_curves(ax[0], {"naive DQN q_max": naive}, "q_max", title="naive offline DQN: Q over training",
+                hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX, "data's best Monte-Carlo return": mc_max})
 plotting.bars(ax[1], {"behaviour (data)": behaviour, "naive DQN": [r.final_return for r in naive]},
               ylabel="episode return", title="CartPole return (mean over seeds)")
 path = plotting.save(fig, args.out / "naive_q.png")
@@ -93,15 +92,15 @@ report.add("naive_q_mean_final", q_mean_final)
 report.add("naive_return", naive_ret)
 report.add("behaviour_return", behaviour)
 report.add("steps", STEPS)
-report.claim("naive_q_exceeds_possible_max", all(q > X.Q_POSSIBLE_MAX for q in q_max_final),
+report.claim("naive_q_exceeds_possible_max", all(q > cartpole.Q_POSSIBLE_MAX for q in q_max_final),
              f"final q_max per seed {[f'{q:.3g}' for q in q_max_final]} vs the possible maximum "
-             f"{X.Q_POSSIBLE_MAX:.0f}")
+             f"{cartpole.Q_POSSIBLE_MAX:.0f}")
 report.claim("naive_q_exceeds_data_returns",
              all(q > facts[s]["mc_return_max"] for q, s in zip(q_mean_final, SEEDS)),
              f"final mean Q at the data's actions {[f'{q:.3g}' for q in q_mean_final]} vs each dataset's best "
              f"Monte-Carlo return {[round(facts[s]['mc_return_max'], 1) for s in SEEDS]}")
 report.claim("naive_policy_worse_than_behaviour", np.mean(naive_ret) < np.mean(behaviour),
-             f"naive greedy return {X.mean_std(naive_ret)} vs behaviour {X.mean_std(behaviour)} "
+             f"naive greedy return {cartpole.mean_std(naive_ret)} vs behaviour {cartpole.mean_std(behaviour)} "
              f"({EVAL_EPISODES} episodes per seed)")
 report.save()
 

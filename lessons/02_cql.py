@@ -17,9 +17,8 @@
 # %%
 import numpy as np
 
-from offline_rl import experiments as X
 from offline_rl import plotting
-from offline_rl.course import LessonReport, lesson_args
+from offline_rl.course import LessonReport, cartpole, lesson_args
 
 args = lesson_args(2)
 report = LessonReport(args)
@@ -30,8 +29,8 @@ EVAL_EPISODES = 4 if args.quick else 20
 LOG_EVERY = 50 if args.quick else 100
 common = dict(batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES, device=args.device)
 
-datasets = {s: X.cartpole_dataset(seed=s) for s in SEEDS}
-facts = {s: X.dataset_facts(ds) for s, ds in datasets.items()}
+datasets = {s: cartpole.dataset(seed=s) for s in SEEDS}
+facts = {s: cartpole.dataset_facts(ds) for s, ds in datasets.items()}
 behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
 mc_max = max(facts[s]["mc_return_max"] for s in SEEDS)
 
@@ -42,13 +41,13 @@ mc_max = max(facts[s]["mc_return_max"] for s in SEEDS)
 
 # %%
 runs = {
-    "naive DQN": [X.run("naive-dqn", datasets[s], STEPS, seed=s, **common) for s in SEEDS],
-    "CQL alpha=0": [X.run("cql", datasets[s], STEPS, seed=s, cql_alpha=0.0, **common) for s in SEEDS],
-    "CQL alpha=1": [X.run("cql", datasets[s], STEPS, seed=s, cql_alpha=1.0, **common) for s in SEEDS],
+    "naive DQN": [cartpole.run("naive-dqn", datasets[s], STEPS, seed=s, **common) for s in SEEDS],
+    "CQL alpha=0": [cartpole.run("cql", datasets[s], STEPS, seed=s, cql_alpha=0.0, **common) for s in SEEDS],
+    "CQL alpha=1": [cartpole.run("cql", datasets[s], STEPS, seed=s, cql_alpha=1.0, **common) for s in SEEDS],
 }
 for name, rs in runs.items():
     q_max = [round(r.final("q_max"), 1) for r in rs]
-    print(f"{name:12s} final q_max {q_max}, return {X.mean_std([r.final_return for r in rs])}")
+    print(f"{name:12s} final q_max {q_max}, return {cartpole.mean_std([r.final_return for r in rs])}")
 
 # %% [markdown]
 # ## Q over training, and what each greedy policy earns
@@ -57,8 +56,8 @@ for name, rs in runs.items():
 
 # %%
 fig, ax = plotting.new_figure(ncols=2)
-X.plot_q_curves(ax[0], runs, "q_max", title="max Q on the batch (same data, same budget)",
-                hlines={"1/(1-gamma) = 100": X.Q_POSSIBLE_MAX, "data's best Monte-Carlo return": mc_max})
+cartpole.plot_q_curves(ax[0], runs, "q_max", title="max Q on the batch (same data, same budget)",
+                hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX, "data's best Monte-Carlo return": mc_max})
 plotting.bars(ax[1], {"behaviour": behaviour, **{k: [r.final_return for r in v] for k, v in runs.items()}},
               ylabel="episode return", title="CartPole return")
 ax[1].tick_params(axis="x", labelsize=7)
@@ -80,22 +79,23 @@ report.add("behaviour_return", behaviour)
 report.add("dataset", facts)
 report.add("steps", STEPS)
 cql = "CQL alpha=1"
-report.claim("naive_q_exceeds_possible_max", all(q > X.Q_POSSIBLE_MAX for q in peak["naive DQN"]),
+report.claim("naive_q_exceeds_possible_max", all(q > cartpole.Q_POSSIBLE_MAX for q in peak["naive DQN"]),
              f"naive peak q_max per seed {[f'{q:.3g}' for q in peak['naive DQN']]}")
-report.claim("cql_q_within_possible_max", all(q <= X.Q_POSSIBLE_MAX for q in peak[cql]),
-             f"CQL peak q_max over training per seed {[f'{q:.3g}' for q in peak[cql]]} vs {X.Q_POSSIBLE_MAX:.0f}")
+report.claim("cql_q_within_possible_max", all(q <= cartpole.Q_POSSIBLE_MAX for q in peak[cql]),
+             f"CQL peak q_max over training per seed {[f'{q:.3g}' for q in peak[cql]]} "
+             f"vs {cartpole.Q_POSSIBLE_MAX:.0f}")
 report.claim("cql_q_within_data_returns",
              all(q <= facts[s]["mc_return_max"] for q, s in zip(qdata[cql], SEEDS)),
              f"CQL final mean Q at the data's actions {[f'{q:.3g}' for q in qdata[cql]]} vs each dataset's best "
              f"Monte-Carlo return {[round(facts[s]['mc_return_max'], 1) for s in SEEDS]}")
 report.claim("penalty_improves_return", np.mean(ret[cql]) > np.mean(ret["CQL alpha=0"]),
-             f"return with the penalty {X.mean_std(ret[cql])} vs the same agent without it "
-             f"{X.mean_std(ret['CQL alpha=0'])} (peak q_max {X.mean_std(peak[cql])} vs "
-             f"{X.mean_std(peak['CQL alpha=0'])})")
+             f"return with the penalty {cartpole.mean_std(ret[cql])} vs the same agent without it "
+             f"{cartpole.mean_std(ret['CQL alpha=0'])} (peak q_max {cartpole.mean_std(peak[cql])} vs "
+             f"{cartpole.mean_std(peak['CQL alpha=0'])})")
 report.claim("cql_beats_naive", np.mean(ret[cql]) > np.mean(ret["naive DQN"]),
-             f"CQL return {X.mean_std(ret[cql])} vs naive {X.mean_std(ret['naive DQN'])}")
+             f"CQL return {cartpole.mean_std(ret[cql])} vs naive {cartpole.mean_std(ret['naive DQN'])}")
 report.claim("cql_beats_behaviour", np.mean(ret[cql]) > np.mean(behaviour),
-             f"CQL return {X.mean_std(ret[cql])} vs behaviour {X.mean_std(behaviour)}")
+             f"CQL return {cartpole.mean_std(ret[cql])} vs behaviour {cartpole.mean_std(behaviour)}")
 report.save()
 
 # %% [markdown]

@@ -18,9 +18,8 @@
 import numpy as np
 import torch
 
-from offline_rl import experiments as X
 from offline_rl import plotting
-from offline_rl.course import LessonReport, lesson_args
+from offline_rl.course import LessonReport, cartpole, lesson_args
 
 args = lesson_args(3)
 report = LessonReport(args)
@@ -31,8 +30,8 @@ BATCH = 64 if args.quick else 256
 EVAL_EPISODES = 4 if args.quick else 20
 LOG_EVERY = 25 if args.quick else 100
 common = dict(batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES, device=args.device)
-datasets = {s: X.cartpole_dataset(seed=s) for s in SEEDS}
-facts = {s: X.dataset_facts(ds) for s, ds in datasets.items()}
+datasets = {s: cartpole.dataset(seed=s) for s in SEEDS}
+facts = {s: cartpole.dataset_facts(ds) for s, ds in datasets.items()}
 behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
 
 # %% [markdown]
@@ -44,9 +43,9 @@ behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
 
 # %%
 ds0 = datasets[SEEDS[0]]
-g0 = ds0.discounted_returns(X.GAMMA)[ds0.episode_starts].float().cpu()
+g0 = ds0.discounted_returns(cartpole.GAMMA)[ds0.episode_starts].float().cpu()
 taus_toy = (0.5, 0.7, 0.9, 0.99)
-toy = {tau: float(X.fit_expectile(g0[None, :], tau, steps=2000, lr=0.5)[0]) for tau in taus_toy}
+toy = {tau: float(cartpole.fit_expectile(g0[None, :], tau, steps=2000, lr=0.5)[0]) for tau in taus_toy}
 fig, ax = plotting.new_figure(ncols=2)
 ax[0].hist(g0.numpy(), bins=20, color="lightgray", edgecolor="gray")
 for i, (tau, v) in enumerate(toy.items()):
@@ -69,16 +68,16 @@ report.add("toy_expectiles", {str(k): v for k, v in toy.items()})
 # *below* the mean, it has not caught up with Q yet within this budget: the two are learned together.
 
 # %%
-iql = {tau: [X.run("iql", datasets[s], STEPS, seed=s, expectile=tau, keep_agent=True, extra_policies=("greedy",),
+iql = {tau: [cartpole.run("iql", datasets[s], STEPS, seed=s, expectile=tau, keep_agent=True, extra_policies=("greedy",),
                    **common) for s in SEEDS] for tau in TAUS}
 
 
-def expectile_position(run: X.RunResult, ds) -> dict[str, float]:
+def expectile_position(run: cartpole.RunResult, ds) -> dict[str, float]:
     """V against the mean and the max of the target Q over the data's states."""
     agent = run.agent
     obs, actions = ds.observations.to(agent.device), ds.actions.to(agent.device)
     with torch.no_grad():
-        q_all = agent.q_target(agent._norm(obs))
+        q_all = agent.q_target(agent.normalizer(obs))
     q_data = q_all.gather(1, actions.view(-1, 1)).squeeze(1)
     v = agent.values(obs)
     mean_q, max_q, v_mean = float(q_data.mean()), float(q_all.max(-1).values.mean()), float(v.mean())
@@ -89,10 +88,10 @@ def expectile_position(run: X.RunResult, ds) -> dict[str, float]:
 positions = {tau: [expectile_position(r, datasets[r.seed]) for r in rs] for tau, rs in iql.items()}
 for tau in TAUS:
     p = positions[tau]
-    print(f"tau={tau}: V {X.mean_std([x['v_mean'] for x in p], 3)}, mean Q_target(s,a_data) "
-          f"{X.mean_std([x['q_data_mean'] for x in p], 3)}, mean max_a Q_target "
-          f"{X.mean_std([x['q_max_mean'] for x in p], 3)}, "
-          f"(V - mean)/(max - mean) {X.mean_std([x['position'] for x in p])}")
+    print(f"tau={tau}: V {cartpole.mean_std([x['v_mean'] for x in p], 3)}, mean Q_target(s,a_data) "
+          f"{cartpole.mean_std([x['q_data_mean'] for x in p], 3)}, mean max_a Q_target "
+          f"{cartpole.mean_std([x['q_max_mean'] for x in p], 3)}, "
+          f"(V - mean)/(max - mean) {cartpole.mean_std([x['position'] for x in p])}")
 plotting.sweep(ax[1], TAUS, np.array([[x["position"] for x in positions[t]] for t in TAUS]).T,
                xlabel="expectile tau", ylabel="(V - mean Q) / (max Q - mean Q)",
                title="trained IQL: where V sits (0 = mean, 1 = max)")
@@ -107,13 +106,13 @@ report.figure(path)
 # cql_alpha = 1 on the same data and budget.
 
 # %%
-cql = [X.run("cql", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
-naive = [X.run("naive-dqn", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
+cql = [cartpole.run("cql", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
+naive = [cartpole.run("naive-dqn", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
 ret = {"behaviour": behaviour, "naive DQN": [r.final_return for r in naive], "CQL": [r.final_return for r in cql],
        "IQL (AWR)": [r.final_return for r in iql[0.7]],
        "IQL (greedy Q)": [r.extra_returns["greedy"] for r in iql[0.7]]}
 for k, v in ret.items():
-    print(f"{k:15s} return {X.mean_std(v)}")
+    print(f"{k:15s} return {cartpole.mean_std(v)}")
 fig, ax = plotting.new_figure(ncols=1, width=6)
 plotting.bars(ax, ret, ylabel="episode return", title="CartPole return (same data and budget)")
 ax.tick_params(axis="x", labelsize=8)
@@ -131,18 +130,18 @@ report.add("iql_tau_returns", {str(t): [r.final_return for r in iql[t]] for t in
 report.add("steps", STEPS)
 v_by_tau = np.array([[x["v_mean"] for x in positions[t]] for t in TAUS])  # (taus, seeds)
 report.claim("v_increases_with_tau", bool((np.diff(v_by_tau, axis=0) > 0).all()),
-             f"mean V(s) over the data per tau {dict(zip(TAUS, [X.mean_std(v, 3) for v in v_by_tau]))}; "
+             f"mean V(s) over the data per tau {dict(zip(TAUS, [cartpole.mean_std(v, 3) for v in v_by_tau]))}; "
              "increasing in tau on every seed")
 report.claim("toy_expectile_moves_to_max", toy[0.5] < toy[0.7] < toy[0.9] <= float(g0.max()) + 1e-3
              and abs(toy[0.5] - float(g0.mean())) < 0.05,
              f"expectiles {toy} vs mean {float(g0.mean()):.2f}, max {float(g0.max()):.2f}")
 report.claim("iql_beats_behaviour", np.mean(ret["IQL (AWR)"]) > np.mean(behaviour),
-             f"IQL {X.mean_std(ret['IQL (AWR)'])} vs behaviour {X.mean_std(behaviour)}")
+             f"IQL {cartpole.mean_std(ret['IQL (AWR)'])} vs behaviour {cartpole.mean_std(behaviour)}")
 report.claim("iql_beats_naive", np.mean(ret["IQL (AWR)"]) > np.mean(ret["naive DQN"]),
-             f"IQL {X.mean_std(ret['IQL (AWR)'])} vs naive {X.mean_std(ret['naive DQN'])}")
+             f"IQL {cartpole.mean_std(ret['IQL (AWR)'])} vs naive {cartpole.mean_std(ret['naive DQN'])}")
 report.claim("cql_beats_behaviour", np.mean(ret["CQL"]) > np.mean(behaviour),
-             f"CQL {X.mean_std(ret['CQL'])} vs behaviour {X.mean_std(behaviour)}")
-report.add("iql_vs_cql", f"IQL {X.mean_std(ret['IQL (AWR)'])} vs CQL {X.mean_std(ret['CQL'])}")
+             f"CQL {cartpole.mean_std(ret['CQL'])} vs behaviour {cartpole.mean_std(behaviour)}")
+report.add("iql_vs_cql", f"IQL {cartpole.mean_std(ret['IQL (AWR)'])} vs CQL {cartpole.mean_std(ret['CQL'])}")
 report.save()
 
 # %% [markdown]

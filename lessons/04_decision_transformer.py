@@ -34,7 +34,7 @@ import torch
 
 from offline_rl import plotting
 from offline_rl.algos import decision_transformer as dt
-from offline_rl.course import LessonReport, lesson_args
+from offline_rl.course import LessonReport, cartpole, lesson_args
 from offline_rl.data import DatasetSpec
 from offline_rl.evaluation import evaluate
 from offline_rl.training import smooth, train
@@ -59,7 +59,7 @@ print(f"device {args.device}; {'quick' if QUICK else 'full'} run: {STEPS} steps,
 # returns from ~10 to 500: room for the dial to turn.
 
 # %%
-datasets = {seed: dt.mixed_cartpole_dataset(EPISODES_PER_FRACTION, seed=seed, device=args.torch_device)
+datasets = {seed: cartpole.mixed_quality_dataset(EPISODES_PER_FRACTION, seed=seed, device=args.torch_device)
             for seed in SEEDS}
 ret0 = datasets[SEEDS[0]].episode_returns().cpu().numpy()
 best = {seed: float(d.episode_returns().max()) for seed, d in datasets.items()}

@@ -30,9 +30,10 @@ import numpy as np
 import torch
 
 from offline_rl import plotting
-from offline_rl.algos.iql_continuous import PackedSampler, make_agent, make_tiny_pen_dataset
+from offline_rl.algos.iql_continuous import make_agent
+from offline_rl.collect import make_tiny_pen_dataset
 from offline_rl.course import LessonReport, lesson_args
-from offline_rl.data import DatasetNotFoundError, DatasetSpec, OfflineDataset
+from offline_rl.data import DatasetNotFoundError, DatasetSpec, OfflineDataset, PackedSampler
 from offline_rl.evaluation import evaluate
 from offline_rl.training import eval_seed, train
 

@@ -9,6 +9,7 @@ offline RL is for: broad coverage, mediocre returns.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Callable
 
@@ -116,3 +117,37 @@ def save_collection(collection: Collection, dataset_id: str, minari_path=None, d
                             algorithm_name="offline-rl behaviour policy", description=description)
     finally:
         env.close()
+
+
+def make_tiny_pen_dataset(dataset_id: str, minari_path, episodes: int = 4, steps: int = 20, seed: int = 0,
+                          noise: float = 0.3) -> None:
+    """Write a small Minari dataset of `AdroitHandPen-v1` with `steps`-step episodes (its env spec says so).
+
+    Actions are a fixed random pose plus Gaussian noise, clipped to [-1, 1]: nothing an agent should do
+    well on, only real pen transitions with D4RL's pen reference scores, so the whole pipeline (Minari,
+    recover_environment, normalized scores) runs anywhere in seconds without ../shared.
+    """
+    import gymnasium_robotics  # noqa: F401 - registers the Adroit envs
+
+    spec = copy.deepcopy(gym.spec("AdroitHandPen-v1"))
+    spec.max_episode_steps = steps
+    env = gym.make(spec)
+    rng = np.random.default_rng(seed)
+    pose = rng.uniform(-0.5, 0.5, env.action_space.shape)
+    eps = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed * 1000 + i)
+        o, a, r, te, tr = [obs], [], [], [], []
+        while True:
+            act = np.clip(pose + noise * rng.standard_normal(pose.shape), -1, 1).astype(np.float32)
+            obs, rew, term, trunc, _ = env.step(act)
+            o.append(obs), a.append(act), r.append(rew), te.append(term), tr.append(trunc)
+            if term or trunc:
+                break
+        eps.append({"observations": np.array(o), "actions": np.array(a), "rewards": np.array(r),
+                    "terminations": np.array(te), "truncations": np.array(tr)})
+    write_minari(dataset_id, eps, env=spec, minari_path=minari_path, observation_space=env.observation_space,
+                 action_space=env.action_space, algorithm_name="fixed pose + noise",
+                 description=f"{episodes} tiny {steps}-step pen episodes for tests",
+                 ref_min_score=96.262799, ref_max_score=3076.8331017826877)
+    env.close()

@@ -23,19 +23,21 @@ class Policy(Protocol):
 
 
 class TorchPolicy:
-    """Wrap `fn(obs_tensor) -> action_tensor` (batched) as a policy; optional observation normalization."""
+    """Wrap `fn(obs_tensor) -> action_tensor` (batched) as a policy.
+
+    `normalizer` (an `offline_rl.networks.ObsNormalizer`, or any module) is applied to the observations
+    first: the same transform the agent's networks saw in training.
+    """
 
     def __init__(self, fn: Callable[[torch.Tensor], torch.Tensor], device: str | torch.device = "cpu",
-                 obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None):
-        self.fn, self.device = fn, torch.device(device)
-        self.obs_mean = None if obs_mean is None else obs_mean.to(self.device)
-        self.obs_std = None if obs_std is None else obs_std.to(self.device)
+                 normalizer: Callable[[torch.Tensor], torch.Tensor] | None = None):
+        self.fn, self.device, self.normalizer = fn, torch.device(device), normalizer
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-            if self.obs_mean is not None:
-                x = (x - self.obs_mean) / self.obs_std  # the same transform the data got in training
+            if self.normalizer is not None:
+                x = self.normalizer(x)
             return self.fn(x).cpu().numpy()
 
 

@@ -1,4 +1,5 @@
-"""Networks shared by every algorithm: MLPs, Q-networks, a batched twin Q, and the two policy heads."""
+"""Networks shared by every algorithm: MLPs, Q-networks, a batched twin Q, the two policy heads, the
+observation normalizer every agent and its evaluation policy use, and the optimizer they train with."""
 
 from __future__ import annotations
 
@@ -24,6 +25,44 @@ def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256), activatio
     if output_activation is not None:
         layers.append(output_activation())
     return nn.Sequential(*layers)
+
+
+class ObsNormalizer(nn.Module):
+    """x -> (x - mean) / std with the dataset's statistics, or the identity when `enabled` is False.
+
+    The statistics are buffers, so they travel in the agent's state_dict and `offline-rl evaluate` acts on
+    exactly the inputs the networks were trained on. Training and acting call the same module.
+    """
+
+    def __init__(self, mean: torch.Tensor | Sequence[float], std: torch.Tensor | Sequence[float],
+                 enabled: bool = True):
+        super().__init__()
+        mean = torch.as_tensor(mean, dtype=torch.float32)
+        std = torch.as_tensor(std, dtype=torch.float32)
+        if mean.shape != std.shape:
+            raise ValueError(f"ObsNormalizer: mean has shape {tuple(mean.shape)}, std {tuple(std.shape)}")
+        if not bool((std > 0).all()):
+            raise ValueError("ObsNormalizer: every std must be > 0 (add a small epsilon to constant features)")
+        self.enabled = bool(enabled)
+        self.register_buffer("mean", mean.clone())
+        self.register_buffer("std", std.clone())
+
+    @classmethod
+    def identity(cls, dim: int) -> "ObsNormalizer":
+        return cls(torch.zeros(dim), torch.ones(dim), enabled=False)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.mean) / self.std if self.enabled else obs
+
+
+def make_adam(params, lr: float, **kwargs) -> torch.optim.Adam:
+    """Adam with the fused kernel (one kernel for all parameters, on CPU and CUDA since torch 2.4); plain
+    Adam on an older torch. `kwargs` go to torch.optim.Adam (betas, weight_decay, ...)."""
+    params = list(params)  # a generator would be spent by the first attempt
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True, **kwargs)
+    except (RuntimeError, TypeError):  # an older torch without a fused CPU kernel
+        return torch.optim.Adam(params, lr=lr, **kwargs)
 
 
 class EnsembleLinear(nn.Module):

@@ -5,7 +5,7 @@ Shows: the recovered reward's greedy policy is the expert's (up to ties) in ever
 is not the true one (reward ambiguity), while it still peaks at the goal. Saves tiny_irl.png.
 """
 
-from offline_rl import recap
+from offline_rl.course import recap
 
 if __name__ == "__main__":
     args = recap.solution_args(__doc__.splitlines()[0])

@@ -7,7 +7,7 @@ state component, then sweeps the jolt from 0 to 0.3 (expert and clone from the s
 Saves bc_cliff.png. Every claim is printed with whether it holds.
 """
 
-from offline_rl import recap
+from offline_rl.course import recap
 
 if __name__ == "__main__":
     args = recap.solution_args(__doc__.splitlines()[0])

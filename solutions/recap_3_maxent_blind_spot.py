@@ -7,7 +7,7 @@ and measures what the reward of the never-seen cells is (agreement across seeds,
 Saves maxent_blind_spot.png.
 """
 
-from offline_rl import recap
+from offline_rl.course import recap
 
 if __name__ == "__main__":
     args = recap.solution_args(__doc__.splitlines()[0])

@@ -84,12 +84,12 @@ def test_presets_normalization_state_dict_and_evaluate_round_trip():
         ((128, 128), 0.1, 3e-4, 256, False)
     c = bc.make_agent(spec, "cpu", preset="corl", dataset=ds)
     assert (c.config.hidden, c.config.dropout, c.config.normalize_obs) == ((256, 256), 0.1, True)
-    torch.testing.assert_close(c.state_dict()["obs_mean"], ds.observations.mean(0))
+    torch.testing.assert_close(c.state_dict()["normalizer"]["mean"], ds.observations.mean(0))
     train(c, EpochSampler(ds, 256, seed=0), 50, progress=False)
     # `offline-rl evaluate` rebuilds from the saved config (every field an override) and the state_dict.
     saved = dataclasses.asdict(c.config)
     rebuilt = bc.make_agent(spec, "cpu", **saved)
-    rebuilt.obs_mean = torch.zeros_like(rebuilt.obs_mean)  # whatever it starts with is overwritten
+    rebuilt.normalizer.mean.zero_()  # whatever it starts with is overwritten
     rebuilt.load_state_dict(c.state_dict())
     np.testing.assert_allclose(rebuilt.policy().act(obs[:20]), c.policy().act(obs[:20]), atol=1e-6)
     # the policy is deterministic (dropout off at evaluation)

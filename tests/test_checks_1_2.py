@@ -41,7 +41,7 @@ def _load(path, name):
 
 
 def test_check1_catches_a_penalty_that_averages_over_actions():
-    from offline_rl.checks import ex1
+    from offline_rl.course.checks import ex1
 
     solution = _load(ROOT / "solutions" / NAMES[1], "sol_ex1_t")
     wrong = types.ModuleType("wrong")
@@ -53,7 +53,7 @@ def test_check1_catches_a_penalty_that_averages_over_actions():
 
 
 def test_check2_catches_a_u_shape_that_ignores_the_ends():
-    from offline_rl.checks import ex2
+    from offline_rl.course.checks import ex2
 
     solution = _load(ROOT / "solutions" / NAMES[2], "sol_ex2_t")
     wrong = types.ModuleType("wrong")

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from offline_rl.algos import cql, iql, iql_discrete, naive_dqn
-from offline_rl.algos.iql import advantage_weights, expectile_loss
+from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
+from offline_rl.course.cartpole import dataset as cartpole_dataset
 from offline_rl.data import Batch, DatasetSpec
-from offline_rl.experiments import cartpole_dataset
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def test_naive_without_target_network_uses_the_online_network_for_y(spec):
     agent = naive_dqn.make_agent(spec)
     assert agent.q_target is None
     b = tiny_batch()
-    obs, nxt = agent._norm(b.observations), agent._norm(b.next_observations)
+    obs, nxt = agent.normalizer(b.observations), agent.normalizer(b.next_observations)
     with torch.no_grad():
         y = b.rewards + 0.99 * (1 - b.terminations) * agent.q(nxt).max(-1).values
         q_data = agent.q(obs).gather(1, b.actions.view(-1, 1)).squeeze(1)
@@ -95,7 +95,7 @@ def test_iql_value_regresses_on_the_target_network(spec):
         agent.q_target.net[-1].bias += 10.0
     b = tiny_batch()
     out = agent.losses(b)
-    obs = agent._norm(b.observations)
+    obs = agent.normalizer(b.observations)
     with torch.no_grad():
         v = agent.v(obs).squeeze(-1)
         q_t = agent.q_target(obs).gather(1, b.actions.view(-1, 1)).squeeze(1)
@@ -104,7 +104,7 @@ def test_iql_value_regresses_on_the_target_network(spec):
     assert abs(out["loss_v"].item() - expectile_loss(q_o - v, 0.8).item()) > 1.0
     # Q's target is r + gamma * V(s') * (1 - terminal), never a max over actions.
     with torch.no_grad():
-        y = b.rewards + 0.99 * (1 - b.terminations) * agent.v(agent._norm(b.next_observations)).squeeze(-1)
+        y = b.rewards + 0.99 * (1 - b.terminations) * agent.v(agent.normalizer(b.next_observations)).squeeze(-1)
     assert out["loss_q"].item() == pytest.approx((q_o - y).pow(2).mean().item(), rel=1e-5)
 
 
@@ -153,7 +153,7 @@ def test_iql_dispatcher_picks_the_discrete_agent_and_both_extractions_act(spec, 
 
 def test_naive_q_overshoots_while_cql_stays_grounded(ds):
     """The lessons' phenomenon on a tiny budget: naive Q passes 1/(1-gamma) = 100 in 150 steps."""
-    from offline_rl.experiments import run
+    from offline_rl.course.cartpole import run
 
     naive = run("naive-dqn", ds, 150, seed=0, batch_size=64, log_every=50, eval_episodes=1)
     cons = run("cql", ds, 150, seed=0, batch_size=64, log_every=50, eval_episodes=1)

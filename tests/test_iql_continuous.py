@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from offline_rl.algos.iql import advantage_weights, expectile_loss
-from offline_rl.algos.iql_continuous import PackedSampler, make_agent, make_tiny_pen_dataset
-from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset
+from offline_rl.algos.iql_continuous import make_agent
+from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
+from offline_rl.collect import make_tiny_pen_dataset
+from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset, PackedSampler
 from offline_rl.networks import TanhNormalActor
 
 

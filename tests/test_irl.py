@@ -3,7 +3,6 @@
 import numpy as np
 import torch
 
-from offline_rl import recap
 from offline_rl.algos.irl import (
     LinearIRL,
     LinearIRLConfig,
@@ -12,6 +11,7 @@ from offline_rl.algos.irl import (
     soft_value_iteration,
     state_visitation,
 )
+from offline_rl.course import recap
 from offline_rl.gridworld import GridWorld
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offline_rl.checks import ex3
+from offline_rl.course.checks import ex3
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "OFFLINE_RL_THREADS": "1"}

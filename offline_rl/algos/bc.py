@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from offline_rl.algos import make_config
 from offline_rl.data import Batch, DatasetSpec, OfflineDataset
 from offline_rl.evaluation import TorchPolicy
-from offline_rl.networks import CategoricalActor, TanhNormalActor
+from offline_rl.networks import CategoricalActor, ObsNormalizer, TanhNormalActor, make_adam
 from offline_rl.utils import get_device
 
 
@@ -78,18 +78,11 @@ class BehavioralCloning:
             self.actor = TanhNormalActor(c.obs_dim, c.action_dim, c.hidden, dropout=c.dropout, scale_lb=c.scale_lb,
                                          max_action=c.max_action)
         self.actor.to(self.device)
-        self.optimizer = torch.optim.Adam(self.actor.parameters(), lr=c.lr, weight_decay=c.weight_decay)
+        self.optimizer = make_adam(self.actor.parameters(), lr=c.lr, weight_decay=c.weight_decay)
         # Observation statistics are learned from the dataset, so they live in the state_dict.
-        self.obs_mean = torch.zeros(c.obs_dim, device=self.device)
-        self.obs_std = torch.ones(c.obs_dim, device=self.device)
-        if c.normalize_obs and obs_mean is not None:
-            self.obs_mean = torch.as_tensor(obs_mean, dtype=torch.float32, device=self.device).clone()
-            self.obs_std = torch.as_tensor(obs_std, dtype=torch.float32, device=self.device).clone()
-
-    def _normalize(self, obs: torch.Tensor) -> torch.Tensor:
-        if not self.config.normalize_obs:
-            return obs
-        return (obs - self.obs_mean) / self.obs_std
+        if obs_mean is None:
+            obs_mean, obs_std = torch.zeros(c.obs_dim), torch.ones(c.obs_dim)
+        self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs).to(self.device)
 
     def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The BC loss on (already normalized) observations, and side metrics (0-d tensors)."""
@@ -109,7 +102,7 @@ class BehavioralCloning:
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         self.actor.train()
-        loss, metrics = self.loss(self._normalize(batch.observations), batch.actions)
+        loss, metrics = self.loss(self.normalizer(batch.observations), batch.actions)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.config.grad_clip is not None:
@@ -121,7 +114,7 @@ class BehavioralCloning:
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         """Deterministic actions for a batch of raw observations: argmax (discrete) or tanh(mu)."""
         self.actor.eval()
-        return self.actor.act(self._normalize(obs), deterministic=True)
+        return self.actor.act(self.normalizer(obs), deterministic=True)
 
     def policy(self) -> TorchPolicy:
         """The evaluation policy; normalization (if any) happens inside `act`."""
@@ -135,13 +128,12 @@ class BehavioralCloning:
 
     def state_dict(self) -> dict[str, Any]:
         return {"actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "obs_mean": self.obs_mean, "obs_std": self.obs_std}
+                "normalizer": self.normalizer.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.actor.load_state_dict(state["actor"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self.obs_mean = state["obs_mean"].to(self.device)
-        self.obs_std = state["obs_std"].to(self.device)
+        self.normalizer.load_state_dict(state["normalizer"])
 
 
 def make_agent(spec: DatasetSpec, device: str | torch.device | None = "cpu", preset: str | None = None,

@@ -432,31 +432,3 @@ def make_sampler(dataset: OfflineDataset, agent: DecisionTransformerAgent, seed:
     c = agent.config
     return TrajectorySampler(dataset, c.context, c.batch_size, c.rtg_scale, agent.obs_mean, agent.obs_std,
                              c.max_timestep, seed=seed)
-
-
-# ---------------------------------------------------------------------- data for lesson 4 / exercise 3
-MIXED_RANDOM_FRACTIONS = (1.0, 0.9, 0.7, 0.5, 0.3, 0.0)
-
-
-def mixed_cartpole_dataset(episodes_per_fraction: int = 10, random_fractions=MIXED_RANDOM_FRACTIONS,
-                           seed: int = 0, device: str | torch.device = "cpu") -> OfflineDataset:
-    """CartPole-v1 episodes of genuinely mixed quality: the collector's behaviour policy at several random
-    fractions (1.0: uniformly random, return ~20; 0.0: the heuristic alone, return 500), concatenated.
-
-    Returns range from ~10 to 500 (the environment's cap), so a return-conditioned policy has room to dial.
-    """
-    import gymnasium as gym
-
-    from offline_rl.collect import collect
-
-    episodes = []
-    for i, f in enumerate(random_fractions):
-        episodes += collect("CartPole-v1", episodes_per_fraction, random_fraction=f,
-                            seed=seed * 1000 + i).episodes
-    env = gym.make("CartPole-v1")
-    meta = {"env_id": "CartPole-v1", "max_episode_steps": env.spec.max_episode_steps,
-            "behaviour_policy": f"mixed, random fractions {list(random_fractions)}", "seed": seed}
-    ds = OfflineDataset.from_episodes(episodes, env.observation_space, env.action_space, device=device,
-                                      metadata=meta)
-    env.close()
-    return ds

@@ -1,4 +1,4 @@
-"""Implicit Q-Learning (Kostrikov, Nair & Levine, 2021): the pieces shared by both action spaces.
+"""Implicit Q-Learning (Kostrikov, Nair & Levine, 2021): `offline-rl train iql` for either action space.
 
 IQL never evaluates Q at actions outside the data:
     L_V  = E_(s,a)~D [ L2_tau( Q_target(s, a) - V(s) ) ],   L2_tau(u) = |tau - 1(u < 0)| * u^2
@@ -8,25 +8,10 @@ With tau > 0.5, V(s) is an upper expectile of Q over the *data's* actions: a sof
 actually done, instead of the max over every action that naive Q-learning takes.
 
 `offline-rl train iql` picks the discrete agent (iql_discrete) or the continuous one (iql_continuous)
-from the dataset's action space.
+from the dataset's action space; the losses they share are in offline_rl.algos.iql_losses.
 """
 
 from __future__ import annotations
-
-import torch
-
-EXP_ADV_MAX = 100.0  # the clip on advantage weights, as in the IQL paper
-
-
-def expectile_loss(diff: torch.Tensor, tau: float) -> torch.Tensor:
-    """mean(|tau - 1(u < 0)| * u^2) with u = Q - V: positive errors weigh tau, negative 1 - tau."""
-    weight = torch.where(diff < 0, 1.0 - tau, tau)
-    return (weight * diff.pow(2)).mean()
-
-
-def advantage_weights(advantage: torch.Tensor, beta: float, max_weight: float = EXP_ADV_MAX) -> torch.Tensor:
-    """exp(beta * A), detached (the policy loss must not move Q or V) and clipped at `max_weight`."""
-    return torch.exp(beta * advantage.detach()).clamp(max=max_weight)
 
 
 def make_agent(spec, device="cpu", preset: str | None = None, dataset=None, **overrides):

@@ -35,8 +35,8 @@ import torch
 import torch.nn as nn
 
 from offline_rl.algos import make_config
-from offline_rl.algos.iql import EXP_ADV_MAX, advantage_weights, expectile_loss
-from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset
+from offline_rl.algos.iql_losses import EXP_ADV_MAX, advantage_weights, expectile_loss
+from offline_rl.data import Batch, DatasetSpec, OfflineDataset, PackedSampler
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import EnsembleQ, TanhNormalActor, mlp, polyak_update
 
@@ -101,25 +101,6 @@ def flatten_parameters_(module: nn.Module) -> nn.Parameter:
         module.get_submodule(".".join(path))._parameters[leaf] = view
         offset += p.numel()
     return flat
-
-
-class PackedSampler(EpochSampler):
-    """EpochSampler (without replacement) that gathers a batch with ONE index of a packed table
-    [s | a | r | s' | terminal] instead of five; the Batch fields are column views of that gather."""
-
-    def __init__(self, dataset: OfflineDataset, batch_size: int, seed: int = 0):
-        super().__init__(dataset, batch_size, seed)
-        d = dataset
-        self.table = torch.cat([d.observations.flatten(1), d.actions.float(), d.rewards[:, None],
-                                d.next_observations.flatten(1), d.terminations[:, None]], 1).contiguous()
-        o, a = d.obs_dim, d.action_dim
-        self._cols = [(0, o), (o, o + a), (o + a, o + a + 1), (o + a + 1, 2 * o + a + 1),
-                      (2 * o + a + 1, 2 * o + a + 2)]
-
-    def sample(self) -> Batch:
-        rows = self.table[self.sample_indices()]
-        (s0, s1), (a0, a1), (r0, _), (n0, n1), (t0, _) = self._cols
-        return Batch(rows[:, s0:s1], rows[:, a0:a1], rows[:, r0], rows[:, n0:n1], rows[:, t0])
 
 
 class IQLContinuousAgent(nn.Module):
@@ -256,7 +237,7 @@ class IQLContinuousAgent(nn.Module):
     def policy(self) -> TorchPolicy:
         """The evaluation policy: the same observation transform as in training, then the mode."""
         if self.config.normalize_obs:
-            return TorchPolicy(self._act, self.device, self.obs_mean, self.obs_std)
+            return TorchPolicy(self._act, self.device, lambda x: (x - self.obs_mean) / self.obs_std)
         return TorchPolicy(self._act, self.device)
 
     def state_dict(self, *args, **kwargs) -> dict[str, Any]:  # type: ignore[override]
@@ -296,43 +277,4 @@ def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: st
 
 
 # ---------------------------------------------------------------------- a tiny pen dataset (tests, --quick)
-def make_tiny_pen_dataset(dataset_id: str, minari_path, episodes: int = 4, steps: int = 20, seed: int = 0,
-                          noise: float = 0.3) -> None:
-    """Write a small Minari dataset of `AdroitHandPen-v1` with `steps`-step episodes (its env spec says so).
-
-    Actions are a fixed random pose plus Gaussian noise, clipped to [-1, 1]: nothing an agent should do
-    well on, only real pen transitions with D4RL's pen reference scores, so the whole pipeline (Minari,
-    recover_environment, normalized scores) runs anywhere in seconds without ../shared.
-    """
-    import gymnasium as gym
-    import gymnasium_robotics  # noqa: F401 - registers the Adroit envs
-    import numpy as np
-
-    from offline_rl.data import write_minari
-
-    spec = copy.deepcopy(gym.spec("AdroitHandPen-v1"))
-    spec.max_episode_steps = steps
-    env = gym.make(spec)
-    rng = np.random.default_rng(seed)
-    pose = rng.uniform(-0.5, 0.5, env.action_space.shape)
-    eps = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed * 1000 + i)
-        o, a, r, te, tr = [obs], [], [], [], []
-        while True:
-            act = np.clip(pose + noise * rng.standard_normal(pose.shape), -1, 1).astype(np.float32)
-            obs, rew, term, trunc, _ = env.step(act)
-            o.append(obs), a.append(act), r.append(rew), te.append(term), tr.append(trunc)
-            if term or trunc:
-                break
-        eps.append({"observations": np.array(o), "actions": np.array(a), "rewards": np.array(r),
-                    "terminations": np.array(te), "truncations": np.array(tr)})
-    write_minari(dataset_id, eps, env=spec, minari_path=minari_path, observation_space=env.observation_space,
-                 action_space=env.action_space, algorithm_name="fixed pose + noise",
-                 description=f"{episodes} tiny {steps}-step pen episodes for tests",
-                 ref_min_score=96.262799, ref_max_score=3076.8331017826877)
-    env.close()
-
-
-__all__ = ["IQLContinuousConfig", "IQLContinuousAgent", "PRESETS", "PackedSampler", "make_agent",
-           "make_sampler", "make_tiny_pen_dataset"]
+__all__ = ["IQLContinuousConfig", "IQLContinuousAgent", "PRESETS", "make_agent", "make_sampler"]

@@ -28,11 +28,10 @@ from typing import Any
 import torch
 
 from offline_rl.algos import make_config
-from offline_rl.algos.iql import advantage_weights, expectile_loss
-from offline_rl.algos.naive_dqn import make_adam
+from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
 from offline_rl.data import Batch, DatasetSpec
 from offline_rl.evaluation import TorchPolicy
-from offline_rl.networks import CategoricalActor, DiscreteQ, mlp, polyak_update
+from offline_rl.networks import CategoricalActor, DiscreteQ, ObsNormalizer, make_adam, mlp, polyak_update
 from offline_rl.utils import get_device
 
 EXTRACTIONS = ("awr", "greedy")
@@ -74,9 +73,7 @@ class IQLAgent:
             raise ValueError(f"expectile must be in (0, 1), got {c.expectile}")
         self.device = get_device(str(device))
         self.spec = spec
-        self.obs_mean, self.obs_std = spec.obs_stats(self.device)
-        if not c.normalize_obs:
-            self.obs_mean, self.obs_std = torch.zeros_like(self.obs_mean), torch.ones_like(self.obs_std)
+        self.normalizer = ObsNormalizer(spec.obs_mean, spec.obs_std, enabled=c.normalize_obs).to(self.device)
         self.q = DiscreteQ(spec.obs_dim, spec.n_actions, c.hidden).to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.v = mlp(spec.obs_dim, 1, c.hidden).to(self.device)
@@ -84,13 +81,10 @@ class IQLAgent:
         params = itertools.chain(self.q.parameters(), self.v.parameters(), self.actor.parameters())
         self.optimizer = make_adam(params, c.lr)
 
-    def _norm(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs - self.obs_mean) / self.obs_std
-
     def losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         """The three losses (with graphs) and the metrics (detached), on one batch."""
         c = self.config
-        obs, next_obs = self._norm(batch.observations), self._norm(batch.next_observations)
+        obs, next_obs = self.normalizer(batch.observations), self.normalizer(batch.next_observations)
         a = batch.actions.view(-1, 1)
         # V(s) and V(s') in one forward pass.
         v_both = self.v(torch.cat([obs, next_obs])).squeeze(-1)
@@ -122,12 +116,12 @@ class IQLAgent:
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """Q(s, .) for raw (unnormalized) observations, no gradient."""
         with torch.no_grad():
-            return self.q(self._norm(obs.to(self.device)))
+            return self.q(self.normalizer(obs.to(self.device)))
 
     def values(self, obs: torch.Tensor) -> torch.Tensor:
         """V(s) for raw observations, no gradient."""
         with torch.no_grad():
-            return self.v(self._norm(obs.to(self.device))).squeeze(-1)
+            return self.v(self.normalizer(obs.to(self.device))).squeeze(-1)
 
     def policy(self, extraction: str | None = None) -> TorchPolicy:
         """The deterministic policy: argmax pi(a|s) (AWR) or argmax Q(s, a) ("greedy")."""
@@ -135,7 +129,7 @@ class IQLAgent:
         if extraction not in EXTRACTIONS:
             raise ValueError(f"extraction must be one of {EXTRACTIONS}, got '{extraction}'")
         fn = (lambda x: self.actor(x).argmax(-1)) if extraction == "awr" else (lambda x: self.q(x).argmax(-1))
-        return TorchPolicy(fn, self.device, self.obs_mean, self.obs_std)
+        return TorchPolicy(fn, self.device, self.normalizer)
 
     def state_dict(self) -> dict[str, Any]:
         return {"q": self.q.state_dict(), "q_target": self.q_target.state_dict(), "v": self.v.state_dict(),

@@ -17,7 +17,7 @@ from typing import Any
 
 from offline_rl.utils import configure_threads, get_device, seed_everything, versions, write_json
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+REPO_ROOT = Path(__file__).resolve().parent.parent.parent
 
 
 @dataclass(frozen=True)
@@ -45,9 +45,9 @@ LESSONS = [
 ]
 
 EXERCISES = [
-    Exercise(1, "ex1_naive_vs_conservative.py", "Naive fails, conservative saves it", "offline_rl.checks.ex1"),
-    Exercise(2, "ex2_cql_alpha_sweep.py", "The cql_alpha sweep and its U-shape", "offline_rl.checks.ex2"),
-    Exercise(3, "ex3_return_dial.py", "The Decision Transformer's return dial", "offline_rl.checks.ex3"),
+    Exercise(1, "ex1_naive_vs_conservative.py", "Naive fails, conservative saves it", "offline_rl.course.checks.ex1"),
+    Exercise(2, "ex2_cql_alpha_sweep.py", "The cql_alpha sweep and its U-shape", "offline_rl.course.checks.ex2"),
+    Exercise(3, "ex3_return_dial.py", "The Decision Transformer's return dial", "offline_rl.course.checks.ex3"),
 ]
 
 

@@ -83,14 +83,14 @@ def evaluate_dial(targets, runs: np.ndarray, best: float) -> list[tuple[str, boo
 
 
 def check(learner, solution) -> CheckResult:
-    from offline_rl.algos import decision_transformer as dt
+    from offline_rl.course import cartpole
     from offline_rl.data import DatasetSpec
     from offline_rl.utils import configure_threads, seed_everything
 
     configure_threads()  # one torch thread (or $OFFLINE_RL_THREADS): many threads stall on a busy laptop
     seed_everything(CHECK_SEED)
     items: list[tuple[str, bool, str]] = []
-    data = dt.mixed_cartpole_dataset(EPISODES_PER_FRACTION, seed=CHECK_SEED)
+    data = cartpole.mixed_quality_dataset(EPISODES_PER_FRACTION, seed=CHECK_SEED)
     best = float(data.episode_returns().max())
     spec = DatasetSpec.from_dataset(data)
 

@@ -13,8 +13,8 @@ from types import ModuleType
 import torch
 
 from offline_rl.course import CheckResult, call_learner
+from offline_rl.course.cartpole import Q_POSSIBLE_MAX
 from offline_rl.data import Batch
-from offline_rl.experiments import Q_POSSIBLE_MAX
 
 # float32 sums of a few hundred terms agree to ~1e-6 relative whatever the order of operations; 1e-5
 # absolute on values of order 1-10 accepts any correct formula and rejects any wrong one (a mean over

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from offline_rl import algos
+from offline_rl.algos.naive_dqn import NaiveDQN, NaiveDQNConfig, q_metrics
 from offline_rl.collect import collect
 from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset
 from offline_rl.evaluation import evaluate
@@ -48,7 +49,7 @@ def _cartpole_episodes(behaviour: str, episodes: int, random_fraction: float, se
                    act_fn=BEHAVIOURS[behaviour])
 
 
-def cartpole_dataset(seed: int = 0, episodes: int = 100, random_fraction: float = 0.7, behaviour: str = "mixed",
+def dataset(seed: int = 0, episodes: int = 100, random_fraction: float = 0.7, behaviour: str = "mixed",
                      device: str | torch.device = "cpu") -> OfflineDataset:
     """A CartPole-v1 log of the mediocre behaviour policy (random with probability `random_fraction`,
     otherwise a heuristic), as an OfflineDataset. Reproducible by `seed`; cached in memory."""
@@ -57,6 +58,27 @@ def cartpole_dataset(seed: int = 0, episodes: int = 100, random_fraction: float 
     meta = {"env_id": ENV_ID, "max_episode_steps": env.spec.max_episode_steps, "behaviour_policy": behaviour,
             "random_fraction": random_fraction, "seed": seed}
     ds = OfflineDataset.from_episodes(c.episodes, env.observation_space, env.action_space, device=device,
+                                      metadata=meta)
+    env.close()
+    return ds
+
+
+MIXED_RANDOM_FRACTIONS = (1.0, 0.9, 0.7, 0.5, 0.3, 0.0)
+
+
+def mixed_quality_dataset(episodes_per_fraction: int = 10, random_fractions=MIXED_RANDOM_FRACTIONS,
+                          seed: int = 0, device: str | torch.device = "cpu") -> OfflineDataset:
+    """CartPole-v1 episodes of genuinely mixed quality (lesson 4, exercise 3): the collector's behaviour
+    policy at several random fractions (1.0: uniformly random, return ~20; 0.0: the heuristic alone,
+    return 500), concatenated. Returns range from ~10 to 500, so a return-conditioned policy has room to dial.
+    """
+    episodes = []
+    for i, f in enumerate(random_fractions):
+        episodes += _cartpole_episodes("mixed", episodes_per_fraction, float(f), seed * 1000 + i).episodes
+    env = gym.make(ENV_ID)
+    meta = {"env_id": ENV_ID, "max_episode_steps": env.spec.max_episode_steps,
+            "behaviour_policy": f"mixed, random fractions {list(random_fractions)}", "seed": seed}
+    ds = OfflineDataset.from_episodes(episodes, env.observation_space, env.action_space, device=device,
                                       metadata=meta)
     env.close()
     return ds
@@ -130,7 +152,7 @@ def run(algo: str, ds: OfflineDataset, steps: int, seed: int = 0, batch_size: in
 def run_seeds(algo: str, seeds: Sequence[int], steps: int, dataset_kwargs: dict | None = None,
               **run_kwargs) -> list[RunResult]:
     """`run` once per seed; seed k trains on the dataset collected with seed k (data and training vary)."""
-    return [run(algo, cartpole_dataset(seed=s, **(dataset_kwargs or {})), steps, seed=s, **run_kwargs)
+    return [run(algo, dataset(seed=s, **(dataset_kwargs or {})), steps, seed=s, **run_kwargs)
             for s in seeds]
 
 
@@ -149,7 +171,7 @@ def mean_std(values: Sequence[float], digits: int = 1) -> str:
 def fit_expectile(q_samples: torch.Tensor, tau: float, steps: int = 500, lr: float = 0.1) -> torch.Tensor:
     """The tau-expectile of each row of `q_samples` (S, K), found the way IQL finds V: by gradient descent
     on the expectile loss (offline_rl.algos.iql.expectile_loss), one scalar v per row."""
-    from offline_rl.algos.iql import expectile_loss
+    from offline_rl.algos.iql_losses import expectile_loss
 
     v = q_samples.mean(1).clone().requires_grad_(True)
     opt = torch.optim.Adam([v], lr=lr)
@@ -162,62 +184,27 @@ def fit_expectile(q_samples: torch.Tensor, tau: float, steps: int = 500, lr: flo
 
 
 # ---------------------------------------------------------------------- exercise harness
-class LossFnAgent:
+class LossFnAgent(NaiveDQN):
     """A Q-learning agent whose loss is supplied by the caller (the learner's code in exercise 1).
 
     `loss_fn(q_all, q_next, batch) -> loss` gets Q(s, .) (with gradient), Q(s', .) (from the target
-    network if `target_network`, else from the online network, detached) and the batch.
+    network if `target_network`, else from the online network, detached) and the batch. Everything else
+    (network, optimizer, target network, greedy policy) is NaiveDQN's, with a NaiveDQNConfig.
     """
 
-    @dataclass
-    class Config:
-        lr: float = 1e-3
-        gamma: float = GAMMA
-        batch_size: int = 256
-        target_network: bool = False
-        target_tau: float = 0.005  # as CQLAgent
-        hidden: tuple[int, ...] = (256, 256)
+    def __init__(self, spec: DatasetSpec, loss_fn: Callable, config: NaiveDQNConfig | None = None,
+                 device: str | torch.device = "cpu"):
+        super().__init__(spec.obs_dim, spec.n_actions, config, device, spec.obs_mean, spec.obs_std)
+        self.loss_fn = loss_fn
 
-    def __init__(self, spec: DatasetSpec, loss_fn: Callable, config: "LossFnAgent.Config", device="cpu"):
-        import copy
-
-        from offline_rl.networks import DiscreteQ
-
-        self.config, self.loss_fn, self.device = config, loss_fn, torch.device(device)
-        self.obs_mean, self.obs_std = spec.obs_stats(self.device)
-        self.q = DiscreteQ(spec.obs_dim, spec.n_actions, config.hidden).to(self.device)
-        self.q_target = copy.deepcopy(self.q).requires_grad_(False) if config.target_network else None
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr)
-
-    def train_step(self, batch) -> dict[str, torch.Tensor]:
-        from offline_rl.networks import polyak_update
-
-        obs = (batch.observations - self.obs_mean) / self.obs_std
-        next_obs = (batch.next_observations - self.obs_mean) / self.obs_std
+    def loss(self, batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        obs, next_obs = self.normalizer(batch.observations), self.normalizer(batch.next_observations)
         q_all = self.q(obs)
         with torch.no_grad():
             q_next = (self.q_target if self.q_target is not None else self.q)(next_obs)
         loss = self.loss_fn(q_all, q_next, batch)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        if self.q_target is not None:
-            polyak_update(self.q_target, self.q, self.config.target_tau)
-        q = q_all.detach()
-        return {"loss": loss.detach(), "q_max": q.max(), "q_min": q.min(),
-                "q_mean": q.gather(1, batch.actions.view(-1, 1)).mean()}
-
-    def policy(self):
-        from offline_rl.evaluation import TorchPolicy
-
-        return TorchPolicy(lambda x: self.q(x).argmax(-1), self.device, self.obs_mean, self.obs_std)
-
-    def state_dict(self) -> dict:
-        return {"q": self.q.state_dict(), "optimizer": self.optimizer.state_dict()}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.q.load_state_dict(state["q"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        q_data = q_all.gather(1, batch.actions.view(-1, 1)).squeeze(1)
+        return loss, {"loss": loss.detach(), **q_metrics(q_all, q_data)}
 
 
 def run_loss_fn(loss_fn: Callable, ds: OfflineDataset, steps: int, seed: int = 0, eval_episodes: int = 10,
@@ -226,7 +213,7 @@ def run_loss_fn(loss_fn: Callable, ds: OfflineDataset, steps: int, seed: int = 0
     configure_threads()
     seed_everything(seed)
     spec = DatasetSpec.from_dataset(ds)
-    agent = LossFnAgent(spec, loss_fn, LossFnAgent.Config(**config))
+    agent = LossFnAgent(spec, loss_fn, NaiveDQNConfig(**config))
     res = train(agent, EpochSampler(ds, agent.config.batch_size, seed=seed), steps, eval_env=spec.make_env,
                 final_episodes=eval_episodes, seed=seed, log_every=log_every, progress=False)
     final = res["final"]

@@ -1,1 +1,0 @@
-"""Checks for the exercises: `offline-rl check N` runs `offline_rl.checks.exN.check`."""
