@@ -90,7 +90,7 @@ def ours(ds, steps: int, batch: int, device: str) -> dict:
     spec = DatasetSpec.from_dataset(ds)
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     torch.manual_seed(0)
-    agent = CQLAgent(spec, CQLConfig(batch_size=batch, hidden=(256, 256), lr=3e-4, cql_alpha=1.0), device)
+    agent = CQLAgent.from_spec(spec, CQLConfig(batch_size=batch, hidden=(256, 256), lr=3e-4, cql_alpha=1.0), device)
     sampler = EpochSampler(ds, batch, seed=0)
     for _ in range(20):
         agent.train_step(sampler.sample())
@@ -103,7 +103,7 @@ def ours(ds, steps: int, batch: int, device: str) -> dict:
     bare = steps / (time.perf_counter() - t0)
 
     torch.manual_seed(0)
-    agent = CQLAgent(spec, CQLConfig(batch_size=batch, hidden=(256, 256), lr=3e-4, cql_alpha=1.0), device)
+    agent = CQLAgent.from_spec(spec, CQLConfig(batch_size=batch, hidden=(256, 256), lr=3e-4, cql_alpha=1.0), device)
     sampler = EpochSampler(ds, batch, seed=0)
     t0 = time.perf_counter()
     train(agent, sampler, steps, log_every=100, progress=False)

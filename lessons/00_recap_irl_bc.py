@@ -17,7 +17,8 @@
 # %%
 from offline_rl.course import LessonReport, lesson_args, recap
 
-args = lesson_args(0)
+QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
+args = lesson_args(0, quick=QUICK)
 report = LessonReport(args)
 seeds = tuple(args.seed + i for i in range(3 if args.quick else 5))  # --seed shifts every seed
 print(f"lesson 0 ({'quick' if args.quick else 'full'}), seeds {seeds}, writing to {args.out}")

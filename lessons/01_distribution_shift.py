@@ -26,7 +26,8 @@ import numpy as np
 from offline_rl import plotting
 from offline_rl.course import LessonReport, cartpole, lesson_args
 
-args = lesson_args(1)
+QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
+args = lesson_args(1, quick=QUICK)
 report = LessonReport(args)
 SEEDS = [args.seed + i for i in range(3)]  # three seeds: each collects its own dataset and trains once
 STEPS = 300 if args.quick else 3000

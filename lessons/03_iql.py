@@ -21,7 +21,8 @@ import torch
 from offline_rl import plotting
 from offline_rl.course import LessonReport, cartpole, lesson_args
 
-args = lesson_args(3)
+QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
+args = lesson_args(3, quick=QUICK)
 report = LessonReport(args)
 SEEDS = [args.seed + i for i in range(3)]
 TAUS = (0.5, 0.7, 0.9)

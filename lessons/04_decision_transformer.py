@@ -39,7 +39,8 @@ from offline_rl.data import DatasetSpec
 from offline_rl.evaluation import evaluate
 from offline_rl.training import smooth, train
 
-args = lesson_args(4)
+QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
+args = lesson_args(4, quick=QUICK)
 report = LessonReport(args)
 QUICK = args.quick
 SEEDS = [args.seed + i for i in range(3)]

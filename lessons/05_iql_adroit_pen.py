@@ -37,7 +37,8 @@ from offline_rl.data import DatasetNotFoundError, DatasetSpec, OfflineDataset, P
 from offline_rl.evaluation import evaluate
 from offline_rl.training import eval_seed, train
 
-args = lesson_args(5)
+QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
+args = lesson_args(5, quick=QUICK)
 report = LessonReport(args)
 extra = argparse.ArgumentParser()
 extra.add_argument("--dataset", default=None, help="Minari dataset id (default D4RL/pen/human-v2)")
@@ -121,10 +122,9 @@ agent = make_agent(spec, device=args.torch_device, preset=opts.preset,
                    **({"schedule_steps": STEPS} if opts.preset == "corl" else {}))
 print(agent.config)
 b = sampler.sample()
-loss_v, loss_q, loss_pi, m = agent._compute_losses(b.observations, b.actions, b.rewards, b.next_observations,
-                                                   b.terminations)
-print(f"before training: L_V {loss_v.item():.4g}, L_Q {loss_q.item():.4g}, L_pi {loss_pi.item():.4g}, "
-      f"mean weight {m['weight_mean'].item():.3g}")
+m = agent.losses(b)
+print(f"before training: L_V {m['loss_v'].item():.4g}, L_Q {m['loss_q'].item():.4g}, "
+      f"L_pi {m['loss_pi'].item():.4g}, mean weight {m['weight_mean'].item():.3g}")
 
 # %% [markdown]
 # ## 4. Training

@@ -388,6 +388,11 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--minari-path", default=None)
     i.add_argument("--no-download", action="store_true")
     i.set_defaults(fn=cmd_dataset_info)
+
+    if importlib.util.find_spec("offline_rl.sweep") is not None:  # `offline-rl sweep`: its options live with it
+        from offline_rl import sweep
+
+        sweep.add_parser(sub)
     return p
 
 

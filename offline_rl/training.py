@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
+import pickle
 import signal
 import time
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ import torch
 from offline_rl.evaluation import EvalResult, evaluate
 from offline_rl.utils import atomic_write_bytes, rng_state, set_rng_state
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2  # 2: RNG states as tensors, loaded with weights_only=True
 
 
 class TrainingDiverged(RuntimeError):
@@ -49,13 +50,25 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Load a checkpoint; a missing, truncated or corrupt file gives an error that names it."""
+    """Load a checkpoint; a missing, truncated, corrupt or unsafe file gives an error that names it.
+
+    Checkpoints hold only tensors, plain containers, numbers and strings, and are read with
+    `torch.load(..., weights_only=True)`: a file that carries any other pickled object (which could run
+    code when unpickled) is refused, not executed.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as e:  # noqa: BLE001 - torch/pickle/zip errors all mean "unreadable file"
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        if "weights_only" in str(e) or "Weights only" in str(e):
+            raise ValueError(f"checkpoint {path} holds pickled Python objects, not only tensors and plain data; "
+                             "it was not written by offline-rl and is refused, because unpickling it could run "
+                             "arbitrary code. Only open checkpoints you trust") from None
+        raise ValueError(f"checkpoint {path} is corrupt or truncated and cannot be loaded "
+                         f"({type(e).__name__}); delete it or resume from an earlier copy") from None
+    except Exception as e:  # noqa: BLE001 - torch/zip errors all mean "unreadable file"
         raise ValueError(f"checkpoint {path} is corrupt or truncated and cannot be loaded "
                          f"({type(e).__name__}); delete it or resume from an earlier copy") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
@@ -213,8 +226,8 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
                     on_log(step, means)
                 if bar is not None:
                     loss_key = next((k for k in means if k.startswith("loss")), names[0])
-                    bar.set_postfix({loss_key: f"{means[loss_key]:.4g}", "return": f"{last_return:.1f}"},
-                                    refresh=False)
+                    shown = f"{last_return:.1f}" if math.isfinite(last_return) else "no eval yet"
+                    bar.set_postfix({loss_key: f"{means[loss_key]:.4g}", "return": shown}, refresh=False)
                     bar.update(step - bar.n)
                 if at_ckpt or stop["signal"]:
                     checkpoint(step)

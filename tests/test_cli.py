@@ -18,7 +18,7 @@ def test_help_and_lessons_list():
     r = run("lessons")
     assert r.returncode == 0
     lines = r.stdout.strip().splitlines()
-    assert [line.split()[0] for line in lines] == ["0", "1", "2", "3", "4", "5"]
+    assert [line.split()[0] for line in lines] == [str(n) for n in range(7)]
 
 
 @pytest.mark.parametrize("args,expect", [

@@ -78,18 +78,18 @@ def test_value_is_regressed_on_the_target_q_not_the_online_q(pen):
     _, ds, spec = pen
     agent = make_agent(spec, hidden=(32, 32))
     with torch.no_grad():
-        agent.critic.out.bias.add_(50.0)  # online Q now far from the target Q
+        agent.q.out.bias.add_(50.0)  # online Q now far from the target Q
     b = _batch(ds)
-    loss_v, loss_q, loss_pi, m = agent._compute_losses(b.observations, b.actions, b.rewards, b.next_observations,
-                                                       b.terminations)
-    v = agent.value(b.observations).squeeze(-1)
-    q_target = agent.critic_target(b.observations, b.actions).min(0).values
-    q_online = agent.critic(b.observations, b.actions).min(0).values
+    m = agent.losses(b)
+    loss_v, loss_pi = m["loss_v"], m["loss_pi"]
+    v = agent.v(b.observations).squeeze(-1)
+    q_target = agent.q_target(b.observations, b.actions).min(0).values
+    q_online = agent.q(b.observations, b.actions).min(0).values
     assert loss_v.item() == pytest.approx(expectile_loss(q_target - v, 0.7).item(), rel=1e-6)
     assert abs(loss_v.item() - expectile_loss(q_online - v, 0.7).item()) > 1.0
     # The advantage uses the target Q too, and the weights reach neither V nor Q.
     assert m["adv_mean"].item() == pytest.approx((q_target - v).mean().item(), rel=1e-5, abs=1e-6)
-    grads = torch.autograd.grad(loss_pi, [*agent.value.parameters(), *agent.critic.parameters()],
+    grads = torch.autograd.grad(loss_pi, [*agent.v.parameters(), *agent.q.parameters()],
                                 allow_unused=True)
     assert all(g is None or not g.any() for g in grads)
 
@@ -98,8 +98,9 @@ def test_one_backward_of_the_sum_equals_three_separate_gradients(pen):
     _, ds, spec = pen
     agent = make_agent(spec, hidden=(32, 32))
     b = _batch(ds)
-    params = [p for m in (agent.value, agent.critic, agent.actor) for p in m.parameters()]
-    losses = agent._compute_losses(b.observations, b.actions, b.rewards, b.next_observations, b.terminations)[:3]
+    params = [p for m in (agent.v, agent.q, agent.actor) for p in m.parameters()]
+    out = agent.losses(b)
+    losses = [out["loss_v"], out["loss_q"], out["loss_pi"]]
     summed = torch.autograd.grad(sum(losses), params, retain_graph=True)
     separate = [torch.zeros_like(p) for p in params]
     for loss in losses:
@@ -109,7 +110,7 @@ def test_one_backward_of_the_sum_equals_three_separate_gradients(pen):
     for g1, g2 in zip(summed, separate):
         assert torch.allclose(g1, g2, atol=1e-6)
     # ... and each loss touches its own net only (V loss: V; Q loss: Q; actor loss: actor).
-    owners = [agent.value, agent.critic, agent.actor]
+    owners = [agent.v, agent.q, agent.actor]
     for loss, owner in zip(losses, owners):
         for other in owners:
             if other is owner:
@@ -120,35 +121,53 @@ def test_one_backward_of_the_sum_equals_three_separate_gradients(pen):
 
 def test_target_moves_by_exactly_tau_per_update(pen):
     _, ds, spec = pen
-    agent = make_agent(spec, hidden=(32, 32), tau=0.05)
+    agent = make_agent(spec, hidden=(32, 32), target_tau=0.05)
     s = PackedSampler(ds, 64, seed=0)
     for _ in range(3):
         agent.train_step(s.sample())
-    before = [p.detach().clone() for p in agent.critic_target.parameters()]
-    online_before = [p.detach().clone() for p in agent.critic.parameters()]
+    before = [p.detach().clone() for p in agent.q_target.parameters()]
+    online_before = [p.detach().clone() for p in agent.q.parameters()]
     agent.train_step(s.sample())
-    for t_old, t_new, q_old, q_new in zip(before, agent.critic_target.parameters(), online_before,
-                                          agent.critic.parameters()):
+    for t_old, t_new, q_old, q_new in zip(before, agent.q_target.parameters(), online_before,
+                                          agent.q.parameters()):
         assert not torch.equal(q_old, q_new)  # the online critic did move
         assert torch.allclose(t_new, 0.95 * t_old + 0.05 * q_new, atol=1e-7)
 
 
-def test_fast_paths_match_torch_adam_and_the_plain_sampler(pen):
-    """The flat-parameter fused Adam gives torch.optim.Adam's parameters; PackedSampler EpochSampler's rows."""
+def test_fused_adam_matches_plain_torch_adam_and_packed_sampler_matches_the_plain_one(pen):
+    """The agent's fused Adam gives torch.optim.Adam's (unfused) parameters; PackedSampler EpochSampler's rows."""
     _, ds, spec = pen
     b1, b2 = PackedSampler(ds, 32, seed=3).sample(), EpochSampler(ds, 32, seed=3).sample()
     for f in ("observations", "actions", "rewards", "next_observations", "terminations"):
         assert torch.equal(getattr(b1, f), getattr(b2, f))
     flats = []
-    for fused in (True, False):
+    for plain in (False, True):
         torch.manual_seed(0)
-        agent = make_agent(spec, preset="corl", hidden=(32, 32), fused_adam=fused, schedule_steps=10)
+        agent = make_agent(spec, preset="corl", hidden=(32, 32), schedule_steps=10)
+        if plain:  # the same two parameter groups in an ordinary, unfused Adam
+            agent.optimizer = torch.optim.Adam([{"params": g["params"], "lr": g["lr"]}
+                                                for g in agent.optimizer.param_groups], foreach=False)
         s = PackedSampler(ds, 32, seed=0)
         for _ in range(12):
             agent.train_step(s.sample())
         flats.append(torch.cat([p.detach().reshape(-1) for p in agent.parameters()]))
         assert agent.optimizer.param_groups[-1]["lr"] == pytest.approx(0.0, abs=1e-12)  # cosine reached 0
     assert torch.allclose(flats[0], flats[1], atol=1e-6)
+
+
+def test_the_agent_is_built_from_plain_dimensions_too():
+    from offline_rl.algos.iql_continuous import IQLContinuousAgent
+
+    agent = IQLContinuousAgent(obs_dim=5, action_dim=3, expectile=0.9, beta=10.0)
+    assert (agent.config.expectile, agent.config.beta, agent.config.hidden) == (0.9, 10.0, (128, 128))
+    g = torch.Generator().manual_seed(0)
+    from offline_rl.data import Batch
+
+    b = Batch(torch.randn(8, 5, generator=g), torch.rand(8, 3, generator=g) * 2 - 1, torch.randn(8, generator=g),
+              torch.randn(8, 5, generator=g), torch.zeros(8))
+    metrics = agent.train_step(b)
+    assert all(torch.isfinite(v) for v in metrics.values())
+    assert agent.policy().act(np.zeros((2, 5), np.float32)).shape == (2, 3)
 
 
 def test_corl_policy_normalizes_observations_like_training(pen):
@@ -202,24 +221,3 @@ def test_unknown_preset_and_field_are_refused(pen):
         make_agent(spec, preset="nope")
     with pytest.raises(ValueError, match="unknown iql config"):
         make_agent(spec, expectiles=0.7)
-
-
-def test_a_torch_without_the_private_fused_kernel_falls_back_to_adam(pen, monkeypatch):
-    _, ds, spec = pen
-    flats = []
-    for broken in (False, True):
-        if broken:
-            def no_kernel(*args, **kwargs):
-                raise TypeError("_fused_adam_() got an unexpected keyword argument")
-
-            import offline_rl.algos.iql_continuous as iqlc
-
-            monkeypatch.setattr(iqlc, "_fused_adam_kernel", no_kernel)
-        torch.manual_seed(0)
-        agent = make_agent(spec, preset="tutorial", hidden=(32, 32))
-        s = PackedSampler(ds, 32, seed=0)
-        for _ in range(5):
-            agent.train_step(s.sample())
-        assert agent._fast_adam is not broken
-        flats.append(torch.cat([p.detach().reshape(-1) for p in agent.parameters()]))
-    assert torch.allclose(flats[0], flats[1], atol=1e-6)

@@ -125,3 +125,39 @@ def test_truncated_or_foreign_checkpoint_gives_a_clear_error(tmp_path):
         load_checkpoint(path)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_checkpoint(tmp_path / "nope.pt")
+
+
+def test_a_checkpoint_holding_a_pickled_object_is_refused_not_executed(tmp_path):
+    import argparse
+    import io
+
+    agent, sampler, spec = make_run()
+    train(agent, sampler, 20, out_dir=tmp_path, checkpoint_every=10, log_every=10, progress=False)
+    ok = load_checkpoint(tmp_path / "checkpoint.pt")  # ours: tensors, containers, numbers, strings only
+    assert ok["step"] == 20
+    # The same payload with one arbitrary Python object inside: torch.load would have to unpickle it.
+    bad = {**ok, "extra": argparse.Namespace(x=1)}
+    buf = io.BytesIO()
+    torch.save(bad, buf)
+    (tmp_path / "evil.pt").write_bytes(buf.getvalue())
+    with pytest.raises(ValueError, match="pickled Python objects"):
+        load_checkpoint(tmp_path / "evil.pt")
+
+
+def test_rng_state_round_trips_through_plain_tensors():
+    import random
+
+    import numpy as np
+
+    from offline_rl.utils import rng_state, set_rng_state
+
+    random.seed(3)
+    np.random.seed(3)
+    torch.manual_seed(3)
+    state = rng_state()
+    expected = (random.random(), np.random.rand(), torch.rand(1).item())
+    random.seed(99)
+    np.random.seed(99)
+    torch.manual_seed(99)
+    set_rng_state(state)
+    assert (random.random(), np.random.rand(), torch.rand(1).item()) == expected

@@ -84,9 +84,10 @@ class BehavioralCloning:
             obs_mean, obs_std = torch.zeros(c.obs_dim), torch.ones(c.obs_dim)
         self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs).to(self.device)
 
-    def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The BC loss on (already normalized) observations, and side metrics (0-d tensors)."""
+    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The BC loss on a batch, and side metrics (0-d tensors)."""
         c = self.config
+        obs, actions = self.normalizer(batch.observations), batch.actions
         if c.discrete:
             logits = self.actor(obs)
             loss = F.cross_entropy(logits, actions.long().view(-1))
@@ -102,7 +103,7 @@ class BehavioralCloning:
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         self.actor.train()
-        loss, metrics = self.loss(self.normalizer(batch.observations), batch.actions)
+        loss, metrics = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.config.grad_clip is not None:

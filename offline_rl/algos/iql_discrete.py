@@ -21,9 +21,10 @@ The shared pieces (`expectile_loss`, `advantage_weights`) live in offline_rl.alg
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import torch
 
@@ -60,26 +61,41 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 class IQLAgent:
-    """Discrete IQL: Q(s, .), its Polyak target, V(s), and a categorical policy pi(a | s)."""
+    """Discrete IQL: Q(s, .), its Polyak target, V(s), and a categorical policy pi(a | s).
 
-    def __init__(self, spec: DatasetSpec, config: IQLDiscreteConfig | None = None,
-                 device: str | torch.device = "cpu"):
-        if not spec.discrete:
-            raise ValueError("this IQLAgent is for discrete actions; use offline_rl.algos.iql for continuous ones")
-        self.config = c = config or IQLDiscreteConfig()
+        agent = IQLAgent(obs_dim=4, n_actions=2, expectile=0.9)     # plain dimensions and hyper-parameters
+        agent = IQLAgent.from_spec(spec)                             # a dataset's sizes and statistics
+    """
+
+    def __init__(self, obs_dim: int, n_actions: int, config: IQLDiscreteConfig | None = None,
+                 device: str | torch.device = "cpu", obs_mean: Sequence[float] | torch.Tensor | None = None,
+                 obs_std: Sequence[float] | torch.Tensor | None = None, **hyperparameters: Any):
+        config = config or IQLDiscreteConfig()
+        self.config = c = dataclasses.replace(config, **hyperparameters) if hyperparameters else config
         if c.policy_extraction not in EXTRACTIONS:
             raise ValueError(f"policy_extraction must be one of {EXTRACTIONS}, got '{c.policy_extraction}'")
         if not 0.0 < c.expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {c.expectile}")
         self.device = get_device(str(device))
-        self.spec = spec
-        self.normalizer = ObsNormalizer(spec.obs_mean, spec.obs_std, enabled=c.normalize_obs).to(self.device)
-        self.q = DiscreteQ(spec.obs_dim, spec.n_actions, c.hidden).to(self.device)
+        if obs_mean is None:
+            self.normalizer = ObsNormalizer.identity(obs_dim)
+        else:
+            self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs)
+        self.normalizer.to(self.device)
+        self.q = DiscreteQ(obs_dim, n_actions, c.hidden).to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.v = mlp(spec.obs_dim, 1, c.hidden).to(self.device)
-        self.actor = CategoricalActor(spec.obs_dim, spec.n_actions, c.hidden).to(self.device)
+        self.v = mlp(obs_dim, 1, c.hidden).to(self.device)
+        self.actor = CategoricalActor(obs_dim, n_actions, c.hidden).to(self.device)
         params = itertools.chain(self.q.parameters(), self.v.parameters(), self.actor.parameters())
         self.optimizer = make_adam(params, c.lr)
+
+    @classmethod
+    def from_spec(cls, spec: DatasetSpec, config: IQLDiscreteConfig | None = None,
+                  device: str | torch.device = "cpu", **hyperparameters: Any) -> "IQLAgent":
+        """The agent for a dataset: its sizes and its observation statistics."""
+        if not spec.discrete:
+            raise ValueError("this IQLAgent is for discrete actions; use offline_rl.algos.iql for continuous ones")
+        return cls(spec.obs_dim, spec.n_actions, config, device, spec.obs_mean, spec.obs_std, **hyperparameters)
 
     def losses(self, batch: Batch) -> dict[str, torch.Tensor]:
         """The three losses (with graphs) and the metrics (detached), on one batch."""
@@ -105,13 +121,18 @@ class IQLAgent:
                 "q_mean": q_data.detach().mean(), "q_max": q_det.max(), "q_min": q_det.min(),
                 "v_mean": v.detach().mean(), "adv_mean": adv.mean(), "weight_mean": weights.mean()}
 
-    def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
+    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """L_V + L_Q + L_pi (one backward gives each network its own gradient) and the detached metrics."""
         out = self.losses(batch)
+        return out["loss_v"] + out["loss_q"] + out["loss_pi"], {k: t.detach() for k, t in out.items()}
+
+    def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
+        loss, metrics = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
-        (out["loss_v"] + out["loss_q"] + out["loss_pi"]).backward()
+        loss.backward()
         self.optimizer.step()
         polyak_update(self.q_target, self.q, self.config.target_tau)
-        return {k: t.detach() for k, t in out.items()}
+        return metrics
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """Q(s, .) for raw (unnormalized) observations, no gradient."""
@@ -132,15 +153,17 @@ class IQLAgent:
         return TorchPolicy(fn, self.device, self.normalizer)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"q": self.q.state_dict(), "q_target": self.q_target.state_dict(), "v": self.v.state_dict(),
-                "actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict()}
+        return {name: getattr(self, name).state_dict() for name in self._STATE}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for name in ("q", "q_target", "v", "actor", "optimizer"):
-            getattr(self, name).load_state_dict(state[name])
+        for name in self._STATE:
+            if name in state:
+                getattr(self, name).load_state_dict(state[name])
+
+    _STATE = ("q", "q_target", "v", "actor", "optimizer", "normalizer")
 
 
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,
                dataset=None, **overrides) -> IQLAgent:
     """Called by offline_rl.algos.iql.make_agent for discrete datasets (`offline-rl train iql`)."""
-    return IQLAgent(spec, make_config(IQLDiscreteConfig, preset, PRESETS, overrides, "iql"), device)
+    return IQLAgent.from_spec(spec, make_config(IQLDiscreteConfig, preset, PRESETS, overrides, "iql"), device)

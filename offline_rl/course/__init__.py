@@ -42,6 +42,7 @@ LESSONS = [
     Lesson(3, "03_iql.py", "Implicit Q-learning: expectiles, never querying unseen actions"),
     Lesson(4, "04_decision_transformer.py", "The Decision Transformer: RL as sequence modelling"),
     Lesson(5, "05_iql_adroit_pen.py", "IQL on the Adroit hand pen (continuous control, Minari)"),
+    Lesson(6, "06_which_method.py", "Which method when: BC, naive DQN, CQL, IQL and DT on the same data"),
 ]
 
 EXERCISES = [
@@ -72,23 +73,58 @@ class LessonArgs:
         return get_device(self.device)
 
 
-def lesson_args(number: int, argv: list[str] | None = None) -> LessonArgs:
-    """Parse the lesson's options; unknown arguments (Jupyter's own) are ignored."""
+def in_notebook() -> bool:
+    """True inside a Jupyter/IPython kernel (whose command line is the kernel's, not the lesson's)."""
+    return "ipykernel" in sys.modules
+
+
+def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False) -> LessonArgs:
+    """Parse the lesson's options; unknown arguments (Jupyter's own) are ignored.
+
+    `quick` is the lesson's `QUICK = ...` line (what a notebook user edits); `--quick` on the command line
+    turns it on too. In a kernel the command line is ignored.
+    """
     p = argparse.ArgumentParser(description=f"lesson {number}")
     p.add_argument("--quick", action="store_true", help="a small budget (seconds to a minute)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--out", default=None, help=f"output folder (default results/lesson_{number:02d})")
-    argv = sys.argv[1:] if argv is None else argv
-    if "ipykernel" in sys.modules and argv is sys.argv[1:]:
-        argv = []
+    if argv is None:
+        argv = [] if in_notebook() else sys.argv[1:]
     a, _ = p.parse_known_args(argv)
+    a.quick = bool(a.quick or quick)
     out = Path(a.out) if a.out else Path("results") / f"lesson_{number:02d}"
     out.mkdir(parents=True, exist_ok=True)
     configure_threads()
     seed_everything(a.seed)
     get_device(a.device)  # fail early with a clear message when cuda is asked for and absent
     return LessonArgs(number=number, quick=a.quick, seed=a.seed, device=a.device, out=out)
+
+
+def show_source(*objects: Any) -> str:
+    """Print the source code of functions, methods or classes, each headed by its file and line numbers.
+
+    Lessons call it to show the code they run (`show_source(CQLAgent.loss, cql_penalty)`): what is printed
+    is what is executed, read from the package's files at the moment the lesson runs.
+    """
+    import inspect
+    import textwrap
+
+    parts = []
+    for obj in objects:
+        target = inspect.unwrap(obj)
+        lines, start = inspect.getsourcelines(target)
+        path = Path(inspect.getsourcefile(target)).resolve()
+        try:
+            shown = path.relative_to(REPO_ROOT)
+        except ValueError:  # an installed (non-editable) package: show the path inside it
+            shown = Path(*path.parts[path.parts.index("offline_rl"):]) if "offline_rl" in path.parts else path
+        name = getattr(target, "__qualname__", getattr(target, "__name__", repr(target)))
+        header = f"# {name}: {shown.as_posix()}, lines {start}-{start + len(lines) - 1}"
+        parts.append(header + "\n" + textwrap.dedent("".join(lines)).rstrip())
+    text = "\n\n".join(parts)
+    print(text)
+    return text
 
 
 class LessonReport:

@@ -1,0 +1,127 @@
+"""Run independent jobs (seeds, settings) over every core: one fresh process per job, one torch thread each.
+
+    results = run_parallel(offline_rl.course.cartpole.run_job, [{"algo": "cql", "seed": s} for s in range(5)])
+
+Why processes, and why fresh ones:
+- torch's OpenMP threads busy-spin; several multi-threaded trainings on a 2-core machine stall each other,
+  while one thread per process trains small networks as fast and uses every core;
+- each worker is a new interpreter that imports only the package (`python -m offline_rl.parallel`), so a
+  lesson or notebook that calls `run_parallel` is never re-executed in the workers (what
+  multiprocessing's spawn does with an unguarded script), and no forked torch state is shared.
+
+`fn` must be importable by name (a module-level function of an installed module), its keyword arguments
+and result picklable. Every job seeds itself, so a job gives the same result in a worker as in-process
+(`workers=1` runs them in this process, one after another).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+
+class JobFailed(RuntimeError):
+    """A job raised in its worker; the message holds the job's arguments and the worker's error output."""
+
+
+def default_workers() -> int:
+    """The number of cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _name_of(fn: Callable) -> str:
+    mod, qual = getattr(fn, "__module__", None), getattr(fn, "__qualname__", "")
+    if not mod or mod == "__main__" or "<" in qual:
+        raise ValueError(f"run_parallel needs a function importable by name (module-level, in an installed module); "
+                         f"{fn!r} is defined in {mod or 'no module'}: move it into a module, or pass workers=1")
+    return f"{mod}:{qual}"
+
+
+def _resolve(name: str) -> Callable:
+    mod, _, qual = name.partition(":")
+    obj: Any = importlib.import_module(mod)
+    for part in qual.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _run_in_worker(name: str, job: dict[str, Any], threads: int) -> Any:
+    with tempfile.TemporaryDirectory(prefix="offline_rl_job_") as tmp:
+        job_file, out_file = Path(tmp) / "job.pkl", Path(tmp) / "result.pkl"
+        job_file.write_bytes(pickle.dumps((name, job)))
+        # The worker imports what this process can import (its sys.path), on `threads` torch threads.
+        path = os.pathsep.join(p for p in sys.path if p and Path(p).exists())
+        env = {**os.environ, "PYTHONPATH": path, "OFFLINE_RL_THREADS": str(threads),
+               "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads), "MPLBACKEND": "Agg"}
+        proc = subprocess.run([sys.executable, "-m", "offline_rl.parallel", str(job_file), str(out_file)],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if proc.returncode != 0 or not out_file.exists():
+            tail = "\n".join(proc.stdout.strip().splitlines()[-25:])
+            raise JobFailed(f"job {name}({job}) failed in its worker (exit status {proc.returncode}):\n{tail}")
+        ok, value = pickle.loads(out_file.read_bytes())
+        if not ok:
+            raise JobFailed(f"job {name}({job}) raised in its worker:\n{value}")
+        return value
+
+
+def run_parallel(fn: Callable, jobs: Sequence[dict[str, Any]], workers: int | None = None, threads: int = 1,
+                 progress: bool = True, desc: str = "runs") -> list[Any]:
+    """`[fn(**job) for job in jobs]`, the jobs spread over `workers` processes (default: every core).
+
+    Results come back in the order of `jobs`. A job that fails raises JobFailed (naming the job) once the
+    jobs already started have finished; Ctrl-C stops the workers.
+    """
+    jobs = [dict(j) for j in jobs]
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    bar = None
+    if progress and len(jobs) > 1:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(jobs), desc=desc, dynamic_ncols=True)
+    try:
+        if workers == 1 or len(jobs) <= 1:
+            out = []
+            for job in jobs:
+                out.append(fn(**job))
+                if bar is not None:
+                    bar.update(1)
+            return out
+        name = _name_of(fn)
+        with ThreadPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+            futures = [pool.submit(_run_in_worker, name, job, threads) for job in jobs]
+            if bar is not None:
+                for f in futures:
+                    f.add_done_callback(lambda _f: bar.update(1))
+            return [f.result() for f in futures]
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _worker_main(job_file: str, out_file: str) -> int:
+    """Entry point of a worker: run one pickled job, pickle (ok, result or traceback) to `out_file`."""
+    import traceback
+
+    name, job = pickle.loads(Path(job_file).read_bytes())
+    try:
+        result = (True, _resolve(name)(**job))
+    except BaseException:  # noqa: BLE001 - reported to the parent with the job that raised it
+        result = (False, traceback.format_exc())
+    Path(out_file).write_bytes(pickle.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_worker_main(sys.argv[1], sys.argv[2]))
