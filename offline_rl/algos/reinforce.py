@@ -207,9 +207,9 @@ def train_expert(config: ReinforceConfig | None = None, device: str | torch.devi
 
 
 def save_expert(result: ReinforceResult, path: str | Path) -> None:
-    from offline_rl.training import save_checkpoint
+    from offline_rl.training import CHECKPOINT_FORMAT, save_checkpoint
 
-    save_checkpoint(path, {"format": 1, "actor": result.actor.state_dict(),
+    save_checkpoint(path, {"format": CHECKPOINT_FORMAT, "actor": result.actor.state_dict(),
                            "config": dataclasses.asdict(result.config), "iterations": result.iterations,
                            "seconds": result.seconds, "env_steps": result.env_steps,
                            "batch_returns": result.batch_returns, "checks": result.checks})
