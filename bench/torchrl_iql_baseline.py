@@ -3,7 +3,8 @@
 Written from the tutorial's description (not its text): a `MinariExperienceReplay` replay buffer
 (SamplerWithoutReplacement, DoubleToFloat) of the Minari dataset, a `GymEnv("AdroitHandPen-v1")`
 evaluation env (gymnasium-robotics' default 200-step TimeLimit, DoubleToFloat), TorchRL's `IQLLoss` with
-an MLP [128, 128] tanh-Normal actor (NormalParamExtractor, scale lower bound 0.1), a Q and a V MLP,
+an MLP [128, 128] tanh-Normal actor (NormalParamExtractor, scale lower bound 0.1), a Q and a V MLP (all
+ReLU: TorchRL's `MLP` defaults to Tanh, while the tutorial and our preset use ReLU),
 temperature 3, expectile 0.7, l2 loss, gamma 0.99, `SoftUpdate(tau=0.005)`, one Adam (3e-4) over all,
 batch 256, and an evaluation that rolls the deterministic policy out one episode at a time.
 
@@ -51,15 +52,16 @@ def build(dataset_id: str, minari_path: str | None, root: str, episode_steps: in
     action_spec = env.action_spec
     act_dim = action_spec.shape[-1]
 
-    actor_net = torch.nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=[128, 128]),
+    relu = {"num_cells": [128, 128], "activation_class": torch.nn.ReLU}  # TorchRL's MLP default would be Tanh
+    actor_net = torch.nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, **relu),
                                     NormalParamExtractor(scale_lb=0.1))
     actor = ProbabilisticActor(TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
                                in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
                                distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
                                return_log_prob=False)
-    qvalue = ValueOperator(MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=[128, 128]),
+    qvalue = ValueOperator(MLP(in_features=obs_dim + act_dim, out_features=1, **relu),
                            in_keys=["observation", "action"])
-    value = ValueOperator(MLP(in_features=obs_dim, out_features=1, num_cells=[128, 128]), in_keys=["observation"])
+    value = ValueOperator(MLP(in_features=obs_dim, out_features=1, **relu), in_keys=["observation"])
     loss = IQLLoss(actor, qvalue, value, temperature=3.0, expectile=0.7, loss_function="l2")
     loss.make_value_estimator(gamma=0.99)
     updater = SoftUpdate(loss, tau=0.005)

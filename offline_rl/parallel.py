@@ -12,6 +12,11 @@ Why processes, and why fresh ones:
 `fn` must be importable by name (a module-level function of an installed module), its keyword arguments
 and result picklable. Every job seeds itself, so a job gives the same result in a worker as in-process
 (`workers=1` runs them in this process, one after another).
+
+Beyond one machine, `executor="ray"` runs the same jobs as Ray tasks (one CPU and one torch thread each),
+on a local Ray instance or on the cluster at `ray_address` (`pip install -e ".[ray]"`; nothing else in the
+package needs Ray). A task runs on whichever node Ray picks: give it everything it needs in its arguments
+and bring back what it makes in its result, not in files on that node (`offline_rl.sweep` does so).
 """
 
 from __future__ import annotations
@@ -61,8 +66,7 @@ def _run_in_worker(name: str, job: dict[str, Any], threads: int) -> Any:
         job_file.write_bytes(pickle.dumps((name, job)))
         # The worker imports what this process can import (its sys.path), on `threads` torch threads.
         path = os.pathsep.join(p for p in sys.path if p and Path(p).exists())
-        env = {**os.environ, "PYTHONPATH": path, "OFFLINE_RL_THREADS": str(threads),
-               "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads), "MPLBACKEND": "Agg"}
+        env = {**os.environ, "PYTHONPATH": path, **_thread_env(threads)}
         proc = subprocess.run([sys.executable, "-m", "offline_rl.parallel", str(job_file), str(out_file)],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         if proc.returncode != 0 or not out_file.exists():
@@ -75,13 +79,17 @@ def _run_in_worker(name: str, job: dict[str, Any], threads: int) -> Any:
 
 
 def run_parallel(fn: Callable, jobs: Sequence[dict[str, Any]], workers: int | None = None, threads: int = 1,
-                 progress: bool = True, desc: str = "runs") -> list[Any]:
+                 progress: bool = True, desc: str = "runs", executor: str = "local",
+                 ray_address: str | None = None) -> list[Any]:
     """`[fn(**job) for job in jobs]`, the jobs spread over `workers` processes (default: every core).
 
     Results come back in the order of `jobs`. A job that fails raises JobFailed (naming the job) once the
-    jobs already started have finished; Ctrl-C stops the workers.
+    jobs already started have finished; Ctrl-C stops the workers. `executor="ray"` runs the jobs as Ray
+    tasks instead (on the cluster at `ray_address`, else on a local Ray instance of `workers` CPUs).
     """
     jobs = [dict(j) for j in jobs]
+    if executor not in ("local", "ray"):
+        raise ValueError(f"executor must be 'local' or 'ray', got '{executor}'")
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
@@ -91,6 +99,8 @@ def run_parallel(fn: Callable, jobs: Sequence[dict[str, Any]], workers: int | No
 
         bar = tqdm(total=len(jobs), desc=desc, dynamic_ncols=True)
     try:
+        if executor == "ray":
+            return _run_ray(fn, jobs, workers, threads, ray_address, bar)
         if workers == 1 or len(jobs) <= 1:
             out = []
             for job in jobs:
@@ -108,6 +118,61 @@ def run_parallel(fn: Callable, jobs: Sequence[dict[str, Any]], workers: int | No
     finally:
         if bar is not None:
             bar.close()
+
+
+def _thread_env(threads: int) -> dict[str, str]:
+    return {"OFFLINE_RL_THREADS": str(threads), "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
+            "MPLBACKEND": "Agg"}
+
+
+def _ray_task(name: str, job: dict[str, Any], threads: int) -> tuple[bool, Any]:
+    """What a Ray task runs: one job on `threads` torch threads; (ok, result or traceback)."""
+    import traceback
+
+    import torch
+
+    torch.set_num_threads(threads)  # Ray reuses its worker processes: set it for every task
+    try:
+        return True, _resolve(name)(**job)
+    except BaseException:  # noqa: BLE001 - reported to the driver with the job that raised it
+        return False, traceback.format_exc()
+
+
+def _run_ray(fn: Callable, jobs: list[dict[str, Any]], workers: int, threads: int, address: str | None,
+             bar) -> list[Any]:
+    """The jobs as Ray tasks of one CPU each; results in job order (see run_parallel)."""
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("executor 'ray' needs Ray, an optional extra: pip install -e \".[ray]\" "
+                         "(or pip install 'ray[default]'); or use the local executor") from None
+    name = _name_of(fn)
+    started = not ray.is_initialized()
+    if started:
+        runtime_env: dict[str, Any] = {"env_vars": _thread_env(threads)}
+        if address is not None:  # a cluster: ship this package's code to its nodes with the tasks
+            import offline_rl
+
+            runtime_env["py_modules"] = [offline_rl]
+        ray.init(address=address, num_cpus=workers if address is None else None, runtime_env=runtime_env,
+                 include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        task = ray.remote(num_cpus=1)(_ray_task)
+        refs = [task.remote(name, job, threads) for job in jobs]
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            if bar is not None:
+                bar.update(len(done))
+        results = ray.get(refs)
+    finally:
+        if started:
+            ray.shutdown()
+    failed = [(job, value) for job, (ok, value) in zip(jobs, results) if not ok]
+    if failed:
+        job, value = failed[0]
+        raise JobFailed(f"job {name}({job}) raised in its Ray task:\n{value}")
+    return [value for _, value in results]
 
 
 def _worker_main(job_file: str, out_file: str) -> int:

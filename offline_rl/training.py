@@ -117,6 +117,96 @@ class TrainLog:
         return dataclasses.asdict(self)
 
 
+class StopOnSignal:
+    """Within `with StopOnSignal() as stop:`, SIGINT/SIGTERM only set `stop.signal` (their name), so the loop
+    can write a checkpoint before it stops. Outside the main thread it installs nothing."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+        self._old: dict = {}
+
+    def _handler(self, signum, _frame) -> None:
+        self.signal = signal.Signals(signum).name
+
+    def __enter__(self) -> "StopOnSignal":
+        try:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handler)
+        except ValueError:  # not the main thread: no signal handling
+            self._old = {}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, h in self._old.items():
+            signal.signal(sig, h)
+
+
+def window_values(window: list[dict[str, torch.Tensor]]) -> tuple[list[str], torch.Tensor]:
+    """The metrics of a log window as (names, values) with values of shape (steps, names, ...), on the CPU:
+    the loop's one host sync per window."""
+    names = list(window[0])
+    return names, torch.stack([torch.stack([m[k].detach().float() for k in names]) for m in window]).cpu()
+
+
+def check_window(names: list[str], values: torch.Tensor, window_start: int, max_abs_q: float | None = None,
+                 ckpt_path: Path | None = None) -> dict[str, float]:
+    """The window's mean of each metric; raises TrainingDiverged, naming the metric and the step, when a
+    value is not finite or |q_max| / |q_min| passed `max_abs_q`. `values`: (steps, names)."""
+    kept = (f", the last good checkpoint ({ckpt_path}) was kept"
+            if ckpt_path is not None and Path(ckpt_path).exists() else "")
+    finite = torch.isfinite(values)
+    if not bool(finite.all()):
+        row, col = map(int, (~finite).nonzero()[0])
+        raise TrainingDiverged(f"'{names[col]}' became {values[row, col].item()} at step {window_start + row + 1}; "
+                               f"training stopped" + kept)
+    if max_abs_q is not None:
+        for qname in ("q_max", "q_min"):
+            if qname in names:
+                col = names.index(qname)
+                over = (values[:, col].abs() > max_abs_q).nonzero()
+                if len(over):
+                    row = int(over[0])
+                    raise TrainingDiverged(f"'{qname}' = {values[row, col].item():.4g} passed --max-abs-q {max_abs_q} "
+                                           f"at step {window_start + row + 1}; training stopped" + kept)
+    return dict(zip(names, values.mean(0).tolist()))
+
+
+def record_window(log: TrainLog, step: int, means: dict[str, float]) -> None:
+    log.steps.append(step)
+    for k, v in means.items():
+        log.metrics.setdefault(k, []).append(v)
+
+
+def record_eval(log: TrainLog, step: int, res: EvalResult) -> None:
+    log.eval_steps.append(step)
+    log.eval_return_mean.append(res.mean)
+    log.eval_return_std.append(res.std)
+    if res.normalized is not None:
+        log.eval_normalized_mean.append(float(res.normalized.mean()))
+
+
+def write_checkpoint(path: Path, agent: Any, sampler: Any, step: int, log: TrainLog, train_seconds: float,
+                     extra: dict | None = None) -> None:
+    """Nets, optimizers, sampler, RNG states, step and curves, atomically; refuses non-finite parameters."""
+    state = agent.state_dict()
+    bad = _non_finite_tensor(state)
+    if bad:
+        raise TrainingDiverged(f"parameter '{bad}' is not finite at step {step}; the last good "
+                               f"checkpoint ({path}) was kept")
+    save_checkpoint(path, {"format": CHECKPOINT_FORMAT, "agent": state, "sampler": sampler.state_dict(),
+                           "rng": rng_state(), "step": step, "log": log.as_dict(),
+                           "train_seconds": train_seconds, **(extra or {})})
+
+
+def read_checkpoint_into(path: Path, agent: Any, sampler: Any) -> tuple[int, TrainLog, float]:
+    """Load a checkpoint into `agent`, `sampler` and the global RNGs; (step, log, train_seconds)."""
+    payload = load_checkpoint(path, map_location="cpu")
+    agent.load_state_dict(payload["agent"])
+    sampler.load_state_dict(payload["sampler"])
+    set_rng_state(payload["rng"])
+    return int(payload["step"]), TrainLog(**payload["log"]), float(payload.get("train_seconds", 0.0))
+
+
 def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = None,
           eval_env: str | Callable | None = None, eval_every: int = 0, eval_episodes: int = 10,
           eval_num_envs: int = 8, final_episodes: int = 0, seed: int = 0, log_every: int = 100,
@@ -136,40 +226,15 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
     if resume:
         if ckpt_path is None or not ckpt_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
-        payload = load_checkpoint(ckpt_path, map_location="cpu")
-        agent.load_state_dict(payload["agent"])
-        sampler.load_state_dict(payload["sampler"])
-        set_rng_state(payload["rng"])
-        log = TrainLog(**payload["log"])
-        start, train_seconds = int(payload["step"]), float(payload.get("train_seconds", 0.0))
+        start, log, train_seconds = read_checkpoint_into(ckpt_path, agent, sampler)
 
     def checkpoint(step: int) -> None:
-        if ckpt_path is None:
-            return
-        state = agent.state_dict()
-        bad = _non_finite_tensor(state)
-        if bad:
-            raise TrainingDiverged(f"parameter '{bad}' is not finite at step {step}; the last good "
-                                   f"checkpoint ({ckpt_path}) was kept")
-        save_checkpoint(ckpt_path, {"format": CHECKPOINT_FORMAT, "agent": state, "sampler": sampler.state_dict(),
-                                    "rng": rng_state(), "step": step, "log": log.as_dict(),
-                                    "train_seconds": train_seconds, **(extra_checkpoint or {})})
+        if ckpt_path is not None:
+            write_checkpoint(ckpt_path, agent, sampler, step, log, train_seconds, extra_checkpoint)
 
     def run_eval(n_episodes: int, step: int) -> EvalResult:
         return evaluate(agent.policy(), eval_env, episodes=n_episodes, num_envs=eval_num_envs,
                         seed=eval_seed(seed, step), ref_min_score=ref_min_score, ref_max_score=ref_max_score)
-
-    stop = {"signal": None}
-
-    def handler(signum, _frame):
-        stop["signal"] = signal.Signals(signum).name
-
-    old_handlers = {}
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old_handlers[sig] = signal.signal(sig, handler)
-    except ValueError:  # not the main thread: no signal handling
-        old_handlers = {}
 
     bar = None
     if progress:
@@ -180,47 +245,23 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
     window_start = start
     last_return = log.eval_return_mean[-1] if log.eval_return_mean else float("nan")
     try:
-        t0 = time.perf_counter()
-        for step in range(start + 1, steps + 1):
-            window.append(agent.train_step(sampler.sample()))
-            at_log = step % log_every == 0 or step == steps
-            at_ckpt = checkpoint_every > 0 and step % checkpoint_every == 0
-            at_eval = eval_every > 0 and eval_env is not None and step % eval_every == 0
-            if at_log or at_ckpt or at_eval or stop["signal"]:
-                names = list(window[0])
-                values = torch.stack([torch.stack([m[k].detach().float() for k in names]) for m in window]).cpu()
-                finite = torch.isfinite(values)
-                if not bool(finite.all()):
-                    row, col = map(int, (~finite).nonzero()[0])
-                    raise TrainingDiverged(
-                        f"'{names[col]}' became {values[row, col].item()} at step {window_start + row + 1}; "
-                        f"training stopped" + (f", the last good checkpoint ({ckpt_path}) was kept"
-                                               if ckpt_path is not None and ckpt_path.exists() else ""))
-                if max_abs_q is not None:
-                    for qname in ("q_max", "q_min"):
-                        if qname in names:
-                            col = names.index(qname)
-                            over = (values[:, col].abs() > max_abs_q).nonzero()
-                            if len(over):
-                                row = int(over[0])
-                                raise TrainingDiverged(
-                                    f"'{qname}' = {values[row, col].item():.4g} passed --max-abs-q {max_abs_q} at "
-                                    f"step {window_start + row + 1}; training stopped" +
-                                    (f", the last good checkpoint ({ckpt_path}) was kept"
-                                     if ckpt_path is not None and ckpt_path.exists() else ""))
-                means = dict(zip(names, values.mean(0).tolist()))
-                log.steps.append(step)
-                for k, v in means.items():
-                    log.metrics.setdefault(k, []).append(v)
+        with StopOnSignal() as stop:
+            t0 = time.perf_counter()
+            for step in range(start + 1, steps + 1):
+                window.append(agent.train_step(sampler.sample()))  # metrics stay on the device: no sync here
+                at_log = step % log_every == 0 or step == steps
+                at_ckpt = checkpoint_every > 0 and step % checkpoint_every == 0
+                at_eval = eval_every > 0 and eval_env is not None and step % eval_every == 0
+                if not (at_log or at_ckpt or at_eval or stop.signal):
+                    continue
+                names, values = window_values(window)
+                means = check_window(names, values, window_start, max_abs_q, ckpt_path)
+                record_window(log, step, means)
                 window, window_start = [], step
                 train_seconds += time.perf_counter() - t0
                 if at_eval:
                     res = run_eval(eval_episodes, step)
-                    log.eval_steps.append(step)
-                    log.eval_return_mean.append(res.mean)
-                    log.eval_return_std.append(res.std)
-                    if res.normalized is not None:
-                        log.eval_normalized_mean.append(float(res.normalized.mean()))
+                    record_eval(log, step, res)
                     last_return = res.mean
                 if on_log is not None:
                     on_log(step, means)
@@ -229,20 +270,18 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
                     shown = f"{last_return:.1f}" if math.isfinite(last_return) else "no eval yet"
                     bar.set_postfix({loss_key: f"{means[loss_key]:.4g}", "return": shown}, refresh=False)
                     bar.update(step - bar.n)
-                if at_ckpt or stop["signal"]:
+                if at_ckpt or stop.signal:
                     checkpoint(step)
-                if stop["signal"]:
+                if stop.signal:
                     raise TrainingInterrupted(
-                        f"{stop['signal']} at step {step}: " + (f"checkpoint saved to {ckpt_path}; continue with "
-                                                                 f"--resume {ckpt_path.parent}" if ckpt_path
-                                                                 else "no output directory, nothing saved"))
+                        f"{stop.signal} at step {step}: " + (f"checkpoint saved to {ckpt_path}; continue with "
+                                                             f"--resume {ckpt_path.parent}" if ckpt_path
+                                                             else "no output directory, nothing saved"))
                 t0 = time.perf_counter()
-        train_seconds += time.perf_counter() - t0 if window else 0.0
+            train_seconds += time.perf_counter() - t0 if window else 0.0
     finally:
         if bar is not None:
             bar.close()
-        for sig, h in old_handlers.items():
-            signal.signal(sig, h)
 
     final = None
     if final_episodes > 0 and eval_env is not None:
@@ -252,6 +291,24 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
     return {"log": log.as_dict(), "steps_done": steps,
             "train_steps_per_s": (steps / train_seconds) if train_seconds > 0 and done > 0 else None,
             "train_seconds": train_seconds, "final": final.summary() if final else None, "final_eval": final}
+
+
+def compile_agent(agent: Any, **compile_kwargs: Any) -> Any:
+    """Compile the agent's training step with torch.compile, in place; returns the agent.
+
+    `agent.loss(batch)` is replaced by its compiled version: one graph of the forward pass and, through
+    AOTAutograd, of its backward, so `train_step` (zero_grad, `loss.backward()`, the optimizer, Polyak) runs
+    compiled kernels for everything but two calls that already are one kernel each: the fused Adam step (which
+    torch.compile deliberately leaves to PyTorch's own fused kernel) and the `_foreach_lerp_` of Polyak. The
+    Python bookkeeping of `train_step` (learning-rate schedules, step counters) stays eager, so nothing
+    recompiles as the step count grows. The first steps pay the compilation (tens of seconds on a CPU);
+    the results equal eager ones to float round-off (bench/bench_speed.py measures both).
+    """
+    if not hasattr(agent, "loss"):
+        raise ValueError(f"{type(agent).__name__} has no loss(batch) method; compile_agent compiles that")
+    kwargs = {"dynamic": False, **compile_kwargs}
+    agent.loss = torch.compile(agent.loss, **kwargs)  # an instance attribute: train_step's self.loss finds it
+    return agent
 
 
 def smooth(x: list[float] | np.ndarray, k: int = 5) -> np.ndarray:

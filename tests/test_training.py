@@ -161,3 +161,36 @@ def test_rng_state_round_trips_through_plain_tensors():
     torch.manual_seed(99)
     set_rng_state(state)
     assert (random.random(), np.random.rand(), torch.rand(1).item()) == expected
+
+
+def test_compile_agent_compiles_the_loss_and_trains_like_eager():
+    """compile_agent swaps the agent's loss for a torch.compile'd one (backend "eager" here: Dynamo's graph
+    capture without code generation, so the test takes seconds); train_step then runs through the captured
+    graph and gives the eager parameters, and nothing recompiles as the steps go by."""
+    import torch._dynamo
+
+    from offline_rl.algos.cql import make_agent
+    from offline_rl.course.cartpole import dataset
+    from offline_rl.data import DatasetSpec, EpochSampler
+    from offline_rl.training import compile_agent
+    from offline_rl.utils import seed_everything
+
+    ds = dataset(seed=0, episodes=5)
+    spec = DatasetSpec.from_dataset(ds)
+    agents = []
+    for _ in range(2):
+        seed_everything(0)
+        agents.append(make_agent(spec, hidden=(16, 16), batch_size=32))
+    torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
+    compile_agent(agents[1], backend="eager")
+    assert agents[1].loss is not type(agents[1]).loss
+    for agent in agents:
+        sampler = EpochSampler(ds, 32, seed=0)
+        for _ in range(25):
+            agent.train_step(sampler.sample())
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] >= 1  # the loss was captured ...
+    assert all(torch.equal(a, b) for a, b in zip(agents[0].q.parameters(), agents[1].q.parameters()))
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] <= 2  # ... once, not once per step
+    with pytest.raises(ValueError, match="no loss"):
+        compile_agent(object())

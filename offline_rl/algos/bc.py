@@ -92,14 +92,14 @@ class BehavioralCloning:
             logits = self.actor(obs)
             loss = F.cross_entropy(logits, actions.long().view(-1))
             acc = (logits.argmax(-1) == actions.long().view(-1)).float().mean()
-            return loss, {"accuracy": acc.detach()}
+            return loss, {"loss_bc": loss.detach(), "accuracy": acc.detach()}
         if c.continuous_loss == "mse":
             mse = (self.actor.act(obs, deterministic=True) - actions).pow(2).sum(-1).mean()
-            return mse, {"action_mse": mse.detach()}
+            return mse, {"loss_bc": mse.detach(), "action_mse": mse.detach()}
         loss = -self.actor.log_prob(obs, actions).mean()
         with torch.no_grad():  # a side metric: how far the evaluation action max_action * tanh(mu) is
             mse = (self.actor.act(obs, deterministic=True) - actions).pow(2).sum(-1).mean()
-        return loss, {"action_mse": mse}
+        return loss, {"loss_bc": loss.detach(), "action_mse": mse}
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         self.actor.train()
@@ -109,7 +109,7 @@ class BehavioralCloning:
         if self.config.grad_clip is not None:
             torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.config.grad_clip)
         self.optimizer.step()
-        return {"loss_bc": loss.detach(), **metrics}
+        return metrics
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
