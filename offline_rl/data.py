@@ -431,10 +431,9 @@ def _minari_data_file(dataset_id: str) -> Path:
 
 def _not_found_message(dataset_id: str, reason: str) -> str:
     return (f"Minari dataset '{dataset_id}' is not stored under {_minari_root()} and could not be downloaded "
-            f"({reason}). Point MINARI_DATASETS_PATH (or --minari-path) at a folder that holds it, e.g. "
-            "../shared/data/minari for the stand-ins dapg/pen/expert-25ep-v0 and dapg/pen/expert-250ep-v0; "
-            "install the download extra (pip install 'offline-rl[download]') when online; or create one with "
-            "`offline-rl dataset collect`.")
+            f"({reason}). Point MINARI_DATASETS_PATH (or --minari-path) at a folder of Minari datasets that holds "
+            f"it (as {dataset_id}/data/main_data.hdf5); install the download extra (pip install "
+            "'offline-rl[download]') when online; or create one with `offline-rl dataset collect`.")
 
 
 def load_minari(dataset_id: str, minari_path: str | os.PathLike | None = None, download: bool = True):

@@ -1,69 +1,433 @@
-"""Plot helpers every lesson uses; headless (Agg), saved as PNG."""
+"""Plot helpers every lesson uses; saved as PNG, and shown inline when run in a notebook.
+
+`save()` is where every figure of the course goes through:
+- it writes the PNG (creating the folder), and in a Jupyter/VS Code/Colab kernel also displays that very
+  PNG inline (a script stays headless: the Agg backend);
+- a legend left at matplotlib's default `loc="best"` that still covers plotted data is moved to a free
+  corner of its panel, or outside it on the right when no corner is free (matplotlib's "best" only
+  minimizes overlap, and ignores the inside of shaded bands); names under bars that run into each
+  other are turned 30 degrees;
+- with the environment variable OFFLINE_RL_CHECK_FIGURES=1 (the test suite sets it) it checks what a
+  reader needs: every panel has a title, labelled axes, a legend that covers no data, tick labels and
+  text labels that do not overlap, tick labels of at most 4 significant digits. A figure that fails
+  raises `FigureCheckError` (after it was written), naming the panel and the problem (=warn: a warning);
+  `check_figure(fig)` returns the problems as a list.
+"""
 
 from __future__ import annotations
 
+import os
+import warnings
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import matplotlib
 
-matplotlib.use("Agg")
+from offline_rl.utils import in_notebook
+
+if not in_notebook():  # a kernel keeps its inline backend; scripts and tests are headless
+    matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import Collection, PathCollection, PolyCollection  # noqa: E402
+from matplotlib.image import AxesImage  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch, Rectangle  # noqa: E402
+from matplotlib.text import Text  # noqa: E402
+from matplotlib.transforms import Bbox  # noqa: E402
+
+CHECK_ENV = "OFFLINE_RL_CHECK_FIGURES"  # "1": save() raises FigureCheckError on a figure a reader can't trust;
+# "warn": it only warns
+_BEST = 0  # matplotlib's legend code for loc="best"
+_CORNERS = ["upper right", "upper left", "lower left", "lower right", "upper center", "lower center",
+            "center left", "center right"]
+
+
+class FigureCheckError(ValueError):
+    """A saved figure lacks a title or axis label, or its legend or labels cover something."""
 
 
 def new_figure(ncols: int = 1, nrows: int = 1, width: float = 5.0, height: float = 3.6):
-    fig, axes = plt.subplots(nrows, ncols, figsize=(width * ncols, height * nrows), squeeze=False)
+    """A figure with ncols x nrows panels: (fig, ax) for one panel, (fig, array of axes) for several.
+
+    The figure is not pyplot's: a notebook shows it once, finished, where `save()` writes it (not also
+    half-drawn at the end of the cell that created it), and nothing accumulates in pyplot's figure list.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width * ncols, height * nrows))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, squeeze=False)
     return fig, axes.ravel() if axes.size > 1 else axes[0, 0]
 
 
-def save(fig, path: str | Path) -> Path:
-    """Save a figure as PNG (creating the folder) and close it."""
+def save(fig, path: str | Path, check: bool | None = None) -> Path:
+    """Lay out, fix "best" legends that cover data, save as PNG, show inline in a notebook, close.
+
+    `check` (default: OFFLINE_RL_CHECK_FIGURES=1 in the environment) raises FigureCheckError after saving
+    when `check_figure` finds a problem.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    _tight_layout(fig)
+    _untangle_tick_labels(fig)
+    if any(ax.get_legend() is not None for ax in fig.axes):
+        _free_best_legends(fig)
     fig.savefig(path, dpi=110)
+    mode = _check_mode() if check is None else ("error" if check else "")
+    problems = check_figure(fig) if mode else []
+    if in_notebook():
+        from IPython.display import Image, display
+
+        display(Image(filename=str(path)))  # the very file that was written
     plt.close(fig)
+    if problems and mode == "warn":
+        warnings.warn(f"figure {path}: " + "; ".join(problems), stacklevel=2)
+    elif problems:
+        raise FigureCheckError(f"figure {path}: " + "; ".join(problems))
     return path
+
+
+def _check_mode() -> str:
+    """'error' (OFFLINE_RL_CHECK_FIGURES=1), 'warn' (=warn) or '' (unset: no check)."""
+    value = os.environ.get(CHECK_ENV, "").strip().lower()
+    if value == "warn":
+        return "warn"
+    return "error" if value in ("1", "true", "yes", "on", "error") else ""
+
+
+def _tight_layout(fig) -> None:
+    with warnings.catch_warnings():  # "not compatible with tight_layout" for colorbars: the layout is still fine
+        warnings.simplefilter("ignore", UserWarning)
+        fig.tight_layout()
+
+
+# ---------------------------------------------------------------------- what a reader needs of a figure
+def _data_axes(fig) -> list:
+    """The panels that show data: visible, not colorbars, with at least one plotted artist."""
+    out = []
+    for ax in fig.axes:
+        if not ax.get_visible() or not ax.axison or ax.get_label() == "<colorbar>":
+            continue
+        if ax.lines or ax.collections or ax.patches or ax.images:
+            out.append(ax)
+    return out
+
+
+def _panel_name(ax, i: int) -> str:
+    title = next((ax.get_title(loc) for loc in ("center", "left", "right") if ax.get_title(loc)), "")
+    return f"panel {i + 1}" + (f" '{title}'" if title else "")
+
+
+def _has_label(ax, which: str) -> bool:
+    """An axis label on this panel, or on a panel sharing the axis (sharex/sharey label one of them)."""
+    shared = ax.get_shared_x_axes() if which == "x" else ax.get_shared_y_axes()
+    for other in shared.get_siblings(ax):
+        label = other.get_xlabel() if which == "x" else other.get_ylabel()
+        if label.strip():
+            return True
+    return False
+
+
+def _categorical(axis) -> bool:
+    """Tick labels that are names (a bar per method), not numbers: they label the axis themselves."""
+    import re
+
+    texts = [_plain(t.get_text()) for t in axis.get_ticklabels() if t.get_visible() and t.get_text().strip()]
+    return bool(texts) and not any(re.match(r"\s*[-+]?[0-9.]", t) for t in texts)
+
+
+def _shows_ticks(axis) -> bool:
+    return any(t.get_visible() and t.get_text().strip() for t in axis.get_ticklabels())
+
+
+def _visible_tick_labels(axis) -> list[Text]:
+    lo, hi = sorted(axis.get_view_interval())
+    span = max(hi - lo, 1e-300)
+    out = []
+    for minor in (False, True):
+        locs = axis.get_minorticklocs() if minor else axis.get_majorticklocs()
+        labels = axis.get_ticklabels(minor=minor)
+        for loc, label in zip(locs, labels):
+            inside = lo - 1e-9 * span <= loc <= hi + 1e-9 * span
+            if inside and label.get_visible() and label.get_text().strip():
+                out.append(label)
+    return out
+
+
+_MAX_TICK_DIGITS = 4
+
+
+def _plain(label: str) -> str:
+    """A tick label's mathtext as plain text: "$\\mathdefault{1.1\\times10^{0}}$" -> "1.1x10^0"."""
+    text = label.replace("\\mathdefault", "").replace("$", "").replace("{", "").replace("}", "")
+    return text.replace("\u2212", "-").replace("\\times", "x").replace("×", "x")
+
+
+def _significant_digits(label: str) -> int:
+    """Significant digits of a tick label's number ("1.10254x10^0" -> 6, "500" -> 1, "0.025" -> 2)."""
+    import re
+
+    text = _plain(label)
+    m = re.match(r"\s*[-+]?([0-9]*\.?[0-9]+)", text)
+    if not m:
+        return 0
+    digits = m.group(1).replace(".", "").lstrip("0").rstrip("0")
+    return len(digits)
+
+
+def _overlapping(boxes: list[tuple[str, Bbox]], tol: float = 1.0) -> list[tuple[str, str]]:
+    """Pairs of named boxes that overlap by more than `tol` pixels in both directions."""
+    pairs = []
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            (na, a), (nb, b) = boxes[i], boxes[j]
+            w = min(a.x1, b.x1) - max(a.x0, b.x0)
+            h = min(a.y1, b.y1) - max(a.y0, b.y0)
+            if w > tol and h > tol:
+                pairs.append((na, nb))
+    return pairs
+
+
+def _label_overlaps(labels: list[Text], renderer, tol: float = 1.0) -> list[tuple[str, str]]:
+    """Pairs of tick labels that overlap, turned labels included: each label is the rectangle of its text
+    (length w, height h, angle theta) around the centre of its drawn box; two with the same angle overlap
+    when they are closer than (w1 + w2) / 2 along the text and (h1 + h2) / 2 across it."""
+    rects = []
+    for t in labels:
+        box = t.get_window_extent(renderer)
+        theta = np.deg2rad(t.get_rotation())
+        c, s = abs(np.cos(theta)), abs(np.sin(theta))
+        h = t.get_fontsize() * t.figure.dpi / 72.0  # the height of one line of text, in pixels
+        if c > 1e-6:
+            w = max((box.width - h * s) / c, 0.0)
+        else:
+            w = max(box.height - h * c, 0.0)
+        rects.append((_plain(t.get_text()), np.array([(box.x0 + box.x1) / 2, (box.y0 + box.y1) / 2]), w, h, theta))
+    pairs = []
+    for i in range(len(rects)):
+        for j in range(i + 1, len(rects)):
+            (na, ca, wa, ha, ta), (nb, cb, wb, hb, tb) = rects[i], rects[j]
+            d = cb - ca
+            along, across = np.array([np.cos(ta), np.sin(ta)]), np.array([-np.sin(ta), np.cos(ta)])
+            if abs(ta - tb) > 1e-6:  # different angles: compare the drawn boxes
+                along, across = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+            if abs(d @ along) < (wa + wb) / 2 - tol and abs(d @ across) < (ha + hb) / 2 - tol:
+                pairs.append((na, nb))
+    return pairs
+
+
+def _artist_label(artist) -> str:
+    label = artist.get_label() if hasattr(artist, "get_label") else ""
+    if label and not label.startswith("_"):
+        return f"'{label}'"
+    return type(artist).__name__
+
+
+def legend_covers(ax, legend, renderer) -> list[str]:
+    """The plotted artists of `ax` (lines, markers, bars, bands, images, text) that `legend` covers."""
+    box = legend.get_window_extent(renderer)
+    clip = Bbox.intersection(box, ax.get_window_extent(renderer))  # drawn data is clipped to the panel
+    if clip is None or clip.width <= 1 or clip.height <= 1:
+        return []
+    clip = clip.expanded(0.98, 0.98)  # a hair inside, so a legend touching a line's end does not count
+    covered = []
+
+    def inside(pts: np.ndarray) -> bool:
+        pts = pts[np.isfinite(pts).all(1)]
+        return bool(((pts[:, 0] >= clip.x0) & (pts[:, 0] <= clip.x1) & (pts[:, 1] >= clip.y0)
+                     & (pts[:, 1] <= clip.y1)).any()) if len(pts) else False
+
+    for artist in [*ax.lines, *ax.patches, *ax.collections, *ax.images, *ax.texts]:
+        if artist is legend or not artist.get_visible():
+            continue
+        hit = False
+        if isinstance(artist, Line2D):
+            path = artist.get_transform().transform_path(artist.get_path())
+            hit = inside(path.vertices)
+            if not hit and artist.get_linestyle() not in ("None", "", " ") and len(path.vertices) > 1:
+                hit = bool(path.intersects_bbox(clip, filled=False))
+        elif isinstance(artist, (Rectangle, AxesImage)):  # bars, images
+            hit = artist.get_window_extent(renderer).overlaps(clip)
+        elif isinstance(artist, Patch):
+            path = artist.get_transform().transform_path(artist.get_path())
+            hit = bool(path.intersects_bbox(clip, filled=artist.get_fill()))
+        elif isinstance(artist, PathCollection) and len(artist.get_offsets()):  # scatter points
+            hit = inside(artist.get_offset_transform().transform(np.asarray(artist.get_offsets(), dtype=float)))
+        elif isinstance(artist, Collection):  # error bars (LineCollection), bands (PolyCollection), vlines
+            tr = artist.get_transform()
+            filled = isinstance(artist, PolyCollection)
+            hit = any(tr.transform_path(p).intersects_bbox(clip, filled=filled) for p in artist.get_paths())
+        elif isinstance(artist, Text) and artist.get_text().strip():
+            hit = artist.get_window_extent(renderer).overlaps(clip)
+        if hit:
+            covered.append(_artist_label(artist))
+    return covered
+
+
+def _draw(fig):
+    """Draw `fig` and return its renderer (an Agg canvas is attached when the figure's backend has none)."""
+    if not hasattr(fig.canvas, "get_renderer"):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        FigureCanvasAgg(fig)  # becomes fig.canvas
+    fig.canvas.draw()
+    return fig.canvas.get_renderer()
+
+
+def check_figure(fig) -> list[str]:
+    """What a reader could not trust or read in `fig` (empty when it is fine); see the module docstring."""
+    renderer = _draw(fig)
+    problems = []
+    panels = _data_axes(fig)
+    suptitle = fig._suptitle.get_text().strip() if getattr(fig, "_suptitle", None) is not None else ""
+    if not panels:
+        return ["no panel shows any data"]
+    for i, ax in enumerate(panels):
+        name = _panel_name(ax, i)
+        titled = any(ax.get_title(loc).strip() for loc in ("center", "left", "right"))
+        if not titled and not (suptitle and len(panels) == 1):
+            problems.append(f"{name} has no title")
+        for which, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
+            if _shows_ticks(axis) and not _has_label(ax, which) and not _categorical(axis):
+                problems.append(f"{name} has no {which} axis label")
+            labels = _visible_tick_labels(axis)
+            long = [_plain(t.get_text()) for t in labels if _significant_digits(t.get_text()) > _MAX_TICK_DIGITS]
+            if long:
+                problems.append(f"{name}: {which} tick label(s) {', '.join(repr(t) for t in long[:3])} have more "
+                                f"than {_MAX_TICK_DIGITS} significant digits (a symlog axis over a narrow range?)")
+            for a, b in _label_overlaps(labels, renderer):
+                problems.append(f"{name}: {which} tick labels '{a}' and '{b}' overlap")
+        texts = [(t.get_text(), t.get_window_extent(renderer)) for t in ax.texts
+                 if t.get_visible() and t.get_text().strip()]
+        for a, b in _overlapping(texts):
+            problems.append(f"{name}: text labels '{a}' and '{b}' overlap")
+        legend = ax.get_legend()
+        if legend is not None and legend.get_visible():
+            covered = legend_covers(ax, legend, renderer)
+            if covered:
+                problems.append(f"{name}: the legend covers {', '.join(sorted(set(covered)))}")
+    for legend in fig.legends:
+        for i, ax in enumerate(panels):
+            covered = legend_covers(ax, legend, renderer)
+            if covered:
+                problems.append(f"the figure legend covers {', '.join(sorted(set(covered)))} in "
+                                f"{_panel_name(ax, i)}")
+    return problems
+
+
+def _untangle_tick_labels(fig) -> None:
+    """Names under bars that run into each other (a bar per method) are turned 30 degrees to fit."""
+    renderer, turned = None, False
+    for ax in fig.axes:
+        if not ax.get_visible() or not _categorical(ax.xaxis):
+            continue
+        renderer = renderer or _draw(fig)
+        if _label_overlaps(_visible_tick_labels(ax.xaxis), renderer):
+            for label in ax.get_xticklabels():
+                label.set_rotation(30)
+                label.set_horizontalalignment("right")
+                label.set_rotation_mode("anchor")
+            turned = True
+    if turned:
+        _tight_layout(fig)
+
+
+def _free_best_legends(fig) -> None:
+    """Move every legend at loc="best" that covers data to a free corner, else outside its panel (right)."""
+    for _ in range(2):  # a legend moved outside changes the layout: look once more after re-laying out
+        renderer = _draw(fig)
+        moved_outside = False
+        for ax in fig.axes:
+            legend = ax.get_legend()
+            if legend is None or getattr(legend, "_loc", None) != _BEST or legend._bbox_to_anchor is not None:
+                continue
+            if not legend_covers(ax, legend, renderer):
+                continue
+            for corner in _CORNERS:
+                legend.set_loc(corner)
+                if not legend_covers(ax, legend, renderer):
+                    break
+            else:
+                legend.set_loc("upper left")
+                legend.set_bbox_to_anchor((1.02, 1.0), transform=ax.transAxes)
+                moved_outside = True
+        if not moved_outside:
+            return
+        _tight_layout(fig)
+
+
+def legend(ax, **kwargs):
+    """`ax.legend(...)` at loc="best" with a small font; `save()` moves it off the data if it needs to."""
+    kwargs.setdefault("fontsize", 8)
+    return ax.legend(**kwargs)
+
+
+# ---------------------------------------------------------------------- the plots
+def _clip(lo: np.ndarray, hi: np.ndarray, limits: tuple[float, float] | None):
+    if limits is None:
+        return lo, hi
+    return np.clip(lo, *limits), np.clip(hi, *limits)
+
+
+_HLINE_STYLES = [("dimgray", "--"), ("black", ":"), ("gray", "-.")]
+
+
+def _hlines(ax, hlines: Mapping[str, float] | None) -> None:
+    """Reference lines, each with its own style and value in the legend (labels written on the plot collide
+    when two lines are close)."""
+    for k, (label, y) in enumerate((hlines or {}).items()):
+        color, ls = _HLINE_STYLES[k % len(_HLINE_STYLES)]
+        ax.axhline(y, ls=ls, lw=1.2, color=color, label=f"{label} ({y:.4g})")
 
 
 def curves_with_spread(ax, x: Sequence[float], runs: Mapping[str, np.ndarray], xlabel: str = "training step",
                        ylabel: str = "", title: str = "", hlines: Mapping[str, float] | None = None,
-                       logy: bool = False) -> None:
-    """One line per label: the mean over seeds (rows of runs[label]), shaded +- one std."""
+                       logy: bool = False, limits: tuple[float, float] | None = None) -> None:
+    """One line per label: the mean over seeds (rows of runs[label]), shaded +- one std.
+
+    `limits` = (low, high), what the quantity can possibly be (e.g. (0, 500) for CartPole returns): the
+    band is clipped to it. `hlines` {label: y} are reference lines, named in the legend.
+    """
     for label, ys in runs.items():
         ys = np.atleast_2d(np.asarray(ys, dtype=np.float64))
         m, s = ys.mean(0), ys.std(0)
         xs = np.asarray(x)[: ys.shape[1]]
-        (line,) = ax.plot(xs, m, label=f"{label} (n={ys.shape[0]})" if ys.shape[0] > 1 else label)
+        (line,) = ax.plot(xs, m, label=f"{label} (mean of {ys.shape[0]})" if ys.shape[0] > 1 else label)
         if ys.shape[0] > 1:
-            ax.fill_between(xs, m - s, m + s, color=line.get_color(), alpha=0.2)
-    for label, y in (hlines or {}).items():
-        ax.axhline(y, ls="--", lw=1, color="gray")
-        ax.annotate(label, (ax.get_xlim()[0], y), fontsize=8, va="bottom", color="dimgray")
+            lo, hi = _clip(m - s, m + s, limits)
+            ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
+    _hlines(ax, hlines)
     if logy:
         ax.set_yscale("symlog")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if title:
         ax.set_title(title)
-    ax.legend(fontsize=8)
+    legend(ax)
     ax.grid(alpha=0.3)
 
 
 def bars(ax, values: Mapping[str, Sequence[float]], ylabel: str = "", title: str = "",
-         hlines: Mapping[str, float] | None = None) -> None:
-    """A bar per label at the mean over seeds, with std error bars and the individual seeds as dots."""
+         hlines: Mapping[str, float] | None = None, limits: tuple[float, float] | None = None) -> None:
+    """A bar per label at the mean over seeds, with std error bars and the individual seeds as dots.
+
+    `limits` = (low, high): what a value can possibly be (e.g. (0, 500) for CartPole returns); error bars
+    stop there instead of claiming the impossible.
+    """
     labels = list(values)
-    means = [float(np.mean(values[k])) for k in labels]
-    stds = [float(np.std(values[k])) for k in labels]
-    ax.bar(labels, means, yerr=stds, capsize=4, color=[f"C{i}" for i in range(len(labels))], alpha=0.8)
+    means = np.array([float(np.mean(values[k])) for k in labels])
+    stds = np.array([float(np.std(values[k])) for k in labels])
+    lo, hi = _clip(means - stds, means + stds, limits)
+    ax.bar(labels, means, yerr=np.vstack([means - lo, hi - means]), capsize=4,
+           color=[f"C{i}" for i in range(len(labels))], alpha=0.8)
     for i, k in enumerate(labels):
-        ax.scatter(np.full(len(values[k]), i), values[k], color="k", s=10, zorder=3)
-    for label, y in (hlines or {}).items():
-        ax.axhline(y, ls="--", lw=1, color="gray", label=label)
+        ax.scatter(np.full(len(values[k]), i), values[k], color="k", s=10, zorder=3,
+                   label="seeds" if i == 0 else None)
+    _hlines(ax, hlines)
     if hlines:
-        ax.legend(fontsize=8)
+        legend(ax)
     ax.set_ylabel(ylabel)
     if title:
         ax.set_title(title)
@@ -71,11 +435,13 @@ def bars(ax, values: Mapping[str, Sequence[float]], ylabel: str = "", title: str
 
 
 def sweep(ax, x: Sequence[float], ys: np.ndarray, xlabel: str, ylabel: str, title: str = "",
-          logx: bool = False, label: str | None = None) -> None:
-    """y against a swept parameter: mean over seeds (columns of ys are the x values) with +- std."""
+          logx: bool = False, label: str | None = None, limits: tuple[float, float] | None = None) -> None:
+    """y against a swept parameter: mean over seeds (columns of ys are the x values) with +- std
+    (clipped to `limits` = (low, high) when given)."""
     ys = np.atleast_2d(np.asarray(ys, dtype=np.float64))
     m, s = ys.mean(0), ys.std(0)
-    ax.errorbar(np.asarray(x), m, yerr=s, marker="o", capsize=3, label=label)
+    lo, hi = _clip(m - s, m + s, limits)
+    ax.errorbar(np.asarray(x), m, yerr=np.vstack([m - lo, hi - m]), marker="o", capsize=3, label=label)
     if logx:
         ax.set_xscale("symlog", linthresh=min(v for v in x if v > 0) if any(v > 0 for v in x) else 1.0)
     ax.set_xlabel(xlabel)
@@ -85,7 +451,8 @@ def sweep(ax, x: Sequence[float], ys: np.ndarray, xlabel: str, ylabel: str, titl
     ax.grid(alpha=0.3)
 
 
-def heatmap(ax, grid: np.ndarray, title: str = "", fmt: str = "{:.2f}", cmap: str = "viridis") -> None:
+def heatmap(ax, grid: np.ndarray, title: str = "", fmt: str = "{:.2f}", cmap: str = "viridis",
+            xlabel: str = "column", ylabel: str = "row") -> None:
     """A 2-D array as an annotated heatmap (row 0 at the top, as the gridworld is drawn)."""
     im = ax.imshow(grid, cmap=cmap)
     for (r, c), v in np.ndenumerate(grid):
@@ -93,6 +460,23 @@ def heatmap(ax, grid: np.ndarray, title: str = "", fmt: str = "{:.2f}", cmap: st
                 color="w" if v < (grid.max() + grid.min()) / 2 else "k")
     ax.set_xticks(range(grid.shape[1]))
     ax.set_yticks(range(grid.shape[0]))
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     if title:
         ax.set_title(title)
     ax.figure.colorbar(im, ax=ax, fraction=0.046)
+
+
+def readable_loss_scale(ax, values: Sequence[float]) -> None:
+    """A y scale on which a loss curve is readable: log when it is positive and spans more than two decades,
+    linear otherwise (a symlog axis over a narrow range gives overlapping labels such as 1.04883x10^0)."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
+    if len(v) and v.min() > 0 and v.max() / v.min() > 100:
+        ax.set_yscale("log")
+        return
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
+    if len(v):
+        center, spread = float(np.median(v)), float(v.max() - v.min())
+        scale = max(abs(center), 1e-12)
+        if spread < 1e-3 * scale:  # flat: show it flat on short ticks, not a zoom that needs 6 digits per tick
+            ax.set_ylim(center - 0.05 * scale, center + 0.05 * scale)

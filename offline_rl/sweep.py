@@ -340,6 +340,7 @@ def _why_not_stacked(agents, samplers) -> str | None:
 
 def _train_stacked_runs(args, seeds, agents, samplers, spec, device, out: Path) -> list[dict]:
     """The stacked training of `train_seeds`, writing each seed's run folder as `offline-rl train` does."""
+    from offline_rl import cli
     from offline_rl.cli import _plot_run
     from offline_rl.stacked import train_stacked
     from offline_rl.training import TrainingInterrupted
@@ -350,7 +351,7 @@ def _train_stacked_runs(args, seeds, agents, samplers, spec, device, out: Path) 
         prepare_out_dir(d, overwrite=args.overwrite, resume=bool(args.resume))
         ns = copy.copy(args)
         ns.seed = s
-        write_json(d / "run.json", run_record(ns, agent.config, spec, device))
+        write_json(d / "run.json", cli.run_record(ns, agent.config, spec, device))
     try:
         res = train_stacked(agents, samplers, args.steps, seeds=seeds, out_dirs=dirs, eval_env=spec.make_env,
                             eval_every=args.eval_every, eval_episodes=args.eval_episodes,
@@ -369,36 +370,10 @@ def _train_stacked_runs(args, seeds, agents, samplers, spec, device, out: Path) 
             continue
         ns = copy.copy(args)
         ns.seed = s
-        write_json(d / "summary.json", summary_record(ns, agent.config, spec, device, r))
+        write_json(d / "summary.json", cli.summary_record(ns, agent.config, spec, device, r))
         _plot_run(d, r["log"], args.algo)
         results.append(_seed_result(d, s, 0))
     return results
-
-
-def run_record(args: argparse.Namespace, config, spec, device) -> dict[str, Any]:
-    """run.json of a run folder, as `offline-rl train` writes it (what `evaluate` and `--resume` read)."""
-    return {"algo": args.algo, "args": {k: getattr(args, k) for k in (
-        "dataset", "minari_path", "preset", "steps", "seed", "eval_every", "eval_episodes", "final_episodes",
-        "checkpoint_every", "max_abs_q", "log_every", "batch")}, "device": str(device),
-        "config": dataclasses.asdict(config), "spec": dataclasses.asdict(spec)}
-
-
-def summary_record(args: argparse.Namespace, config, spec, device, res: dict[str, Any]) -> dict[str, Any]:
-    """summary.json of a run folder, as `offline-rl train` writes it."""
-    from offline_rl.utils import versions
-
-    final = res["final"] or {}
-    run = run_record(args, config, spec, device)
-    return {
-        "algo": args.algo, "dataset": args.dataset, "seed": args.seed, "device": run["device"],
-        "steps": args.steps, "config": run["config"], "run_args": run["args"],
-        "train_steps_per_s": res["train_steps_per_s"], "train_seconds": res["train_seconds"],
-        "final_return_mean": final.get("return_mean"), "final_return_std": final.get("return_std"),
-        "final_normalized_score": final.get("normalized_mean"), "final_normalized_std": final.get("normalized_std"),
-        "final_returns": final.get("returns"), "final_episodes": final.get("episodes"),
-        "eval_episodes_per_s": final.get("episodes_per_s"), "eval_steps_per_s": final.get("steps_per_s"),
-        "max_episode_steps": spec.max_episode_steps, "curves": res["log"], "versions": versions(),
-    }
 
 
 def _seed_result(folder: Path, seed: int, rc: int, message: str | None = None) -> dict[str, Any]:
@@ -684,4 +659,4 @@ def add_parser(sub) -> None:
 
 
 __all__ = ["add_parser", "cmd_sweep", "parse_grid", "parse_seeds", "train_run", "train_seeds", "train_seeds_run",
-           "run_record", "summary_record", "seeds_summary"]
+           "seeds_summary"]

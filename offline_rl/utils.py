@@ -120,31 +120,63 @@ def read_json(path: str | Path) -> Any:
         raise ValueError(f"{path} is not valid JSON ({e}); the file is corrupt or was cut short") from None
 
 
-def versions() -> dict[str, str]:
-    """Versions of what produced a result, for summary.json."""
-    import gymnasium
+def in_notebook() -> bool:
+    """True inside a Jupyter/IPython kernel (Jupyter, VS Code, Colab), whose command line is the kernel's own."""
+    return "ipykernel" in sys.modules
 
-    out = {"python": sys.version.split()[0], "platform": platform.platform(), "torch": torch.__version__,
-           "numpy": np.__version__, "gymnasium": gymnasium.__version__}
-    for name in ("minari", "gymnasium_robotics", "mujoco"):
+
+_DISTRIBUTIONS = {"torch": "torch", "numpy": "numpy", "gymnasium": "gymnasium", "minari": "minari",
+                  "gymnasium_robotics": "gymnasium-robotics", "mujoco": "mujoco"}
+
+
+def versions() -> dict[str, str]:
+    """Versions of what produced a result, for summary.json.
+
+    Read from the installed distributions' metadata (`importlib.metadata`), never by importing them:
+    importing gymnasium-robotics only to read its version printed its registration warnings on every command.
+    """
+    from importlib import metadata
+
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for key, dist in _DISTRIBUTIONS.items():
         try:
-            mod = __import__(name)
-            out[name] = getattr(mod, "__version__", "?")
-        except Exception:  # noqa: BLE001 - optional packages
+            out[key] = metadata.version(dist)
+        except metadata.PackageNotFoundError:  # an optional package that is not installed
             pass
+    out["torch"] = torch.__version__  # the running build (e.g. "2.13.0+cpu"), already imported
     from offline_rl import __version__
 
     out["offline_rl"] = __version__
     return out
 
 
-def prepare_out_dir(out: str | Path, overwrite: bool = False, resume: bool = False) -> Path:
-    """Create a run directory; refuse to reuse a non-empty one unless `overwrite` (or `resume`)."""
+def _protected_folders() -> list[Path]:
+    """Folders `--overwrite` must never delete: the current folder, its parents, and the home folder."""
+    cwd = Path.cwd().resolve()
+    return [cwd, *cwd.parents, Path.home().resolve()]
+
+
+def check_out_dir(out: str | Path, overwrite: bool = False, resume: bool = False) -> None:
+    """Raise FileExistsError when `prepare_out_dir` would refuse `out` (it changes nothing)."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file, not a folder; choose another --out")
     if out.exists() and any(out.iterdir()) and not (overwrite or resume):
         raise FileExistsError(
             f"{out} already holds an earlier run; pass --overwrite to replace it, --resume to continue it, "
             "or choose another --out")
+    if out.exists() and overwrite and not resume and out.resolve() in _protected_folders():
+        raise FileExistsError(f"--overwrite would delete {out.resolve()} (the current folder, one above it, or "
+                              "your home folder); choose a subfolder as --out")
+
+
+def prepare_out_dir(out: str | Path, overwrite: bool = False, resume: bool = False) -> Path:
+    """Create a run directory; refuse to reuse a non-empty one unless `overwrite` (or `resume`).
+
+    `overwrite` deletes the folder first, except the current folder, one above it or the home folder.
+    """
+    out = Path(out)
+    check_out_dir(out, overwrite=overwrite, resume=resume)
     if out.exists() and overwrite and not resume:
         import shutil
 

@@ -13,23 +13,39 @@ from typing import Any
 
 import numpy as np
 
+VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov")
+
+
+def check_video_path(path: str | os.PathLike) -> Path:
+    """Raise ValueError now, before any work, when `path` cannot be written: an unknown format, or an MP4
+    without the video extra (imageio-ffmpeg). Returns the path."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".gif":
+        return path
+    if suffix not in VIDEO_SUFFIXES:
+        raise ValueError(f"unknown video format '{suffix or path.name}' for {path}; use .mp4 or .gif")
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec("imageio_ffmpeg") is not None
+    except ValueError:  # a module set to None in sys.modules (how tests hide it)
+        found = False
+    if not found:
+        raise ValueError(f"writing {path} needs imageio-ffmpeg: pip install 'offline-rl[video]' "
+                         "(or imageio-ffmpeg), or ask for a .gif")
+    return path
+
 
 def _frames_to_file(frames: list[np.ndarray], path: Path, fps: int) -> Path:
     import imageio.v2 as imageio
 
+    check_video_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    suffix = path.suffix.lower()
-    if suffix == ".gif":
+    if path.suffix.lower() == ".gif":
         imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)  # duration per frame in ms
-    elif suffix in (".mp4", ".m4v", ".mov"):
-        try:
-            import imageio_ffmpeg  # noqa: F401
-        except ImportError:
-            raise ValueError(f"writing {path} needs imageio-ffmpeg: pip install 'offline-rl[video]' "
-                               "(or imageio-ffmpeg), or ask for a .gif") from None
-        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
     else:
-        raise ValueError(f"unknown video format '{suffix}' for {path}; use .mp4 or .gif")
+        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
     return path
 
 

@@ -145,3 +145,12 @@ def test_ray_executor_gives_the_same_sweep_json_as_the_local_one(local_sweep, da
     assert json.loads((out / "sweep_timing.json").read_text())["executor"] == "ray"
     for d in ("cql_alpha=0,hidden=32x32/seed_0", "cql_alpha=2,hidden=32x32/seed_1"):  # the folders came back
         assert (out / d / "checkpoint.pt").exists() and (out / d / "run.json").exists()
+
+
+def test_train_with_seeds_on_the_command_line_writes_a_folder_per_seed(data, tmp_path):
+    out = tmp_path / "cql_seeds"
+    assert main(["train", "cql", *data, *TRAIN, "--seeds", "0,1", "--set", "hidden=[32,32]", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == [0, 1] and summary["mode"] == "stacked"
+    for s in (0, 1):
+        assert json.loads((out / f"seed_{s}" / "run.json").read_text())["args"]["seed"] == s

@@ -9,13 +9,14 @@ makes, written to `OUT/summary.json`.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from offline_rl.utils import configure_threads, get_device, seed_everything, versions, write_json
+from offline_rl.utils import configure_threads, get_device, in_notebook, seed_everything, versions, write_json
 
 REPO_ROOT = Path(__file__).resolve().parent.parent.parent
 
@@ -57,7 +58,15 @@ def lesson_path(lesson: Lesson) -> Path:
 
 
 def exercise_path(ex: Exercise, tree: str = "exercises") -> Path:
+    """The package checkout's copy of an exercise (or of its solution, with tree="solutions")."""
     return REPO_ROOT / tree / ex.file
+
+
+def learner_exercise_path(ex: Exercise) -> Path:
+    """The learner's exercise file: `./exercises/<file>` in the current folder when it is there (a clone of the
+    course you work in), else the copy beside the installed package."""
+    local = Path.cwd() / "exercises" / ex.file
+    return local if local.is_file() else exercise_path(ex)
 
 
 @dataclass
@@ -73,28 +82,92 @@ class LessonArgs:
         return get_device(self.device)
 
 
-def in_notebook() -> bool:
-    """True inside a Jupyter/IPython kernel (whose command line is the kernel's, not the lesson's)."""
-    return "ipykernel" in sys.modules
+LESSON_ARGS_ENV = "OFFLINE_RL_LESSON_ARGS"  # a kernel's lesson options, e.g. "--seed 1 --out DIR" (no command line)
+LESSON_MARKER = ".offline-rl-lesson"  # written into a lesson's output folder: "this folder is lesson N's"
+
+
+def _describe_folder(out: Path) -> str:
+    files = sorted(p.name for p in out.iterdir())
+    if "run.json" in files:
+        what = "a training run (run.json)"
+    elif "summary.json" in files:
+        try:
+            import json
+
+            lesson = json.loads((out / "summary.json").read_text()).get("lesson")
+            what = f"lesson {lesson}'s results" if lesson is not None else "a summary.json of something else"
+        except (ValueError, OSError, AttributeError):
+            what = "an unreadable summary.json"
+    else:
+        what = f"{len(files)} file(s) of something else ({', '.join(files[:3])}{', ...' if len(files) > 3 else ''})"
+    return what
+
+
+def _holds_lesson(out: Path, number: int) -> bool:
+    marker = out / LESSON_MARKER
+    if marker.is_file() and marker.read_text().strip() == str(number):
+        return True
+    try:
+        import json
+
+        return json.loads((out / "summary.json").read_text()).get("lesson") == number
+    except (ValueError, OSError, AttributeError):
+        return False
+
+
+def claim_lesson_folder(out: Path, number: int, overwrite: bool = False) -> Path:
+    """Make `out` lesson `number`'s output folder, by the same no-overwrite rule as `offline-rl train`.
+
+    The rule: a lesson writes into a new or empty folder, or one that already holds *its own* earlier
+    results (a summary.json or marker of the same lesson number; its files are then replaced). Any other
+    folder (a training run, another lesson's results, your files) is refused unless `overwrite`, which
+    deletes it first. Raises FileExistsError with the rule and the way out.
+    """
+    from offline_rl.utils import prepare_out_dir
+
+    out = Path(out)
+    if out.is_dir() and any(out.iterdir()) and not _holds_lesson(out, number):
+        if not overwrite:
+            raise FileExistsError(
+                f"lesson {number} will not write into {out}: it holds {_describe_folder(out)}. A lesson writes only "
+                f"into a new or empty folder, or one holding its own earlier results; pass --overwrite to delete "
+                f"{out} first, or choose another --out")
+        prepare_out_dir(out, overwrite=True)
+    elif out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file, not a folder; choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / LESSON_MARKER).write_text(f"{number}\n")
+    return out
 
 
 def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False) -> LessonArgs:
     """Parse the lesson's options; unknown arguments (Jupyter's own) are ignored.
 
     `quick` is the lesson's `QUICK = ...` line (what a notebook user edits); `--quick` on the command line
-    turns it on too. In a kernel the command line is ignored.
+    turns it on too. In a kernel the command line is the kernel's, so it is ignored; options can then come
+    from the environment variable OFFLINE_RL_LESSON_ARGS (e.g. "--out DIR --seed 1"; `offline-rl book`
+    uses it). The output folder follows `claim_lesson_folder`'s no-overwrite rule (`--overwrite`).
     """
+    import shlex
+
     p = argparse.ArgumentParser(description=f"lesson {number}")
     p.add_argument("--quick", action="store_true", help="a small budget (seconds to a minute)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--out", default=None, help=f"output folder (default results/lesson_{number:02d})")
+    p.add_argument("--overwrite", action="store_true", help="replace a --out folder that holds something else")
     if argv is None:
-        argv = [] if in_notebook() else sys.argv[1:]
+        argv = shlex.split(os.environ.get(LESSON_ARGS_ENV, "")) if in_notebook() else sys.argv[1:]
     a, _ = p.parse_known_args(argv)
     a.quick = bool(a.quick or quick)
     out = Path(a.out) if a.out else Path("results") / f"lesson_{number:02d}"
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        claim_lesson_folder(out, number, overwrite=a.overwrite)
+    except FileExistsError as e:
+        if in_notebook():
+            raise
+        sys.stderr.write(f"lesson {number}: error: {e}\n")
+        raise SystemExit(2) from None
     configure_threads()
     seed_everything(a.seed)
     get_device(a.device)  # fail early with a clear message when cuda is asked for and absent
@@ -122,9 +195,16 @@ def show_source(*objects: Any) -> str:
         name = getattr(target, "__qualname__", getattr(target, "__name__", repr(target)))
         header = f"# {name}: {shown.as_posix()}, lines {start}-{start + len(lines) - 1}"
         parts.append(header + "\n" + textwrap.dedent("".join(lines)).rstrip())
-    text = "\n\n".join(parts)
+    text = SourceText("\n\n".join(parts))
     print(text)
     return text
+
+
+class SourceText(str):
+    """The text `show_source` printed. A notebook does not echo it a second time as the cell's value."""
+
+    def _ipython_display_(self) -> None:
+        pass
 
 
 class LessonReport:

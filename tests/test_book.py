@@ -1,0 +1,220 @@
+"""`offline-rl book`: the quick book's pages, links and images, its claims tables, pages that name no folder of
+the machine that built it, a book from earlier runs (`--from`), and a real headless browser rendering it.
+
+The quick book is the session fixture `quick_book` (tests/conftest.py): lessons 0-4 run once as notebooks.
+"""
+
+import json
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offline_rl import course
+from offline_rl.cli import main
+
+pytest.importorskip("markdown_it")
+from offline_rl.course.book import check_links, local_links  # noqa: E402
+
+FORBIDDEN = [re.compile(p) for p in (r"/work/", r"shared/data", r"/root\b", r"/home/\w", r"pytest-of-",
+                                     r"/tmp/[\w.-]{6,}", r'src="https?:')]
+
+
+def _pages(out: Path) -> dict[str, str]:
+    return {p.name: p.read_text() for p in sorted(Path(out).glob("*.html"))}
+
+
+@pytest.mark.slow
+def test_quick_book_has_every_page_and_every_link_and_image_works(quick_book):
+    from PIL import Image
+
+    out = Path(quick_book.out)
+    pages = _pages(out)
+    expected = {"index.html"} | {f"lesson_{n:02d}.html" for n in (0, 1, 2, 3, 4)} | {
+        f"exercise_{e.number}.html" for e in course.EXERCISES}
+    assert expected <= set(pages), sorted(pages)
+    assert check_links(out) == []
+    images = {link for page in out.glob("*.html") for link in local_links(page) if link.endswith(".png")}
+    assert len(images) >= 5
+    for link in images:
+        with Image.open(out / link) as im:
+            im.verify()
+        with Image.open(out / link) as im:
+            assert im.size[0] > 200 and im.size[1] > 150
+    index = pages["index.html"]
+    for name in expected - {"index.html"}:
+        assert f'href="{name}"' in index, name
+    assert quick_book.failed == [], quick_book.log
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("number", [0, 1, 2, 3, 4])
+def test_lesson_page_has_prose_code_output_figures_and_its_claims(quick_book, number):
+    out = Path(quick_book.out)
+    page = (out / f"lesson_{number:02d}.html").read_text()
+    summary = json.loads((out / "runs" / f"lesson_{number:02d}" / "summary.json").read_text())
+    assert page.count("<h1>") == 1 and f"Lesson {number}" in page
+    assert "<p>" in page and '<pre class="code' in page and '<pre class="out">' in page  # prose, code, output
+    assert "lesson_args" in page and "QUICK" in page
+    assert page.count("<img ") >= 1 and "--quick" in page  # figures, and the quick banner
+    rows = re.findall(r'<tr><td><code>([^<]+)</code></td><td class="(true|false)">(true|false)</td><td>(.*?)</td>',
+                      page)
+    assert {name: holds == "true" for name, holds, _, _ in rows} == summary["claims"]
+    assert all(cls == text and detail.strip() for _, cls, text, detail in rows)
+
+
+@pytest.mark.slow
+def test_no_page_names_a_folder_of_the_building_machine_or_the_network(quick_book):
+    for name, text in _pages(quick_book.out).items():
+        for pattern in FORBIDDEN:
+            m = pattern.search(text)
+            assert m is None, f"{name}: '{text[max(0, m.start() - 60):m.end() + 60]}'"
+
+
+@pytest.mark.slow
+def test_exercise_pages_give_the_instructions_and_what_to_write(quick_book):
+    pages = _pages(quick_book.out)
+    for ex in course.EXERCISES:
+        page = pages[f"exercise_{ex.number}.html"]
+        assert ex.title.split()[0] in page and f"offline-rl check {ex.number}" in page
+        assert "YOUR CODE HERE" in page and '<pre class="doc">' in page
+
+
+def _fake_run(folder: Path, number: int, figure_src: Path) -> None:
+    folder.mkdir(parents=True)
+    shutil.copyfile(figure_src, folder / "some_figure.png")
+    (folder / "output.txt").write_text("seed 0: return 123.4\n")
+    (folder / "summary.json").write_text(json.dumps({
+        "lesson": number, "quick": False, "figures": [f"results/lesson_{number:02d}/some_figure.png"],
+        "claims": {"a_claim_that_holds": True, "a_claim_that_fails": False},
+        "claim_details": {"a_claim_that_holds": "12.5 > 10", "a_claim_that_fails": "3 of 5 seeds, not 4"}}))
+
+
+def test_book_from_earlier_runs_uses_their_results_and_runs_nothing(tmp_path, monkeypatch):
+    from offline_rl import plotting
+
+    monkeypatch.chdir(tmp_path)
+    fig, ax = plotting.new_figure()
+    ax.plot([0, 1], [0, 1])
+    ax.set(title="t", xlabel="x", ylabel="y")
+    png = plotting.save(fig, tmp_path / "f.png")
+    _fake_run(tmp_path / "results" / "lesson_01", 1, png)  # what `offline-rl lesson 1` leaves (no notebook)
+    assert main(["book", "--from", "results", "--lessons", "1,2", "--out", "mybook"]) == 0
+    page = (tmp_path / "mybook" / "lesson_01.html").read_text()
+    assert "seed 0: return 123.4" in page and "3 of 5 seeds, not 4" in page and 'class="false">false' in page
+    assert "figures/lesson_01/some_figure.png" in page and check_links(tmp_path / "mybook") == []
+    assert "# %%" not in page and "lesson_args" in page  # the lesson's text and code, from its file
+    page2 = (tmp_path / "mybook" / "lesson_02.html").read_text()
+    assert "No results of this lesson were found" in page2
+    assert not (tmp_path / "mybook" / "runs").exists()  # nothing was run
+
+
+def test_book_refuses_a_folder_that_holds_something_else(tmp_path, capsys):
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "mine.txt").write_text("keep me")
+    (tmp_path / "results").mkdir()
+    with pytest.raises(SystemExit) as e:
+        main(["book", "--from", str(tmp_path / "results"), "--out", str(tmp_path / "notes")])
+    assert e.value.code == 2 and "--overwrite" in capsys.readouterr().err
+    assert (tmp_path / "notes" / "mine.txt").read_text() == "keep me"
+    with pytest.raises(SystemExit) as e:
+        main(["book", "--quick", "--from", str(tmp_path / "results")])
+    assert e.value.code == 2
+
+
+def test_tex_becomes_mathml_and_plain_text_math_stays_as_written():
+    pytest.importorskip("latex2mathml")
+    from offline_rl.course.book import _markdown
+
+    html = _markdown()("The bound is $\\frac{1}{1-\\gamma}$ and\n\n    y = r + gamma * max_a' Q(s', a')\n")
+    assert "<math" in html and "<mfrac>" in html and "$" not in html
+    assert "<pre><code>y = r + gamma * max_a' Q(s', a')" in html
+
+
+# ---------------------------------------------------------------------- a real browser
+def _chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _browser(*args: str, timeout: int = 90) -> subprocess.CompletedProcess:
+    with tempfile.TemporaryDirectory(prefix="chromium_profile_") as profile:
+        return subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
+                               "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                               "--no-first-run", f"--user-data-dir={profile}", "--hide-scrollbars",
+                               "--virtual-time-budget=5000", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def _renders_with_its_figures(book_dir: Path, page: str, tmp_path: Path) -> None:
+    from PIL import Image
+
+    url = (book_dir / page).resolve().as_uri()
+    dom = _browser("--dump-dom", url).stdout
+    n_images = len(re.findall(r"<img ", (book_dir / page).read_text()))
+    m = re.search(r'data-figures="(\d+)/(\d+)"', dom)
+    assert m, dom[:500]  # the page's script ran after the load event
+    assert int(m.group(1)) == int(m.group(2)) == n_images, "figures that failed to load: " + m.group(0)
+    assert 'class="missing"' not in dom  # no figure marked as failed to load
+
+    shot = tmp_path / f"{page}.png"
+    _browser("--window-size=1280,1400", f"--screenshot={shot}", url)  # figures are "at a glance" at the top
+    pixels = np.asarray(Image.open(shot).convert("RGB"), dtype=np.int32)
+    assert pixels.std() > 10  # not blank
+    assert (pixels.sum(-1) < 200).sum() > 2000  # text was drawn
+    if n_images:  # the same page with its images hidden looks different where the figures are: they were painted
+        probe = book_dir / f"_probe_{page}"
+        hide = "<style>img { visibility: hidden }</style></head>"
+        probe.write_text((book_dir / page).read_text().replace("</head>", hide))
+        try:
+            _browser("--window-size=1280,1400", f"--screenshot={tmp_path / 'hidden.png'}", probe.resolve().as_uri())
+        finally:
+            probe.unlink()
+        hidden = np.asarray(Image.open(tmp_path / "hidden.png").convert("RGB"), dtype=np.int32)
+        changed = (np.abs(pixels - hidden).sum(-1) > 30).sum()
+        assert changed > 5000, changed
+
+
+@pytest.fixture(scope="module")
+def small_book(tmp_path_factory):
+    """A book built in seconds from one made-up run of lesson 1 (`--from`), with a real figure."""
+    from offline_rl import plotting
+    from offline_rl.course.book import build_book
+
+    root = tmp_path_factory.mktemp("small_book")
+    fig, ax = plotting.new_figure()
+    ax.plot([0, 1, 2], [0, 2, 1], lw=4, label="C0")
+    ax.bar([0.5, 1.5], [1.5, 0.5], color="C1", label="C1")
+    ax.set(title="t", xlabel="x", ylabel="y")
+    png = plotting.save(fig, root / "f.png")
+    _fake_run(root / "results" / "lesson_01", 1, png)
+    build_book(root / "book", from_dir=root / "results", lessons=[1], log=lambda _: None)
+    return root / "book"
+
+
+@pytest.mark.skipif(_chromium() is None, reason="no headless browser (apt-get install chromium)")
+@pytest.mark.parametrize("page", ["index.html", "lesson_01.html"])
+def test_a_headless_browser_renders_a_page_and_its_figures(small_book, page, tmp_path):
+    _renders_with_its_figures(small_book, page, tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(_chromium() is None, reason="no headless browser (apt-get install chromium)")
+@pytest.mark.parametrize("page", ["index.html", "lesson_01.html"])
+def test_a_headless_browser_renders_the_quick_book_and_its_figures(quick_book, page, tmp_path):
+    _renders_with_its_figures(Path(quick_book.out), page, tmp_path)
+
+
+@pytest.mark.skipif(_chromium() is None, reason="no headless browser (apt-get install chromium)")
+def test_the_browser_check_sees_a_figure_that_does_not_load(small_book, tmp_path):
+    broken = tmp_path / "book"
+    shutil.copytree(small_book, broken)
+    for png in (broken / "figures").rglob("*.png"):
+        png.unlink()
+    dom = _browser("--dump-dom", (broken / "lesson_01.html").resolve().as_uri()).stdout
+    assert re.search(r'data-figures="0/2"', dom) and 'class="missing"' in dom
