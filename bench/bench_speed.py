@@ -7,8 +7,7 @@ time-slicing by other jobs distorts less). Variants (all the tutorial preset, [1
 
 - `torchrl`: bench/torchrl_iql_baseline.py's stack (TorchRL 0.15 IQLLoss, ReLU MLPs, SoftUpdate, Adam,
   MinariExperienceReplay + SamplerWithoutReplacement): the reference, 1x;
-- `eager`: our `train_step` on `make_sampler`'s batches (PackedSampler), what `offline-rl train iql` runs (goal a);
-- `eager_epoch`: the same on EpochSampler batches (five gathers instead of one): does PackedSampler pay?;
+- `eager`: our `train_step` on `make_sampler`'s batches (EpochSampler), what `offline-rl train iql` runs (goal a);
 - `old` (with --old-rev REV): the continuous IQL file of git revision REV (the flat-parameter, private
   fused-Adam version) on the same batches: is there a regression from removing it?;
 - `compiled`: `offline_rl.training.compile_agent` (what `train --compile` applies; goal b);
@@ -127,7 +126,7 @@ def run(args) -> dict:
     import torchrl_iql_baseline as trl
 
     from offline_rl.algos.iql_continuous import make_agent, make_sampler
-    from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset
+    from offline_rl.data import DatasetSpec, OfflineDataset
     from offline_rl.networks import polyak_update
     from offline_rl.stacked import StackedAgents, StackedSampler
     from offline_rl.training import compile_agent
@@ -152,17 +151,14 @@ def run(args) -> dict:
         opt.step()
         updater.step()
 
-    def agent_and_sampler(seed: int, packed: bool = True):
+    def agent_and_sampler(seed: int):
         seed_everything(seed)
         agent = make_agent(spec)
-        sampler = make_sampler(ds, agent, seed) if packed else EpochSampler(ds, agent.config.batch_size, seed=seed)
-        return agent, sampler
+        return agent, make_sampler(ds, agent, seed)
 
     steppers: dict[str, tuple] = {}  # name -> (step function returning metrics or None, seed-steps per call)
     eager, eager_sampler = agent_and_sampler(0)
     steppers["eager"] = (lambda: eager.train_step(eager_sampler.sample()), 1)
-    ep_agent, ep_sampler = agent_and_sampler(0, packed=False)
-    steppers["eager_epoch"] = (lambda: ep_agent.train_step(ep_sampler.sample()), 1)
     if args.old_rev:
         old_mod = _load_old_iql(args.old_rev)
         seed_everything(0)
@@ -189,7 +185,7 @@ def run(args) -> dict:
         update = torch.compile(update, dynamic=False)
         steppers["compiled_whole_step"] = (lambda: update(whole_sampler.sample()), 1)
     for k in args.stack:
-        built = [agent_and_sampler(s, packed=False) for s in range(k)]
+        built = [agent_and_sampler(s) for s in range(k)]
         st, ss = StackedAgents([a for a, _ in built]), StackedSampler([s for _, s in built])
         steppers[f"stacked_{k}"] = ((lambda st=st, ss=ss: st.train_step(ss.sample())), k)
     print(f"compiled in {result['compile_seconds']:.0f} s; variants: torchrl, {', '.join(steppers)}", flush=True)
@@ -235,9 +231,7 @@ def run(args) -> dict:
     ratio_cpu = {k: statistics.median(c / t for c, t in zip(cpu[k], cpu["torchrl"])) for k in steppers}
     result.update({"rounds": args.rounds, "seed_steps_per_s": wall, "seed_steps_per_cpu_s": cpu,
                    "ratio_to_torchrl_wall": ratio_wall, "ratio_to_torchrl_cpu": ratio_cpu,
-                   "load_average_per_round": loads,
-                   "packed_over_epoch_sampler_cpu": statistics.median(
-                       a / b for a, b in zip(cpu["eager"], cpu["eager_epoch"]))})
+                   "load_average_per_round": loads})
     if "old" in steppers:
         result["new_over_old_cpu"] = statistics.median(a / b for a, b in zip(cpu["eager"], cpu["old"]))
         result["old_rev"] = args.old_rev
@@ -362,9 +356,11 @@ def table(r: dict) -> str:
         xs = [a / b for a, b in zip(cpu[key], cpu[base])]
         return f"{min(xs):.2f}-{max(xs):.2f}"
 
-    label = {"eager": "ours, eager (`offline-rl train iql`)",
+    packed = "packed_over_epoch_sampler_cpu" in r  # a record from while PackedSampler existed
+    label = {"eager": "ours, eager, PackedSampler batches (since removed)" if packed else
+             "ours, eager (`offline-rl train iql`)",
              "old": f"ours before the clean-up (git {r.get('old_rev')}: flat parameters, private fused Adam)",
-             "eager_epoch": "ours, eager, EpochSampler batches instead of PackedSampler",
+             "eager_epoch": "ours, eager, EpochSampler batches (what `train iql` runs since PackedSampler went)",
              "compiled": "ours, `compile_agent` (`offline-rl train --compile`)",
              "compiled_whole_step": "ours, torch.compile over the whole update (loss, backward, Adam, Polyak)"}
     lines = [f"Measured {r['started']}: {r['rounds']} interleaved rounds, one torch thread, load average "
@@ -416,12 +412,16 @@ def table(r: dict) -> str:
                      f"{v['linear_vmap_us']:.0f} us through vmap against {v['linear_baddbmm_us']:.0f} us as one "
                      f"`baddbmm`, a reduction to one number per seed (a metric) {v['max_vmap_us']:.0f} us against "
                      f"{v['max_direct_us']:.0f} us.")
-    xs = [a / b for a, b in zip(cpu["eager"], cpu["eager_epoch"])]
-    lines.append(f"- PackedSampler against EpochSampler, both in the eager step: "
-                 f"{r['packed_over_epoch_sampler_cpu']:.3f}x per CPU-second (rounds {rounds('eager', 'eager_epoch')}): "
-                 + ("**it pays** (faster in every round)." if min(xs) > 1.0 else
-                    "**it does not pay** (not faster in every round: one gather instead of five is lost in a step "
-                    "of ~250 operators)."))
+    if "packed_over_epoch_sampler_cpu" in r:  # records made while PackedSampler existed
+        xs = [a / b for a, b in zip(cpu["eager"], cpu["eager_epoch"])]
+        lines.append(f"- PackedSampler against EpochSampler, both in the eager step: "
+                     f"{r['packed_over_epoch_sampler_cpu']:.3f}x per CPU-second "
+                     f"(rounds {rounds('eager', 'eager_epoch')}): "
+                     + ("**it pays** (faster in every round)." if min(xs) > 1.0 else
+                        "**it does not pay** (not faster in every round: one gather instead of five is lost in a step "
+                        "of ~250 operators)."))
+        lines.append("  PackedSampler was removed after this measurement; `offline-rl train iql` now samples with "
+                     "EpochSampler (the row 'EpochSampler batches').")
     lines.append(f"- `torch.compile` took {r['compile_seconds']:.0f} s before the first compiled step (the inductor "
                  f"cache as this machine had it).")
     if "compile_check" in r:

@@ -1,22 +1,35 @@
 """Exercise 1 — naive fails, conservative saves it.
 
-Task. On a frozen CartPole-v1 log of a mediocre behaviour policy (70% random actions), train a
-Q-network twice with the *same* code and your loss:
-  - naive:        alpha = 0, no target network (y from the network being trained), Adam 1e-3;
-  - conservative: alpha = 1, a Polyak target network, Adam 3e-4,
-and log the maximum predicted Q during training. Show that naive Q passes the largest return the
-environment can pay, 1 / (1 - gamma) = 100, and that its greedy policy fails, while the conservative
-one stays grounded and balances the pole longer than the behaviour policy.
+Task. On a frozen CartPole-v1 log where the `max` of Q-learning meets actions the data hardly ever took
+(the collector's heuristic with 10% random actions, 20 episodes per seed: in every state the other action
+was taken 5% of the time), train a Q-network twice with the *same* code and your loss. The two runs
+differ in one thing only, the conservative penalty:
+  - naive:        alpha = 0;
+  - conservative: alpha = 1;
+  - both: a Polyak target network (rate 0.05), Adam 3e-4, the same batch size and number of steps.
+Log the maximum predicted Q during training. Show that naive Q passes the largest return the environment
+can pay, 1 / (1 - gamma) = 100, and that its greedy policy fails, while the conservative one stays
+grounded and balances the pole longer.
 
 You write three functions (marked YOUR CODE HERE in exercises/ex1_naive_vs_conservative.py):
   td_target(q_next, rewards, terminations, gamma)  y = r + gamma * max_a' Q(s', a') * (1 - terminal)
   conservative_penalty(q_all, actions)             mean_B( logsumexp_a Q(s, a) - Q(s, a_data) )
   q_loss(q_all, q_next, batch, gamma, alpha)       mean_B (Q(s, a_data) - y)^2 + alpha * penalty
-Everything else (data, network, training loop, evaluation) comes from the package.
+
+What your functions receive (B = batch size, A = 2 actions for CartPole):
+  q_all   (B, A) float32  Q(s, .) from the network being trained (with gradient)
+  q_next  (B, A) float32  Q(s', .) from the target network (no gradient)
+  batch   an offline_rl.data.Batch, every field a tensor with B rows:
+    batch.observations       (B, 4) float32  s (cart position, cart velocity, pole angle, pole angular velocity)
+    batch.actions            (B,)   int64    a, the action the data took in s (0 = push left, 1 = push right)
+    batch.rewards            (B,)   float32  r (1.0 for every CartPole step)
+    batch.next_observations  (B, 4) float32  s'
+    batch.terminations       (B,)   float32  1.0 where the episode ended by failure in s' (no bootstrap);
+                                             0.0 otherwise, also at the 500-step time limit (s' had a future)
+Everything else (data, network, target network, training loop, evaluation) comes from the package.
 Run:   python exercises/ex1_naive_vs_conservative.py [--quick]
 Check: offline-rl check 1
 """
-
 from __future__ import annotations
 
 import argparse
@@ -27,8 +40,9 @@ import torch
 from offline_rl.course import cartpole
 
 GAMMA = 0.99
-NAIVE = dict(alpha=0.0, target_network=False, lr=1e-3)
-CONSERVATIVE = dict(alpha=1.0, target_network=True, lr=3e-4)
+SHARED = dict(target_network=True, target_tau=0.05, lr=3e-4)  # the same for both runs
+NAIVE = dict(alpha=0.0)
+CONSERVATIVE = dict(alpha=1.0)
 
 
 def td_target(q_next: torch.Tensor, rewards: torch.Tensor, terminations: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -50,13 +64,14 @@ def q_loss(q_all: torch.Tensor, q_next: torch.Tensor, batch, gamma: float = GAMM
 
 
 # ---------------------------------------------------------------------- provided: the experiment
-def train(alpha: float, target_network: bool, lr: float, seed: int = 0, steps: int = 3000, batch_size: int = 256,
-          eval_episodes: int = 10, log_every: int = 100) -> cartpole.RunResult:
-    """Train a Q-network with `q_loss(alpha)` on the seed's CartPole log; log q_max; evaluate greedily."""
-    ds = cartpole.dataset(seed=seed)
+def train(alpha: float, seed: int = 0, steps: int = 3000, batch_size: int = 256, eval_episodes: int = 10,
+          log_every: int = 100) -> cartpole.RunResult:
+    """Train a Q-network with `q_loss(alpha)` and the SHARED settings on the seed's narrow CartPole log;
+    log q_max; evaluate the greedy policy."""
+    ds = cartpole.dataset(seed=seed, **cartpole.NARROW)
     return cartpole.run_loss_fn(lambda q_all, q_next, batch: q_loss(q_all, q_next, batch, GAMMA, alpha), ds, steps,
-                         seed=seed, eval_episodes=eval_episodes, log_every=log_every, lr=lr,
-                         target_network=target_network, batch_size=batch_size)
+                                seed=seed, eval_episodes=eval_episodes, log_every=log_every,
+                                batch_size=batch_size, **SHARED)
 
 
 def main(argv=None) -> None:
@@ -65,12 +80,13 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results/exercise_01")
     a, _ = p.parse_known_args(argv)
-    steps, batch, episodes = (600, 128, 4) if a.quick else (3000, 256, 20)
+    steps, batch, episodes = (600, 128, 4) if a.quick else (1500, 256, 20)
     seeds = [a.seed + i for i in range(3)]
     runs = {name: [train(seed=s, steps=steps, batch_size=batch, eval_episodes=episodes,
                          log_every=max(steps // 30, 1), **cfg) for s in seeds]
             for name, cfg in (("naive", NAIVE), ("conservative", CONSERVATIVE))}
-    behaviour = [cartpole.dataset_facts(cartpole.dataset(seed=s))["behaviour_return_mean"] for s in seeds]
+    behaviour = [cartpole.dataset_facts(cartpole.dataset(seed=s, **cartpole.NARROW))["behaviour_return_mean"]
+                 for s in seeds]
     for name, rs in runs.items():
         print(f"{name:12s} peak q_max per seed {[round(r.peak('q_max'), 1) for r in rs]}, "
               f"return {cartpole.mean_std([r.final_return for r in rs])}")
@@ -81,10 +97,10 @@ def main(argv=None) -> None:
     from offline_rl import plotting
 
     fig, ax = plotting.new_figure(ncols=2)
-    cartpole.plot_q_curves(ax[0], runs, "q_max", title="max Q during training",
-                    hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX})
+    cartpole.plot_q_curves(ax[0], runs, "q_max", title="max Q during training (only alpha differs)",
+                           hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX})
     plotting.bars(ax[1], {"behaviour": behaviour, **{k: [r.final_return for r in v] for k, v in runs.items()}},
-                  ylabel="episode return", title="greedy policy return")
+                  ylabel="episode return", title="greedy policy return", limits=(0.0, 500.0))
     path = plotting.save(fig, Path(a.out) / "naive_vs_conservative.png")
     print(f"figure: {path}")
     print(f"mean return: naive {np.mean([r.final_return for r in runs['naive']]):.1f}, "

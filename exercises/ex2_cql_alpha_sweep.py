@@ -1,22 +1,38 @@
 """Exercise 2 — the cql_alpha sweep and its U-shape.
 
-Task. On the setup of exercise 1 (the frozen CartPole-v1 log of the 70%-random behaviour policy,
-one dataset per seed), train the package's CQL agent with cql_alpha in [0.0, 0.1, 1.0, 5.0, 20.0]
-and plot the final rollout return against alpha. The textbook picture is a U turned upside down in
-return (a U in regret): too little conservatism and the greedy policy exploits overestimated Q; too
-much and Q can only rank the data's own actions, so the policy clings to the behaviour. Measure it
-over 3 seeds and say what you see; it may not come out cleanly, and that is a result too.
+Task. On a frozen CartPole-v1 log of a *weak* behaviour policy that rarely tries anything else (a poor
+heuristic that pushes towards the side the pole leans to, ignoring its angular velocity, about 45 steps
+per episode, with only 10% random actions: in every state the data took the heuristic's action 95% of
+the time, 100 episodes per seed), train the package's CQL agent with cql_alpha in
+[0, 0.3, 1, 3, 10, 30, 100], 5 seeds (each seed collects its own dataset), and plot the final rollout
+return against alpha. The textbook picture is a U turned upside down in return (a U in regret):
+  - too little conservatism and the greedy policy follows the errors of Q on the actions the data
+    hardly ever took;
+  - too much and Q can only rank the data's own actions: the policy copies the behaviour's majority
+    action, the poor heuristic's.
+"U-shaped" is a measured statement: both ends of the sweep must be lower than the best alpha by more
+than the seed spread. Per seed, the gap is return(best alpha) - return(end) (the same seed's data on both
+sides); an end is lower "beyond the spread" when the mean gap over seeds exceeds the gap's std over seeds.
 
-You write three functions (marked YOUR CODE HERE in exercises/ex2_cql_alpha_sweep.py):
-  train_and_evaluate(alpha, seed, steps, batch_size, eval_episodes, behaviour) -> {"return", "q_max"}
-      CQL with `cql_alpha=alpha` on `cartpole.dataset(seed=seed, behaviour=behaviour)` through
-      `cartpole.run("cql", ...)` (pass it seed, batch_size and eval_episodes too);
-      "return" is the final greedy return, "q_max" the peak logged q_max.
-  sweep(alphas, seeds, **kwargs) -> {"return": array (seeds, alphas), "q_max": array (seeds, alphas)}
-  u_shape(alphas, returns) -> {"best_alpha", "best_return", "ends_return", "is_u"} on the seed means:
-      is_u is True when the best alpha is neither the first nor the last and beats both ends.
-Run:   python exercises/ex2_cql_alpha_sweep.py [--quick]
-Check: offline-rl check 2
+You write two functions (marked YOUR CODE HERE in exercises/ex2_cql_alpha_sweep.py):
+  train_and_evaluate(alpha, seed, steps, batch_size, eval_episodes) -> {"return", "q_max"}
+      CQL with `cql_alpha=alpha` (and the CQL settings below) on `cartpole.dataset(seed=seed, **DATA)`
+      through `cartpole.run("cql", ds, steps, seed=seed, batch_size=..., eval_episodes=...,
+      cql_alpha=alpha, **CQL)`;
+      "return" is the run's final greedy return (`final_return`), "q_max" its peak logged q_max
+      (`peak("q_max")`).
+  u_shape(alphas, returns) -> {"best_alpha", "best_return", "left_gap", "left_spread", "right_gap",
+                               "right_spread", "is_u"}
+      `returns` is an array (seeds, alphas). best = the alpha with the largest mean over seeds; for each
+      end (the first and the last alpha) the per-seed gaps return[:, best] - return[:, end], their mean
+      (`*_gap`) and std over seeds (`*_spread`, numpy's default std); is_u is True when the best alpha is
+      neither end and both gaps exceed their spreads.
+Provided: `sweep` runs your train_and_evaluate for every (seed, alpha) in worker processes (one per
+core), and `main` prints the table, saves the figure and the numbers (results/exercise_02/sweep.json).
+Run:   python exercises/ex2_cql_alpha_sweep.py [--quick]     (the full sweep: 35 runs, ~14 CPU-minutes:
+                                                               ~7 min on 2 free cores)
+Check: offline-rl check 2     (it reads the sweep.json of your full run and compares it with the
+                               solution's record, bench/results/ex2_sweep.json)
 """
 
 from __future__ import annotations
@@ -27,72 +43,93 @@ from pathlib import Path
 import numpy as np
 
 from offline_rl.course import cartpole
+from offline_rl.parallel import run_parallel
 
-ALPHAS = [0.0, 0.1, 1.0, 5.0, 20.0]
+ALPHAS = [0.0, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0]
+SEEDS = 5
+DATA = {"behaviour": "weak", "random_fraction": 0.1}  # the poor heuristic, 10% random actions, 100 episodes
+CQL = {}  # CQL's defaults otherwise (Adam 3e-4, a Polyak target network at rate 0.005)
+FULL = dict(steps=3000, batch_size=256, eval_episodes=20)
+QUICK = dict(steps=400, batch_size=128, eval_episodes=4)
 
 
 def train_and_evaluate(alpha: float, seed: int = 0, steps: int = 3000, batch_size: int = 256,
-                       eval_episodes: int = 10, behaviour: str = "mixed") -> dict[str, float]:
-    """One CQL run on `cartpole.dataset(seed=seed, behaviour=behaviour)`:
+                       eval_episodes: int = 10) -> dict[str, float]:
+    """One CQL run on `cartpole.dataset(seed=seed, **DATA)`:
     {"return": final greedy return, "q_max": peak logged q_max}."""
     # YOUR CODE HERE
     raise NotImplementedError("train_and_evaluate: cartpole.run('cql', ..., cql_alpha=alpha); "
-                              "return its return, peak q_max")
-
-
-def sweep(alphas, seeds, **kwargs) -> dict[str, np.ndarray]:
-    """train_and_evaluate for every (seed, alpha): arrays of shape (len(seeds), len(alphas))."""
-    # YOUR CODE HERE
-    raise NotImplementedError("sweep: train_and_evaluate for every seed and alpha; arrays (seeds, alphas)")
+                              "return its final_return and peak('q_max')")
 
 
 def u_shape(alphas, returns: np.ndarray) -> dict:
-    """Where the seed-mean return peaks, and whether that peak is an interior one above both ends."""
+    """The best alpha of the seed means, and whether both ends are below it by more than the seed spread."""
     # YOUR CODE HERE
-    raise NotImplementedError("u_shape: the best alpha of the seed-mean return; is it an interior peak?")
+    raise NotImplementedError("u_shape: the best alpha of the seed-mean return; per-seed gaps to each end, "
+                              "their mean and std; is it an interior peak beyond the spread?")
 
 
-# ---------------------------------------------------------------------- provided: run and plot
+# ---------------------------------------------------------------------- provided: the sweep, the table, the figure
+def sweep(alphas, seeds, workers: int | None = None, **kwargs) -> dict[str, np.ndarray]:
+    """train_and_evaluate (of this file) for every (seed, alpha), one worker process per core:
+    {"return": array (seeds, alphas), "q_max": array (seeds, alphas)}."""
+    jobs = [dict(path=__file__, function="train_and_evaluate", alpha=a, seed=s, **kwargs)
+            for s in seeds for a in alphas]
+    cells = run_parallel(cartpole.call_file_function, jobs, workers=workers, desc="alpha x seed")
+    grid = np.array(cells, dtype=object).reshape(len(seeds), len(alphas))
+    return {k: np.array([[cell[k] for cell in row] for row in grid], dtype=np.float64) for k in ("return", "q_max")}
+
+
+def plot_sweep(alphas, res: dict[str, np.ndarray], behaviour, path) -> Path:
+    """Final return and peak q_max against alpha: the seed mean as a line, every seed as a dot."""
+    from offline_rl import plotting
+
+    fig, ax = plotting.new_figure(ncols=2)
+    x = np.arange(len(alphas))  # alphas on an even axis: 0 has no logarithm
+    n = res["return"].shape[0]
+    for k, (key, label) in enumerate((("return", "final return"), ("q_max", "peak q_max"))):
+        ax[k].plot(x, res[key].mean(0), marker="o", color="C0", label=f"CQL, mean of {n} seeds")
+        ax[k].scatter(np.repeat(x[None], n, 0), res[key], color="C0", s=10, alpha=0.5, label="seeds")
+        ax[k].set_xticks(x, [f"{v:g}" for v in alphas])
+        ax[k].set_xlabel("cql_alpha")
+        ax[k].set_ylabel(label)
+        ax[k].grid(alpha=0.3)
+    ax[0].axhline(np.mean(behaviour), ls="--", color="gray", label="behaviour (mean)")
+    ax[0].set_ylim(0, 520)
+    ax[0].set_title("return against conservatism")
+    ax[1].set_title("how high Q went")
+    for k in range(2):  # below the panels: the dots may fill any corner
+        ax[k].legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3)
+    return plotting.save(fig, path)
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--quick", action="store_true")
+    p.add_argument("--quick", action="store_true", help="3 seeds, a tiny budget: to see that it runs")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results/exercise_02")
-    p.add_argument("--behaviour", default="mixed", choices=sorted(cartpole.BEHAVIOURS),
-                   help="mixed: the collector's 70%% random + good heuristic; weak: 70%% random + a poor heuristic")
     a, _ = p.parse_known_args(argv)
-    steps, batch, episodes = (400, 128, 4) if a.quick else (3000, 256, 20)
-    seeds = [a.seed + i for i in range(3)]
-    res = sweep(ALPHAS, seeds, steps=steps, batch_size=batch, eval_episodes=episodes, behaviour=a.behaviour)
-    behaviour = [cartpole.dataset_facts(cartpole.dataset(seed=s, behaviour=a.behaviour))["behaviour_return_mean"]
-                 for s in seeds]
+    budget = QUICK if a.quick else FULL
+    seeds = [a.seed + i for i in range(3 if a.quick else SEEDS)]
+    res = sweep(ALPHAS, seeds, **budget)
+    behaviour = [cartpole.dataset_facts(cartpole.dataset(seed=s, **DATA))["behaviour_return_mean"] for s in seeds]
     for j, alpha in enumerate(ALPHAS):
         print(f"alpha {alpha:5.1f}: return {cartpole.mean_std(res['return'][:, j])}, peak q_max "
               f"{cartpole.mean_std(res['q_max'][:, j])}")
     print(f"behaviour   : return {cartpole.mean_std(behaviour)}")
     shape = u_shape(ALPHAS, res["return"])
-    best = ALPHAS.index(shape["best_alpha"])
-    noise = float(res["return"][:, best].std())
-    print(f"best alpha {shape['best_alpha']} ({shape['best_return']:.1f}) vs the better end "
-          f"{shape['ends_return']:.1f}: " + ("a U-shape" if shape["is_u"] else "no U-shape at this budget")
-          + f" (gap {shape['best_return'] - shape['ends_return']:.1f}; std over seeds at the best alpha {noise:.1f})")
+    print(f"best alpha {shape['best_alpha']} (return {shape['best_return']:.1f}); below it at alpha {ALPHAS[0]} "
+          f"by {shape['left_gap']:.1f} +- {shape['left_spread']:.1f} and at alpha {ALPHAS[-1]} by "
+          f"{shape['right_gap']:.1f} +- {shape['right_spread']:.1f} (mean +- std over seeds of the per-seed gaps): "
+          + ("a U-shape" if shape["is_u"] else "no U-shape beyond the seed spread"))
 
-    from offline_rl import plotting
-
-    fig, ax = plotting.new_figure(ncols=2)
-    plotting.sweep(ax[0], ALPHAS, res["return"], xlabel="cql_alpha", ylabel="final return", logx=True,
-                   title="return against conservatism", label="CQL")
-    ax[0].axhline(np.mean(behaviour), ls="--", color="gray", label="behaviour")
-    ax[0].legend(fontsize=8)
-    plotting.sweep(ax[1], ALPHAS, res["q_max"], xlabel="cql_alpha", ylabel="peak q_max", logx=True,
-                   title="how high Q went")
-    path = plotting.save(fig, Path(a.out) / "alpha_sweep.png")
     from offline_rl.utils import write_json
 
-    write_json(Path(a.out) / "sweep.json", {"alphas": ALPHAS, "seeds": seeds, "steps": steps, **res,
-                                            "behaviour": a.behaviour,
-                                            "behaviour_return": behaviour, "u_shape": shape})
-    print(f"figure: {path}; numbers: {Path(a.out) / 'sweep.json'}")
+    out = Path(a.out)
+    write_json(out / "sweep.json", {"alphas": ALPHAS, "seeds": seeds, **budget, **res, "data": DATA, "cql": CQL,
+                                    "behaviour_return": behaviour, "u_shape": shape, "quick": a.quick})
+    path = plot_sweep(ALPHAS, res, behaviour, out / "alpha_sweep.png")  # the numbers are saved first
+    print(f"figure: {path}; numbers: {out / 'sweep.json'}")
 
 
 if __name__ == "__main__":

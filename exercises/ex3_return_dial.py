@@ -1,81 +1,101 @@
 # %% [markdown]
-# # Exercise 3 — the Decision Transformer's return dial
+# # Exercise 3 — the Decision Transformer's hard parts, then its return dial
 #
-# A Decision Transformer is told the return it should obtain: R_1 = target, then R_{t+1} = R_t - r_t.
-# Trained on data of mixed quality, a higher requested return should give a higher achieved return ...
-# but only up to about the best return in the data: the model imitates trajectories it has seen, and no
-# trajectory in the data earns more than the best one. This exercise measures that curve.
+# A Decision Transformer reads a trajectory as tokens R_1, s_1, a_1, R_2, s_2, a_2, ... where
+# R_t = r_t + r_{t+1} + ... + r_T is the return still to come, and learns to predict the action from what
+# came before it. Told a return when acting, it tries to earn it. Almost all of it is ordinary
+# supervised learning; three places are not, and the episode's own sketch got all three wrong. You write
+# them (the `# YOUR CODE HERE` parts; each raises NotImplementedError until you do):
 #
-# You write three functions (the `# YOUR CODE HERE` parts below; each raises NotImplementedError until
-# you do):
-# 1. `train_dt(dataset, steps, seed, **config)`: a Decision Transformer trained on `dataset` with the
-#    toolbox (`decision_transformer.make_agent`, `make_sampler`, `offline_rl.training.train`).
-# 2. `dial_targets(best_return)`: at least 6 target returns from low (<= 0.2 x best) to beyond the
-#    dataset's best (>= 1.5 x best), with at least 4 of them at or below the best.
-# 3. `return_dial(agent, env, targets, episodes, seed)`: the achieved episode returns at each target,
-#    an array of shape (len(targets), episodes), via `offline_rl.evaluation.evaluate`.
+# 1. `window_returns_to_go`: the model is trained on windows of K steps cut out of whole episodes. What
+#    is the return "still to come" at a step in the middle of such a window?
+# 2. `action_loss`: the transformer gives an output at every token. Which one is its guess of a_t, and
+#    what may that token have seen?
+# 3. `next_return_to_go`: while acting, the model is told how much return is still to come. What should
+#    it be told after each reward?
 #
-# Then run it (`offline-rl exercise 3`), look at the plot, and check it (`offline-rl check 3`): the check
-# trains your DT on a small seeded budget and tests the curve (rank correlation of achieved vs requested
-# within the data's range, and no significant gain beyond it).
+# `offline-rl check 3` checks each part on small hand-computed tensors and says what a wrong answer looks
+# like; once all three hold it trains the package's Decision Transformer *with your three functions in
+# place of its own* and sweeps the requested return. `offline-rl exercise 3` runs the same dial (3 seeds)
+# and plots it: the achieved return should rise with the requested one, and stop at about the best return
+# in the data, because the model imitates trajectories it has seen.
 #
-# Things to try once it passes: pass `sample_actions=False` (argmax acting) to `train_dt` and see what
-# becomes of the dial; build data without the heuristic episodes (`random_fractions=(1.0, 0.9, 0.7, 0.5)`
-# in `cartpole.mixed_quality_dataset`) and see where the ceiling moves.
+# Things to try once it passes: put one mistake back (e.g. sum within the window) and watch what the check
+# and the dial say; pass `sample_actions=False` (argmax acting) to `train_with_parts` and see what becomes
+# of the dial; build data without the heuristic episodes (`random_fractions=(1.0, 0.9, 0.7, 0.5)` in
+# `cartpole.mixed_quality_dataset`) and see where the ceiling moves.
 
 # %%
 from __future__ import annotations
 
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: F401 - for action_loss
 
 from offline_rl import plotting
-from offline_rl.algos import decision_transformer as dt
-from offline_rl.course import cartpole, lesson_args
-from offline_rl.data import DatasetSpec, OfflineDataset
-from offline_rl.evaluation import evaluate  # noqa: F401 - for return_dial
-from offline_rl.training import train  # noqa: F401 - for train_dt
+from offline_rl.course import cartpole, dt_exercise, lesson_args
+from offline_rl.data import DatasetSpec
 from offline_rl.utils import write_json
 
 
-def train_dt(dataset: OfflineDataset, steps: int, seed: int = 0, device: str = "cpu",
-             **config) -> dt.DecisionTransformerAgent:
-    """Train a Decision Transformer on `dataset` for `steps` updates; `config` goes to make_agent
-    (e.g. preset="tiny", lr=1e-3)."""
-    # YOUR CODE HERE: build the agent with dt.make_agent(spec, device, dataset=dataset, **config) from
-    # DatasetSpec.from_dataset(dataset), its sampler with dt.make_sampler(dataset, agent, seed=seed), run
-    # offline_rl.training.train(agent, sampler, steps, seed=seed, progress=False), return the agent.
-    raise NotImplementedError("train_dt")
+def window_returns_to_go(episode_rewards: torch.Tensor, start: int, length: int) -> torch.Tensor:
+    """Part 1. The returns-to-go R_t of steps t = start, ..., start + length - 1 of one episode.
+
+    episode_rewards: (T,) float, the rewards r_0 ... r_{T-1} of the *whole* episode the window was cut from.
+    Returns a (length,) float tensor.
+    """
+    # YOUR CODE HERE. The idea: R_t counts every reward from step t (r_t included) to the episode's last
+    # step, whatever part of the episode the window shows. All suffix sums of a sequence come out of one
+    # cumulative sum taken from the back.
+    raise NotImplementedError("window_returns_to_go (part 1)")
 
 
-def dial_targets(best_return: float) -> list[float]:
-    """Requested returns from well below the data's best to twice it."""
-    # YOUR CODE HERE: at least 6 targets, the lowest <= 0.2 * best_return, the highest >= 1.5 * best_return,
-    # at least 4 of them <= best_return.
-    raise NotImplementedError("dial_targets")
+def action_loss(token_logits: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Part 2. The training loss of a window batch, from the transformer's output at every token.
+
+    token_logits: (B, 3K, n_actions), one output per token, in the order R_1, s_1, a_1, R_2, s_2, a_2, ...
+    (attention is causal: the output at a token has seen that token and every one before it).
+    actions: (B, K) long, the actions a_1 ... a_K. mask: (B, K) bool, False at left-padding.
+    Returns a scalar: the mean cross-entropy over the real (unpadded) steps.
+    """
+    # YOUR CODE HERE. The idea: when acting at step t the model knows R_<=t, s_<=t and a_<t, and must
+    # say a_t; train it on exactly that situation. Pick, for each step, the output of the token that has
+    # seen s_t but not a_t yet, and compare it with that same step's action. Padded steps are not data.
+    raise NotImplementedError("action_loss (part 2)")
 
 
-def return_dial(agent: dt.DecisionTransformerAgent, env, targets: list[float], episodes: int = 10,
-                seed: int = 0) -> np.ndarray:
-    """Achieved returns, (len(targets), episodes): the same evaluation episodes for every target."""
-    # YOUR CODE HERE: for each target g, evaluate agent.policy(target_return=g) in `env` for `episodes`
-    # episodes (offline_rl.evaluation.evaluate, with the same seed for every target so the targets are
-    # compared on the same start states); stack the `.returns` into (len(targets), episodes).
-    raise NotImplementedError("return_dial")
+def next_return_to_go(returns_to_go: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor,
+                      target_return: float) -> torch.Tensor:
+    """Part 3. The return still to come after one step, in n environments at once.
+
+    returns_to_go: (n,) float, what the model was told at this step; rewards: (n,) the rewards just received;
+    dones: (n,) bool, True where the episode just ended (the next step is a new episode's first).
+    target_return: the return requested at the start of every episode. Returns the (n,) values for the next step.
+    """
+    # YOUR CODE HERE. The idea: the model was asked to earn R_t from here on; it has just been paid r_t
+    # of it. What should it be told now? And where an episode ended, a new one starts with a new request.
+    raise NotImplementedError("next_return_to_go (part 3)")
 
 
 def plot_dial(targets, achieved: np.ndarray, best_return: float, path: Path) -> Path:
-    """Achieved (mean +- std over seeds) against requested, with the diagonal and the data's best."""
-    fig, ax = plotting.new_figure()
-    plotting.sweep(ax, targets, achieved, xlabel="requested return (target)", ylabel="achieved return",
-                   title="The return dial", label=f"DT (n={achieved.shape[0]} seeds)")
+    """Achieved (mean +- std over seeds, clipped to CartPole's [0, 500]) against requested."""
+    fig, ax = plotting.new_figure(width=6.5)
+    m, s = achieved.mean(0), achieved.std(0)
+    ax.fill_between(targets, np.clip(m - s, 0, 500), np.clip(m + s, 0, 500), alpha=0.2, color="C0")
+    ax.plot(targets, m, "o-", color="C0", label=f"DT with your parts (mean of {achieved.shape[0]} seeds, +- std)")
     hi = max(targets)
     ax.plot([0, hi], [0, hi], ls=":", color="gray", label="achieved = requested")
     ax.axhline(best_return, ls="--", color="C3", lw=1, label=f"best return in the data ({best_return:.0f})")
-    ax.axvline(best_return, ls="--", color="C3", lw=0.5)
-    ax.legend(fontsize=8)
+    ax.set_xlabel("requested return (target)")
+    ax.set_ylabel("achieved return")
+    ax.set_ylim(0, 520)
+    ax.set_title("The return dial")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax.grid(alpha=0.3)
     return plotting.save(fig, path)
 
 
@@ -85,25 +105,25 @@ if __name__ == "__main__":
     if "--out" not in argv:
         argv += ["--out", str(Path("results") / "ex3_return_dial")]
     args = lesson_args(3, argv)
-    quick = args.quick
+    parts = SimpleNamespace(window_returns_to_go=window_returns_to_go, action_loss=action_loss,
+                            next_return_to_go=next_return_to_go)  # your three functions
     seeds = [args.seed + i for i in range(3)]
-    steps, episodes = (300, 8) if quick else (1000, 10)
-    config = dict(preset="tiny") if quick else dict(preset="small")
-    achieved, best = [], None
+    steps, episodes = (300, 8) if args.quick else (1000, 10)
+    config = dict(preset="tiny") if args.quick else dict(preset="small")
     try:
-        runs_by_seed = []
+        runs_by_seed, best = [], None
         for seed in seeds:
-            data = cartpole.mixed_quality_dataset(4 if quick else 10, seed=seed)
+            data = cartpole.mixed_quality_dataset(4 if args.quick else 10, seed=seed)
             best = float(data.episode_returns().max())
-            agent = train_dt(data, steps, seed=seed, device=args.device, **config)
-            targets = dial_targets(best)
-            runs_by_seed.append(return_dial(agent, DatasetSpec.from_dataset(data).make_env, targets,
-                                            episodes=episodes, seed=10_000 + seed))
+            agent = dt_exercise.train_with_parts(parts, data, steps, seed=seed, device=args.device, **config)
+            targets = dt_exercise.dial_targets(best)
+            runs_by_seed.append(dt_exercise.return_dial(agent, parts, DatasetSpec.from_dataset(data).make_env,
+                                                        targets, episodes=episodes, seed=10_000 + seed))
             print(f"seed {seed}: " + ", ".join(f"{g:.0f}->{a:.0f}" for g, a in zip(targets, runs_by_seed[-1].mean(1))))
     except NotImplementedError as e:
-        sys.exit(f"{e} is not written yet: fill in its `# YOUR CODE HERE` part, then run this again")
-    achieved = [runs.mean(1) for runs in runs_by_seed]
-    achieved = np.array(achieved)
+        sys.exit(f"{e} is not written yet: fill in its `# YOUR CODE HERE` part (`offline-rl check 3` checks each "
+                 "part on its own), then run this again")
+    achieved = np.array([runs.mean(1) for runs in runs_by_seed])
     path = plot_dial(targets, achieved, best, args.out / "return_dial.png")
     write_json(args.out / "return_dial.json", {"targets": targets, "achieved": achieved, "best_return": best,
                                                "seeds": seeds, "steps": steps, "episodes": episodes})

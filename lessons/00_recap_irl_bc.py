@@ -1,27 +1,42 @@
 # %% [markdown]
 # # Lesson 0 - Recap: inverse RL and behavioral cloning
 #
-# The previous episode ended with three exercises. This lesson solves them, with the from-scratch
-# `LinearIRL`, `MaxEntIRL` and `BehavioralCloning` of this package, and measures every statement it
-# makes (`summary.json` in the output folder holds each claim with the numbers behind it).
+# The previous episode ended with three exercises. This lesson is their solution, written with the
+# from-scratch `LinearIRL`, `MaxEntIRL` and `BehavioralCloning` of this package. Every experiment is in
+# this file: which policies, which data, which seeds, and the statistic behind each claim. Each claim is
+# written to `summary.json` (in the output folder) as `true` or `false`, with the numbers behind it.
 #
 # 1. **Tiny IRL** on the 5x5 grid: recover a reward from expert trajectories (projection method).
-# 2. **The compounding-error cliff**: a behavioral clone of a CartPole expert, from normal and from
-#    jolted start states.
+# 2. **The compounding-error cliff**: behavioral clones of a CartPole expert, made from 1, 5 and 25
+#    demonstrations, and the expert itself, all from the same jolted start states.
 # 3. **MaxEnt IRL and its blind spot**: what a reward learned from visitation knows about cells the
 #    data never shows.
 #
-# Run it with `offline-rl lesson 0` (or `--quick`, well under a minute). Each experiment also exists as
-# a stand-alone script in `solutions/recap_*.py`; all of them call `offline_rl.course.recap`.
+# Where the episode's own sketch of an exercise got something wrong, a box says what, and names the test
+# that shows it. Run the lesson with `offline-rl lesson 0` (`--quick`: under a minute).
 
 # %%
-from offline_rl.course import LessonReport, lesson_args, recap
+import numpy as np
+
+from offline_rl.algos.bc import BehavioralCloning
+from offline_rl.algos.irl import (
+    LinearIRL,
+    LinearIRLConfig,
+    MaxEntIRL,
+    MaxEntIRLConfig,
+    projection_step,
+    state_visitation,
+)
+from offline_rl.course import LessonReport, claims, lesson_args, recap, show_source
+from offline_rl.gridworld import GridWorld
+from offline_rl.parallel import run_parallel
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(0, quick=QUICK)
 report = LessonReport(args)
-seeds = tuple(args.seed + i for i in range(3 if args.quick else 5))  # --seed shifts every seed
-print(f"lesson 0 ({'quick' if args.quick else 'full'}), seeds {seeds}, writing to {args.out}")
+SEEDS = [args.seed + i for i in range(3 if args.quick else 5)]  # --seed shifts every seed
+NEED = claims.seeds_needed(len(SEEDS))  # "in at least NEED of the seeds": 4 of 5 (3 of 3 with --quick)
+print(f"lesson 0 ({'quick' if args.quick else 'full'}), seeds {SEEDS}, writing to {args.out}")
 
 # %% [markdown]
 # ## 1. Tiny IRL: apprenticeship learning by projection (Abbeel & Ng, 2004)
@@ -33,79 +48,243 @@ print(f"lesson 0 ({'quick' if args.quick else 'full'}), seeds {seeds}, writing t
 # mu_E = (1/m) sum_j sum_t gamma^t phi(s_t, a_t), and each iteration
 #
 # - solves the MDP for the current w (value iteration) and measures that policy's mu_i,
-# - projects mu_E onto the line from the previous projection mu_bar towards mu_i,
-#   mu_bar <- mu_bar + [(mu_i - mu_bar) . (mu_E - mu_bar) / ||mu_i - mu_bar||^2] (mu_i - mu_bar),
+# - projects mu_E onto the line from the previous projection mu_bar towards mu_i (`projection_step`),
 # - sets w = mu_E - mu_bar (the margin t = ||w|| shrinks as the policies approach the expert).
 #
-# We keep the w whose optimal policy came closest to mu_E (within the budget of 30 iterations the loop
-# stops early once a policy matches the expert's feature expectations exactly: then w = 0).
-#
+# We keep the w whose optimal policy came closest to mu_E. The seed chooses the random reward whose
+# optimal policy starts the loop. This is the code that runs:
+
+# %%
+show_source(LinearIRL.feature_expectations, projection_step)
+
+# %% [markdown]
 # **How "the same policy as the expert" is judged.** The grid is full of ties: from (0, 0), "down" and
 # "right" are both optimal. So we ask that, in every non-goal state, the greedy action of the
 # *recovered* reward is one of the actions optimal under the *true* reward (Q within a relative 1e-6 of
-# the maximum). The seed chooses the random reward whose optimal policy starts the loop.
-#
+# the maximum).
+
+# %%
+GAMMA, STARTS, LENGTH, IRL_ITERATIONS = 0.9, (0, 2, 10, 20), 12, 30
+grid = GridWorld(size=5)
+expert_vi = grid.value_iteration(GAMMA)  # the true reward's Q, V and greedy policy
+expert_trajs = [grid.rollout(expert_vi.policy, s, LENGTH) for s in STARTS]
+eye = np.eye(grid.n_states)
+
+
+def feature_fn(s: int, a: int) -> np.ndarray:
+    return eye[grid.next_state[s, a]]  # phi(s, a) = one-hot of the cell s' you land in
+
+
+def solver(w: np.ndarray):
+    """The RL step inside IRL: value iteration for R(s, a) = w[s'], then the greedy policy's trajectories."""
+    pol = grid.value_iteration(GAMMA, reward=w).policy
+    return pol, [grid.rollout(pol, s, LENGTH) for s in STARTS]
+
+
+optimal = recap.optimal_action_sets(expert_vi.q)
+non_goal = np.arange(grid.n_states) != grid.goal
+closeness = -grid.manhattan_to_goal()
+irl_runs = []
+for seed in SEEDS:
+    irl = LinearIRL(LinearIRLConfig(gamma=GAMMA, n_iterations=IRL_ITERATIONS, seed=seed))
+    w = irl.learn_reward(expert_trajs, feature_fn, solver)
+    greedy = grid.value_iteration(GAMMA, reward=w).policy
+    irl_runs.append({"seed": seed, "w": w, "policy": greedy, "iterations_run": len(irl.history.margins),
+                     "best_iteration": irl.best_iteration,
+                     "states_matching": recap.states_matching(optimal, greedy, non_goal),
+                     "max_scaled_difference": recap.max_scaled_difference(w, grid.reward),
+                     "pearson_true": recap.pearson(w, grid.reward), "spearman_closeness": recap.spearman(w, closeness),
+                     "goal_is_argmax": recap.unique_argmax_is(w, grid.goal)})
+    print(f"seed {seed}: {irl_runs[-1]['iterations_run']} projection steps, best at {irl.best_iteration}; greedy "
+          f"action optimal in {irl_runs[-1]['states_matching']} of {int(non_goal.sum())} non-goal states")
+
+# %% [markdown]
+# Three claims, each required in every seed: the recovered reward's greedy policy is an expert policy;
+# the reward itself differs from the true one (scaled to max |w| = 1, some cell is more than 0.1 off);
+# and it still rises towards the goal (the goal cell is its unique maximum, and its rank correlation with
+# minus the distance to the goal is positive).
+
+# %%
+n_states = int(non_goal.sum())
+report.claim("irl_policy_matches_expert",
+             claims.in_at_least([r["states_matching"] == n_states for r in irl_runs], len(SEEDS)),
+             f"in every seed, the recovered reward's greedy action is among the true-reward optimal actions in all "
+             f"{n_states} non-goal states: {[r['states_matching'] for r in irl_runs]} (seeds {SEEDS})")
+report.claim("irl_reward_differs_from_true",
+             claims.in_at_least(claims.exceeds([r["max_scaled_difference"] for r in irl_runs], 0.1), len(SEEDS)),
+             f"in every seed some cell of the recovered reward (scaled to max |w| = 1) is more than 0.1 from the true "
+             f"one: largest differences {[round(r['max_scaled_difference'], 2) for r in irl_runs]}; Pearson with the "
+             f"true reward {[round(r['pearson_true'], 2) for r in irl_runs]}: reward ambiguity")
+report.claim("irl_reward_rises_towards_goal",
+             claims.in_at_least([r["goal_is_argmax"] and r["spearman_closeness"] > 0 for r in irl_runs], len(SEEDS)),
+             f"in every seed the goal holds the unique largest recovered reward "
+             f"({sum(r['goal_is_argmax'] for r in irl_runs)} of {len(SEEDS)}) and Spearman(w, -distance to goal) > 0: "
+             f"{[round(r['spearman_closeness'], 2) for r in irl_runs]}")
+report.add("tiny_irl", {k: [r[k] for r in irl_runs] for k in ("seed", "iterations_run", "best_iteration",
+                                                                 "states_matching", "max_scaled_difference",
+                                                                 "pearson_true", "spearman_closeness")})
+report.add("tiny_irl_recovered_reward_first_seed", irl_runs[0]["w"].tolist())
+report.figure(recap.plot_tiny_irl(irl_runs[0]["w"], grid.reward, irl_runs[0]["policy"], irl_runs[0]["seed"],
+                                  args.out / "tiny_irl.png"))
+
+# %% [markdown]
 # **What to look at.** The recovered reward is not the true one: it is large at the goal, positive
 # along the expert's path and *negative* on cells the first, random policy visited and the expert did
 # not. Many rewards explain the same behaviour (reward ambiguity); IRL can only promise one of them.
+#
+# > **Where the episode's sketch went wrong: `reward_fn(s, 0)`.** The episode printed the recovered
+# > reward per cell as `reward_fn(s, 0) = w . phi(s, 0)`. But phi(s, a) is the cell you *land in*, and
+# > action 0 is "up": `reward_fn(s, 0)` is the reward of the cell *above* s. The printed map is the
+# > recovered map shifted down one row (row 0 repeats itself, the bottom row disappears), so the goal's
+# > reward shows up nowhere. The reward of a cell is `w[s]` here. Test:
+# > `tests/test_irl.py::test_reward_fn_with_action_0_reads_the_cell_above`.
 
 # %%
-irl = recap.tiny_irl(seeds=seeds)
-for name, (holds, detail) in irl["claims"].items():
-    report.claim(name, holds, detail)
-report.add("tiny_irl", {"seeds": irl["seeds"],
-                        "iterations_run": [r["iterations_run"] for r in irl["runs"]],
-                        "best_iteration": [r["best_iteration"] for r in irl["runs"]],
-                        "states_matching": [r["states_matching"] for r in irl["runs"]],
-                        "recovered_reward_seed0": irl["runs"][0]["w"].tolist(),
-                        "pearson_true": [r["pearson_true"] for r in irl["runs"]],
-                        "spearman_closeness": [r["spearman_closeness"] for r in irl["runs"]]})
-report.figure(recap.plot_tiny_irl(irl, args.out / "tiny_irl.png"))
+w0 = irl_runs[0]["w"]
+shifted = np.array([w0 @ feature_fn(s, 0) for s in range(grid.n_states)])
+print("w per cell (scaled to max |w| = 1):\n", (w0 / np.abs(w0).max()).reshape(5, 5).round(2))
+print("the episode's reward_fn(s, 0), same scale:\n", (shifted / np.abs(w0).max()).reshape(5, 5).round(2))
+report.add("reward_fn_s0_is_cell_above", bool(np.allclose(shifted[5:], w0[:-5]) and np.allclose(shifted[:5], w0[:5])))
 
 # %% [markdown]
 # ## 2. The compounding-error cliff of behavioral cloning
 #
 # Behavioral cloning is supervised learning on the expert's (s, a) pairs,
-# min_theta E_(s,a)~D [-log pi_theta(a | s)]. It is only trained on the states the expert visits. Ross &
-# Bagnell's argument: a small per-step error eps takes the clone off that distribution, where its errors
-# grow, so the cost can grow like eps * T^2 over a horizon T.
+# min_theta E_(s,a)~D [-log pi_theta(a | s)]. It is trained only on the states the expert visits.
+# Ross & Bagnell's argument: off those states the clone's errors are unconstrained, one error leads to
+# a state further off, and the cost can grow like eps * T^2 over a horizon T. So the claim is
+# *comparative*: **off the demonstrations' manifold, the clone degrades more than the expert does, from
+# the same starts.** The expert degrades too (a pole jolted 0.3 rad may be lost whoever balances it);
+# only the difference is the clone's.
 #
-# First a CartPole-v1 expert: REINFORCE with a learned baseline (`offline_rl.algos.reinforce`), trained
-# until its greedy policy averages >= 495 on check episodes, then measured on 20 fresh episodes
-# (it is cached under `results/cache/`; delete that folder to retrain). We clone it from 50 of its
-# episodes (an MLP classifier, cross-entropy, the shared training loop), and evaluate the clone over
-# the episodes from normal starts and from starts *jolted* by U(-0.15, 0.15) on every state component
-# (cart position and velocity, pole angle and angular velocity), 500 steps at most. The expert is
-# evaluated from the very same jolted starts, which separates the clone's compounding error from the
-# physics (a pole jolted 0.2 rad with the wrong angular velocity may be lost whoever balances it).
+# The design:
+# - **The expert**: REINFORCE with a learned baseline (`offline_rl.algos.reinforce`), one per seed, trained
+#   until its greedy policy averages >= 495 (cached under `results/cache/`; delete it to retrain).
+# - **The clones**: an MLP classifier (64-64, cross-entropy, 2000 steps) on the first 1, 5 and 25 of the
+#   expert's greedy episodes (500 steps each). A well-fed clone extrapolates the expert's nearly linear
+#   rule far beyond its data; a clone from few demonstrations has seen a thin tube of states.
+# - **The jolt**: after reset, the simulator's *state* (cart position and velocity, pole angle and
+#   angular velocity) gets U(-j, j) on every component, for j in the sweep below.
+# - **Identical starts**: in each seed every policy runs the same seeded episodes, so the same jolts.
+# - **The statistic**: a policy's relative drop at jolt j is 1 - L(j) / L(0), L the mean episode length.
+#   The clone's *excess* drop is its relative drop minus the expert's, per seed. The claim holds at a
+#   jolt where the mean excess drop over seeds exceeds its std over seeds (`claims.beyond_spread`).
 #
-# **What to look at.** The right panel sweeps the jolt size from 0 to 0.3: where does the clone's
-# episode length fall off, and does the expert fall with it?
+# The code that runs: BC's loss, and the jolt.
 
 # %%
-cliff = recap.bc_cliff(seeds=seeds, eval_episodes=20 if args.quick else 50,
-                       sweep=(0.0, 0.15, 0.3) if args.quick else (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3),
-                       verbose=True, device=args.torch_device)
-for name, (holds, detail) in cliff["claims"].items():
-    report.claim(name, holds, detail)
-report.add("bc_cliff", {k: cliff[k] for k in ("seeds", "jolt", "sweep", "data_episodes", "eval_episodes", "bc_steps",
-                                              "clone_normal_mean", "clone_jolted_mean", "expert_jolted_mean",
-                                              "expert_return_mean", "sweep_clone_mean", "sweep_expert_mean",
-                                              "data_pole_angle_std", "bc_train_accuracy", "per_seed")})
-print(f"the clone reproduces {[round(a, 3) for a in cliff['bc_train_accuracy']]} of the expert's actions on its "
-      f"data; the pole angle in the data has std {cliff['data_pole_angle_std']:.3f} rad, the jolt reaches "
-      f"+-{cliff['jolt']} rad")
-report.figure(recap.plot_bc_cliff(cliff, args.out / "bc_cliff.png"))
+show_source(BehavioralCloning.loss, recap.JoltState.reset)
+
+# %%
+DEMO_EPISODES = (1, 5, 25)
+JOLTS = (0.0, 0.2, 0.4) if args.quick else (0.0, 0.1, 0.2, 0.3, 0.4)
+EVAL_EPISODES = 10 if args.quick else 20  # per (policy, jolt, seed), the state jolted
+OBSERVATION_EPISODES = 5  # per (policy, jolt, seed), the episode's first-observation jolt (it barely matters)
+BC_STEPS = 500 if args.quick else 2000
+CLIFF_SEEDS = SEEDS[:2] if args.quick else SEEDS  # --quick: 2 seeds (each trains an expert on a fresh folder)
+CLIFF_NEED = claims.seeds_needed(len(CLIFF_SEEDS))
+jobs = [dict(seed=s, demo_episodes=DEMO_EPISODES, jolts=JOLTS, eval_episodes=EVAL_EPISODES, bc_steps=BC_STEPS,
+             observation_episodes=OBSERVATION_EPISODES, device=args.device) for s in CLIFF_SEEDS]
+cliff = run_parallel(recap.bc_cliff_seed, jobs, desc="seeds")  # one worker process per seed, on every core
+POLICIES = cliff[0]["policies"]  # "expert", "clone 1 ep", "clone 5 ep", "clone 25 ep"
+lengths = {where: {p: np.array([c["lengths"][where][p] for c in cliff]) for p in POLICIES}
+           for where in ("state", "observation")}  # (seeds, jolts) arrays
+for r in cliff:
+    print(f"seed {r['seed']}: expert {r['expert_return_20ep']:.1f} on 20 fresh episodes "
+          f"({'trained now' if r['expert_trained_now'] else 'cached'}); clones reproduce "
+          f"{[round(c['train_accuracy'], 3) for c in r['clones'].values()]} of their data's actions")
+print(f"\nmean episode length over {len(CLIFF_SEEDS)} seeds, the state jolted by j in {list(JOLTS)}:")
+for p in POLICIES:
+    print(f"  {p:12s} {np.round(lengths['state'][p].mean(0), 1).tolist()}")
 
 # %% [markdown]
-# **Reading the result honestly.** Look at the claim `clone_jolted_clearly_shorter` above: we demand
-# that jolted starts last at most 80% of the normal length, in every seed. When we ran it, it did not
-# hold: the clone lasts almost as long from jolted starts, although the jolt moves the pole angle far
-# beyond the spread of angles in the expert's data (compare the two numbers printed above). CartPole
-# forgives, and a ReLU network extrapolates the expert's nearly linear rule well beyond the states it
-# was trained on. The cliff is real but it lies at larger jolts (`clone_cliff_at_largest_jolt`), and
-# the expert falls off it too: there the physics, not the cloning, loses the pole. Compounding error
-# bites harder in tasks where one mistake is not undone by the next action.
+# ### The claims
+# - `expert_reaches_475`: every seed's expert averages >= 475 on 20 fresh, un-jolted episodes.
+# - `clone_N_ep_on_manifold`: from normal starts the N-demonstration clone lasts >= 90% of the expert's
+#   length, in at least 4 of 5 seeds (it learned the task where it was shown it).
+# - `clone_N_ep_degrades_more_than_expert`: at two or more jolts of the sweep, the clone's excess relative
+#   drop is beyond the seed spread (mean over seeds minus std over seeds > 0); the detail lists the jolts
+#   where it is. (With 5 seeds, "mean > std" is a mean about twice its standard error; asking for two
+#   jolts keeps one lucky jolt from making the claim.)
+
+# %%
+expert_check = [r["expert_return_20ep"] for r in cliff]
+report.claim("expert_reaches_475", claims.in_at_least(claims.exceeds(expert_check, 475 - 1e-9), len(CLIFF_SEEDS)),
+             f"REINFORCE experts average {np.round(expert_check, 1).tolist()} over 20 fresh episodes (>= 475 in "
+             f"every seed)")
+L_expert = lengths["state"]["expert"]
+excess, degrades = {}, {}
+for p in POLICIES[1:]:
+    L_clone = lengths["state"][p]
+    name = p.replace(" ", "_")
+    on_manifold = claims.exceeds(L_clone[:, 0], 0.9 * L_expert[:, 0] - 1e-9)
+    report.claim(f"{name}_on_manifold", claims.in_at_least(on_manifold, CLIFF_NEED),
+                 f"from normal starts the {p} clone lasts {np.round(L_clone[:, 0], 1).tolist()} vs the expert's "
+                 f"{np.round(L_expert[:, 0], 1).tolist()}: >= 90% of it in {claims.k_of_n(on_manifold)} "
+                 f"(at least {CLIFF_NEED} required)")
+    excess[p] = claims.excess_drop(L_clone, L_expert)  # (seeds, jolts)
+    where_holds = claims.beyond_spread(excess[p])
+    held_at = [j for j, h in zip(JOLTS, where_holds) if h]
+    at_two_jolts = int(where_holds[1:].sum()) >= min(2, len(JOLTS) - 1)
+    degrades[p] = report.claim(
+        f"{name}_degrades_more_than_expert", at_two_jolts,
+        f"excess relative drop (clone's 1 - L(j)/L(0) minus the expert's, same starts) at jolts "
+        f"{list(JOLTS)}: mean {np.round(excess[p].mean(0), 2).tolist()}, std over seeds "
+        f"{np.round(excess[p].std(0), 2).tolist()}; beyond the seed spread at j = {held_at or 'no jolt'} "
+        f"(at two jolts or more required: a range off the manifold, not one lucky jolt)")
+report.add("bc_cliff", {"seeds": CLIFF_SEEDS, "demo_episodes": list(DEMO_EPISODES), "jolts": list(JOLTS),
+                        "eval_episodes": EVAL_EPISODES, "observation_episodes": OBSERVATION_EPISODES,
+                        "bc_steps": BC_STEPS, "policies": POLICIES,
+                        "lengths_state_jolt": {p: v.tolist() for p, v in lengths["state"].items()},
+                        "lengths_first_observation_jolt": {p: v.tolist() for p, v in lengths["observation"].items()},
+                        "excess_drop": {p: v.tolist() for p, v in excess.items()},
+                        "expert_return_20ep": expert_check,
+                        "clones": [{str(n): c for n, c in r["clones"].items()} for r in cliff]})
+report.figure(recap.plot_bc_cliff(JOLTS, lengths, args.out / "bc_cliff.png",
+                                  {"state": EVAL_EPISODES, "observation": OBSERVATION_EPISODES}))
+
+# %% [markdown]
+# > **Where the episode's sketch went wrong: the jolt on the observation.** The episode "jolted" the
+# > start by adding the noise to the first *observation* it handed the policy, and left the simulator's
+# > state as reset made it (`recap.JoltFirstObservation` does exactly that). The policy then acts once on
+# > a wrong picture of a state that is still near upright, and from the second step on it sees the true
+# > state again: nothing has been moved off the manifold, so nothing degrades. The right panel of the
+# > figure is that experiment, with the same noise: flat lines. Test:
+# > `tests/test_lesson0.py::test_state_jolt_moves_the_simulator_and_observation_jolt_does_not`.
+
+# %%
+show_source(recap.JoltFirstObservation.reset)
+obs_drop = {p: claims.relative_drop(lengths["observation"][p])[:, -1] for p in POLICIES}
+state_drop = {p: claims.relative_drop(lengths["state"][p])[:, -1] for p in POLICIES}
+for p in POLICIES:
+    print(f"  {p:12s} relative drop at j = {JOLTS[-1]}: state jolt {state_drop[p].mean():.2f}, "
+          f"first-observation jolt {obs_drop[p].mean():.2f}")
+barely = [obs_drop[p].mean() < 0.25 * state_drop[p].mean() for p in POLICIES]
+report.claim("observation_jolt_barely_perturbs", all(barely),
+             f"at j = {JOLTS[-1]}, every policy's relative drop with the episode's jolt (first observation only) is "
+             f"less than a quarter of its drop with the state jolted by the same noise (means over seeds): "
+             f"first observation { {p: round(float(obs_drop[p].mean()), 3) for p in POLICIES} }, state "
+             f"{ {p: round(float(state_drop[p].mean()), 3) for p in POLICIES} }")
+
+# %% [markdown]
+# **Reading the result.** Every policy loses length as the jolt grows, the expert included: a start
+# with the pole at 0.3 rad and the wrong angular velocity is sometimes unrecoverable, or already past
+# CartPole's 0.21 rad limit. What the clone adds to that is the excess drop, and the compounding-error
+# argument predicts it is largest for the clone that saw the fewest states. Where a clone's claim is
+# `false`, the excess drop stayed inside the seed spread: CartPole forgives, and a small ReLU network
+# extrapolates the expert's nearly linear rule well beyond the states it was trained on, so a clone with
+# enough demonstrations is about as good off the manifold as the expert. The clone from a single
+# demonstration is a different case: in some seeds it is unreliable even from normal starts (see its
+# `on_manifold` claim), so its excess drop, though the largest, varies between seeds as much as it is
+# large, and 5 seeds cannot separate it from the noise. The cell below says which clones fail, with the
+# numbers of this run; a fair test with this design does not show the cliff, and the claims stay `false`.
+
+# %%
+for p in POLICIES[1:]:
+    m = excess[p].mean(0)
+    verdict = "degrades more than the expert beyond the seed spread" if degrades[p] else \
+        "is NOT shown to degrade more than the expert (the excess stays within the seed spread)"
+    print(f"{p:12s} {verdict}; largest mean excess drop {m.max():.2f} at j = {JOLTS[int(m.argmax())]}")
 
 # %% [markdown]
 # ## 3. MaxEnt IRL and its blind spot (Ziebart et al., 2008)
@@ -117,36 +296,108 @@ report.figure(recap.plot_bc_cliff(cliff, args.out / "bc_cliff.png"))
 #
 # where D_theta is the expected visitation of the soft-optimal policy of the current reward (soft value
 # iteration, V(s) = log sum_a exp Q(s, a), then 12 steps of forward propagation from every start).
-# `MaxEntIRL.update(expert_states, policy_states)` takes one Adam step on it; `reward_net` maps a
-# state's feature vector (here the one-hot of the cell) to a scalar (an MLP 25 -> 64 -> 64 -> 1).
-# The expert picks uniformly among the optimal actions, starting from every non-goal cell.
+# `MaxEntIRL.update` takes one Adam step on it; the reward network maps a cell's one-hot to a scalar (an
+# MLP 25 -> 64 -> 64 -> 1). The expert picks uniformly among the optimal actions, from every non-goal cell.
 #
-# We run 40 rounds and print the correlation with the true reward every 8 rounds. Then we train it
-# again with data that only records the **top two rows** (cells 0-9): both visitations are zero below.
-#
-# **What to look at.** The right heatmap: below the red line the data says nothing. Rewards are only
-# defined up to a constant, so we compare seeds after shifting each by its mean over the observed
-# cells, and ask whether different seeds agree on the *pattern* of the reward. The cell-by-cell spread
-# is reported too (it does not separate the regions clearly: the data does push the unseen region's
-# overall level up, because the expert leaves the top rows as fast as it can; only the pattern is free).
+# We run 40 rounds from a fresh network per seed. Then we train a *fresh* network per seed again with
+# data that only records the **top two rows** (cells 0-9): both visitations are zero below.
 
 # %%
-maxent = recap.maxent_blind_spot(seeds=seeds, rounds=40, report_every=8, verbose=True)
-for name, (holds, detail) in maxent["claims"].items():
-    report.claim(name, holds, detail)
-report.add("maxent", {k: maxent[k] for k in ("seeds", "rounds", "corr_rounds", "correlations", "correlation_monotone",
-                                             "spread_seen", "spread_blind", "spread_ratio", "seed_agreement_seen",
-                                             "seed_agreement_blind", "blind_offset_mean", "corr_blind_cells_top_only",
-                                             "corr_blind_cells_full")})
-report.figure(recap.plot_maxent(maxent, args.out / "maxent_blind_spot.png"))
+show_source(MaxEntIRL.update, recap.maxent_train)
+
+# %%
+ROUNDS, REPORT_EVERY, HORIZON, TOP_ROWS = 40, 8, 12, 2
+start = np.where(non_goal, 1.0 / non_goal.sum(), 0.0)
+d_expert = state_visitation(grid.next_state, recap.tie_uniform_expert(grid, GAMMA), start, HORIZON)
+everything = np.ones(grid.n_states, dtype=bool)
+top = np.arange(grid.n_states) < TOP_ROWS * grid.size
+blind = ~top
+
+
+def fresh_maxent(seed: int) -> MaxEntIRL:
+    return MaxEntIRL(MaxEntIRLConfig(feature_dim=grid.n_states, hidden=(64, 64), lr=0.005, seed=seed))
+
+
+full_runs, top_runs, continued = [], [], []
+for seed in SEEDS:
+    net = fresh_maxent(seed)
+    full_runs.append(recap.maxent_train(net, grid, d_expert, start, everything, ROUNDS, GAMMA, HORIZON, REPORT_EVERY))
+    top_runs.append(recap.maxent_train(fresh_maxent(seed), grid, d_expert, start, top, ROUNDS, GAMMA, HORIZON,
+                                       REPORT_EVERY))
+    # The episode's sabotage: keep training the *same* network (already fitted on the whole grid) on the top rows.
+    continued.append(recap.maxent_train(net, grid, d_expert, start, top, ROUNDS, GAMMA, HORIZON, REPORT_EVERY)[0])
+corr_rounds = full_runs[0][1]
+corr = np.array([r[2] for r in full_runs])  # (seeds, reports)
+for seed, c in zip(SEEDS, corr):
+    print(f"seed {seed}: Pearson(recovered, true reward) at rounds {corr_rounds}: {np.round(c, 3).tolist()}")
+
+# %% [markdown]
+# **What to look at.** Rewards are only defined up to a constant, so each seed's top-rows reward is
+# shifted by its mean over the observed cells. Then: do different seeds agree on the *pattern* of the
+# reward (mean pairwise Pearson across seeds), above the line and below it? And does the reward below the
+# line still point at the goal (Pearson with the true reward on the never-seen cells)?
+
+# %%
+R_full = np.array([r[0] for r in full_runs])
+R_top = np.array([r[0] for r in top_runs])
+R_top = R_top - R_top[:, top].mean(1, keepdims=True)
+R_cont = np.array(continued)
+agree_seen, agree_blind = recap.mean_pairwise_corr(R_top[:, top]), recap.mean_pairwise_corr(R_top[:, blind])
+true_blind = grid.reward[blind]
+FULL, FRESH, CONTINUED = "whole grid", "top rows, fresh network", "top rows, the episode's continued network"
+corr_blind = {FULL: [recap.pearson(r[blind], true_blind) for r in R_full],
+              FRESH: [recap.pearson(r[blind], true_blind) for r in R_top],
+              CONTINUED: [recap.pearson(r[blind], true_blind) for r in R_cont]}
+goal_best = [recap.unique_argmax_is(r, grid.goal) for r in R_full]
+climbs = recap.correlation_climbs(corr)
+report.claim("maxent_correlation_climbs", climbs,
+             f"Pearson(recovered, true reward) at rounds {corr_rounds}, mean over {len(SEEDS)} seeds: "
+             f"{np.round(corr.mean(0), 3).tolist()}; round 0 < round {corr_rounds[1]} < round {ROUNDS} in every seed")
+report.claim("maxent_full_data_finds_goal",
+             all(goal_best) and claims.in_at_least(claims.exceeds(corr_blind[FULL], 0.5), len(SEEDS)),
+             f"with the whole grid observed the goal holds the largest reward in {sum(goal_best)} of {len(SEEDS)} "
+             f"seeds, and within rows {TOP_ROWS}-4 Pearson with the true reward is "
+             f"{np.round(corr_blind[FULL], 2).tolist()} (> 0.5 in every seed required)")
+report.claim("maxent_blind_spot_loses_goal", np.mean(corr_blind[FRESH]) < 0.5,
+             f"observing the top {TOP_ROWS} rows only, a fresh network's reward on the never-seen rows has Pearson "
+             f"{np.round(corr_blind[FRESH], 2).tolist()} with the true one there (mean over seeds "
+             f"< 0.5 required; the whole-grid run gets {np.mean(corr_blind[FULL]):.2f})")
+report.claim("maxent_blind_spot_unconstrained", agree_seen > 0.5 and agree_blind < 0.5,
+             f"across {len(SEEDS)} seeds the top-rows rewards agree on the observed cells (mean pairwise Pearson "
+             f"{agree_seen:.2f}, > 0.5 required) but not on the never-seen cells ({agree_blind:.2f}, < 0.5 required)")
+report.add("maxent", {"seeds": SEEDS, "rounds": ROUNDS, "corr_rounds": corr_rounds, "correlations": corr.tolist(),
+                      "seed_agreement_seen": agree_seen, "seed_agreement_blind": agree_blind,
+                      "corr_blind_cells": corr_blind, "blind_offset_mean": float(R_top[:, blind].mean())})
+report.figure(recap.plot_maxent(corr_rounds, corr, R_full.mean(0), R_top.mean(0), TOP_ROWS, agree_seen, agree_blind,
+                                args.out / "maxent_blind_spot.png"))
+
+# %% [markdown]
+# > **Where the episode's sketch went wrong: the sabotage kept training the same network.** To show the
+# > blind spot, the episode removed the bottom rows from the data and then went on training the reward
+# > network it had *already fitted on the whole grid*. The never-seen cells then simply keep what the
+# > network learned about them before the data was cut, and the blind spot looks small. A blind spot is
+# > about what the data says, so the sabotaged run must start from a fresh network (as above). The
+# > numbers: Pearson with the true reward on the never-seen cells, mean over seeds.
+# > Test: `tests/test_irl.py::test_maxent_sabotage_needs_a_fresh_network`.
+
+# %%
+for k, v in corr_blind.items():
+    print(f"  {k:42s} {np.mean(v):.2f}  (seeds: {np.round(v, 2).tolist()})")
+report.claim("continued_network_hides_blind_spot",
+             np.mean(corr_blind[CONTINUED])
+             > np.mean(corr_blind[FRESH]) + 0.3,
+             f"Pearson with the true reward on the never-seen cells, mean over seeds: the episode's continued network "
+             f"{np.mean(corr_blind[CONTINUED]):.2f} vs a fresh network "
+             f"{np.mean(corr_blind[FRESH]):.2f} (the continued one higher by > 0.3 required)")
 
 # %% [markdown]
 # ## Take-aways
 #
 # - IRL recovers *a* reward that explains the behaviour, not *the* reward: the greedy policies agree,
 #   the rewards do not.
-# - Behavioral cloning copies actions on the expert's states; what it does elsewhere is extrapolation,
-#   and whether that extrapolation fails gracefully depends on the task - measure it, do not assume it.
+# - Behavioral cloning copies actions on the expert's states; what it does elsewhere is extrapolation.
+#   Measure it against the expert from the same starts, and move the real state: a jolted observation is
+#   not a jolted state.
 # - A reward learned from data is only constrained where the data goes. Offline RL has the same blind
 #   spot in its Q-function, which is what the next lessons are about.
 

@@ -2,34 +2,45 @@
 # # Lesson 1 — Distribution shift: naive offline DQN overestimates and fails
 #
 # We hand a DQN a frozen log of CartPole-v1 and never let it touch the environment while it learns.
-# The log comes from a deliberately mediocre behaviour policy: 70% uniformly random actions, 30% a
-# heuristic. DQN's target is
+# DQN's target is
 #
 #     y = r + gamma * max_a' Q(s', a') * (1 - terminal)
 #
 # Online, if Q(s', a') is too high the agent eventually *tries* a', sees what really happens and the
-# error is corrected. Offline nothing corrects it: the `max` picks exactly the actions whose values are
-# most wrong upwards, and bootstrapping copies that error into every state that leads to s'. With no
-# target network (as here) each gradient step is a new Bellman iteration on its own output, so the
-# loop runs fast.
+# error is corrected. Offline nothing corrects it: where the data never (or hardly ever) took a', Q(s', a')
+# is whatever the network extrapolates, the `max` picks exactly the actions whose values are most wrong
+# upwards, and bootstrapping copies that error into every state that leads to s'.
 #
 # How high can Q honestly be? CartPole pays reward 1 per step, so no discounted return exceeds
 #
 #     sum_t gamma^t = 1 / (1 - gamma) = 100      (gamma = 0.99)
 #
 # and the data itself tells us what the behaviour policy actually got: its Monte-Carlo discounted
-# returns. Watch Q climb past both, then see what its greedy policy does in the real environment.
+# returns G_t = sum_k gamma^k r_(t+k).
+#
+# **Two causes, one symptom.** Q can run away for a second reason: the episode's naive DQN has no target
+# network, so y is computed with the very network being trained (bootstrapping, function approximation
+# and off-policy data together: the "deadly triad"). That can blow Q up even when every action is in the data. To
+# see which cause does what, we train two agents on two datasets (a 2 x 2 design, 5 seeds each):
+#
+# | | **narrow data**: the heuristic, 10% random | **broad data**: 70% random |
+# |---|---|---|
+# | **naive DQN** (no target network, the episode's) | both causes | the missing target only |
+# | **naive DQN + target network** (Polyak, rate 0.005) | unseen actions only | neither |
 
 # %%
 import numpy as np
 
 from offline_rl import plotting
-from offline_rl.course import LessonReport, cartpole, lesson_args
+from offline_rl.algos.naive_dqn import NaiveDQN, td_target
+from offline_rl.course import LessonReport, cartpole, claims, lesson_args, show_source
+from offline_rl.parallel import run_parallel
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(1, quick=QUICK)
 report = LessonReport(args)
-SEEDS = [args.seed + i for i in range(3)]  # three seeds: each collects its own dataset and trains once
+SEEDS = [args.seed + i for i in range(2 if args.quick else 5)]  # each seed collects its own data and trains once
+NEED = claims.seeds_needed(len(SEEDS))  # claims hold "in at least NEED of the seeds": 4 of 5 (2 of 2 with --quick)
 STEPS = 300 if args.quick else 3000
 BATCH = 64 if args.quick else 256
 EVAL_EPISODES = 4 if args.quick else 20
@@ -37,81 +48,183 @@ LOG_EVERY = 25 if args.quick else 100
 
 # %% [markdown]
 # ## The data
-# 100 episodes of the behaviour policy per seed (about 5,000 transitions). Its returns are what an
-# offline learner should at least match; its Monte-Carlo discounted returns G_t = sum_k gamma^k r_{t+k}
-# are what Q(s, a) of the behaviour policy equals on the data.
+# - **narrow**: 20 episodes of the collector's good heuristic (push the cart towards where the pole is
+#   falling) with 10% uniformly random actions. In every state the behaviour takes the heuristic's action
+#   with probability 0.95 and the other one with 0.05: the `max` over actions always meets an action the
+#   data hardly ever took there.
+# - **broad**: 100 episodes with 70% random actions (the course's default log): in every state both
+#   actions are common (at least 35% each).
+#
+# `cartpole.action_coverage` measures, on the data's own states, the share of each action, the share of
+# the behaviour's rarely chosen action, and, for a trained Q, where its greedy choice falls.
 
 # %%
-datasets = {s: cartpole.dataset(seed=s) for s in SEEDS}
-facts = {s: cartpole.dataset_facts(ds) for s, ds in datasets.items()}
-behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
-mc_max = max(facts[s]["mc_return_max"] for s in SEEDS)
-for s in SEEDS:
-    f = facts[s]
-    print(f"seed {s}: {f['transitions']} transitions, behaviour return {f['behaviour_return_mean']:.1f} "
-          f"+- {f['behaviour_return_std']:.1f}, Monte-Carlo return max {f['mc_return_max']:.1f}")
-report.add("dataset", facts)
+DATA = {"narrow": cartpole.NARROW, "broad": {}}
+facts = {name: {s: cartpole.dataset_facts(cartpole.dataset(seed=s, **kw)) for s in SEEDS} for name, kw in DATA.items()}
+behaviour = {name: [facts[name][s]["behaviour_return_mean"] for s in SEEDS] for name in DATA}
+mc_max = {name: [facts[name][s]["mc_return_max"] for s in SEEDS] for name in DATA}
+for name in DATA:
+    f0 = facts[name][SEEDS[0]]
+    print(f"{name:6s}: {f0['transitions']} transitions (seed {SEEDS[0]}), behaviour return "
+          f"{cartpole.mean_std(behaviour[name])} over seeds, best Monte-Carlo return {max(mc_max[name]):.1f}")
+report.add("dataset", {name: {str(s): f for s, f in fs.items()} for name, fs in facts.items()})
 
 # %% [markdown]
-# ## Train naive DQN on the frozen data
-# Q-network 2x256 ReLU, Adam 1e-3, gamma 0.99, no target network, MSE TD loss. The shared training
-# loop logs `q_max` (the largest Q(s, a) over the batch and both actions) and `q_mean` (Q at the data's
-# actions) every `LOG_EVERY` steps. We do *not* stop it when Q passes 100: the point is to see it.
+# ## The agent and its loss
+# Q-network 2x256 ReLU on normalized observations, Adam 1e-3, gamma 0.99, MSE TD loss. Without a target
+# network, s and s' go through the same network (one forward pass) and Q(s', .) is detached. The code:
 
 # %%
-naive = [cartpole.run("naive-dqn", datasets[s], STEPS, seed=s, batch_size=BATCH, log_every=LOG_EVERY,
-               eval_episodes=EVAL_EPISODES, device=args.device) for s in SEEDS]
-for r in naive:
-    print(f"seed {r.seed}: q_max {r.final('q_max'):.3g}, q_mean {r.final('q_mean'):.3g}, "
-          f"greedy return {r.final_return:.1f}")
+show_source(td_target, NaiveDQN.td_loss, NaiveDQN.train_step)
+
+# %% [markdown]
+# ## Train the four (agent, data) pairs, five seeds each
+# One run per (agent, data, seed) in worker processes (one torch thread each). The training loop logs
+# `q_max` (the largest Q(s, a) over the batch and both actions) and `q_mean` (Q at the data's actions)
+# every `LOG_EVERY` steps. We do *not* stop a run when Q passes 100: the point is to see it.
+
+# %%
+AGENTS = {"naive DQN": {}, "naive DQN + target network": {"target_network": True}}
+SHORT = {"naive DQN": "naive", "naive DQN + target network": "target"}  # for crowded axis labels
+common = dict(steps=STEPS, batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES, device=args.device)
+keys = [(agent, data) for agent in AGENTS for data in DATA]
+jobs = [dict(algo="naive-dqn", seed=s, data=DATA[data], **AGENTS[agent], **common)
+        for agent, data in keys for s in SEEDS]
+# Full runs: one fresh worker process per run, on every core. --quick: the tiny runs one after another in this
+# process (starting a worker costs more than a 300-step run).
+results = run_parallel(cartpole.run_job, jobs, workers=1 if args.quick else None, desc="runs")
+runs = {key: results[i * len(SEEDS):(i + 1) * len(SEEDS)] for i, key in enumerate(keys)}
+
+# %% [markdown]
+# ## Per seed: Q at the data's action against Q at the other one, and where the greedy choice falls
+# `q_data` is mean Q(s, a_data) over the data's states, `q_other` mean Q at the action the data did not
+# take there; `rare` is the share of the data on the behaviour's rarely chosen action, `greedy->rare` the
+# share of the data's states where argmax Q picks that action.
+
+# %%
+for (agent, data), rs in runs.items():
+    print(f"\n{agent} on {data} data")
+    for r in rs:
+        c = r.diagnostics["coverage"]
+        print(f"  seed {r.seed}: peak q_max {r.peak('q_max'):9.3g}  q_data {c['q_data']:9.3g}  q_other "
+              f"{c['q_other']:9.3g}  actions {np.round(c['data_action_fraction'], 2).tolist()}  rare "
+              f"{c['data_rare_fraction']:.3f}  greedy->rare {c['greedy_rare_fraction']:.2f}  return "
+              f"{r.final_return:6.1f} (behaviour {r.diagnostics['data']['behaviour_return_mean']:.1f})")
 
 # %% [markdown]
 # ## Q against training steps
-# A log scale, one line per seed: the honest ceiling (100) and the data's best Monte-Carlo return are
-# the black lines.
-# Naive Q does not settle near them; it keeps climbing, because every overestimate feeds the next target.
+# A log scale, one line per seed. The honest ceiling (100) is the black line.
 
 # %%
-fig, ax = plotting.new_figure(ncols=2)
-cartpole.plot_q_curves(ax[0], {"naive DQN q_max": naive}, "q_max", title="naive offline DQN: Q over training",
-                hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX, "data's best Monte-Carlo return": mc_max})
-plotting.bars(ax[1], {"behaviour (data)": behaviour, "naive DQN": [r.final_return for r in naive]},
-              ylabel="episode return", title="CartPole return (mean over seeds)")
-path = plotting.save(fig, args.out / "naive_q.png")
-report.figure(path)
+fig, ax = plotting.new_figure(ncols=3, width=5.0, height=3.8)
+for k, data in enumerate(DATA):
+    cartpole.plot_q_curves(ax[k], {a: runs[(a, data)] for a in AGENTS}, "q_max", title=f"Q on the {data} data",
+                           hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX})
+greedy_rare = {f"{SHORT[a]}\n{d}": [r.diagnostics["coverage"]["greedy_rare_fraction"] for r in runs[(a, d)]]
+               for a, d in keys}
+plotting.bars(ax[2], greedy_rare, ylabel="share of the data's states",
+              title="greedy choice on the rarely taken action",
+              hlines={"narrow data's own share": float(np.mean([r.diagnostics["coverage"]["data_rare_fraction"]
+                                                                for r in runs[("naive DQN", "narrow")]]))},
+              limits=(0.0, 1.0))
+ax[2].tick_params(axis="x", labelsize=7)
+ax[2].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25))  # below: the bars fill the panel
+report.figure(plotting.save(fig, args.out / "naive_q.png"))
+
+fig, ax = plotting.new_figure(ncols=1, width=6.5, height=3.6)
+plotting.bars(ax, {"behaviour\nnarrow": behaviour["narrow"], "behaviour\nbroad": behaviour["broad"],
+                   **{f"{SHORT[a]}\n{d}": [r.final_return for r in runs[(a, d)]] for a, d in keys}},
+              ylabel="episode return", title=f"what each greedy policy earns ({EVAL_EPISODES} episodes per seed)",
+              limits=(0.0, 500.0))
+ax.tick_params(axis="x", labelsize=7)
+report.figure(plotting.save(fig, args.out / "returns.png"))
 
 # %% [markdown]
 # ## What the measurements say
-# Each claim is checked on every seed (a claim that fails is printed as such, not hidden).
+# Every claim is counted over seeds: it holds when it holds in at least 4 of the 5 seeds (2 of 2 with
+# `--quick`). Its detail gives the per-seed numbers.
 
 # %%
-q_max_final = [r.final("q_max") for r in naive]
-q_mean_final = [r.final("q_mean") for r in naive]
-naive_ret = [r.final_return for r in naive]
-report.add("naive_q_max_final", q_max_final)
-report.add("naive_q_mean_final", q_mean_final)
-report.add("naive_return", naive_ret)
+def per_seed(agent, data, what):
+    rs = runs[(agent, data)]
+    if what == "peak":
+        return [r.peak("q_max") for r in rs]
+    if what == "q_mean":
+        return [r.final("q_mean") for r in rs]
+    if what == "return":
+        return [r.final_return for r in rs]
+    return [r.diagnostics["coverage"][what] for r in rs]
+
+
+def fmt(values):
+    return [float(f"{v:.3g}") for v in values]
+
+
+NAIVE, TARGET, MAX = "naive DQN", "naive DQN + target network", cartpole.Q_POSSIBLE_MAX
+flags = claims.exceeds(per_seed(NAIVE, "narrow", "peak"), MAX)
+report.claim("naive_q_exceeds_possible_max", claims.in_at_least(flags, NEED),
+             f"naive DQN on the narrow data: peak q_max per seed {fmt(per_seed(NAIVE, 'narrow', 'peak'))} > "
+             f"{MAX:.0f} in {claims.k_of_n(flags)} (at least {NEED} required)")
+flags = claims.exceeds(per_seed(NAIVE, "narrow", "q_mean"), mc_max["narrow"])
+report.claim("naive_q_exceeds_data_returns", claims.in_at_least(flags, NEED),
+             f"naive DQN on the narrow data: final mean Q at the data's actions "
+             f"{fmt(per_seed(NAIVE, 'narrow', 'q_mean'))} > each dataset's best Monte-Carlo return "
+             f"{fmt(mc_max['narrow'])} in {claims.k_of_n(flags)}")
+flags = claims.exceeds(behaviour["narrow"], per_seed(NAIVE, "narrow", "return"))
+report.claim("naive_policy_worse_than_behaviour", claims.in_at_least(flags, NEED),
+             f"naive DQN's greedy return {fmt(per_seed(NAIVE, 'narrow', 'return'))} < the behaviour's "
+             f"{fmt(behaviour['narrow'])} on the same seed's data in {claims.k_of_n(flags)}")
+flags = claims.exceeds(per_seed(TARGET, "narrow", "peak"), MAX)
+report.claim("unseen_actions_alone_inflate_q", claims.in_at_least(flags, NEED),
+             f"with a target network (no deadly triad) on the narrow data: peak q_max "
+             f"{fmt(per_seed(TARGET, 'narrow', 'peak'))} > {MAX:.0f} in {claims.k_of_n(flags)}")
+flags = claims.paired_greater(per_seed(TARGET, "narrow", "q_other"), per_seed(TARGET, "narrow", "q_data"))
+report.claim("rarely_taken_actions_valued_above_data_actions", claims.in_at_least(flags, NEED),
+             f"with a target network on the narrow data, mean Q at the action the data did not take "
+             f"{fmt(per_seed(TARGET, 'narrow', 'q_other'))} > mean Q at the data's action "
+             f"{fmt(per_seed(TARGET, 'narrow', 'q_data'))} in {claims.k_of_n(flags)}")
+rare_share = per_seed(TARGET, "narrow", "data_rare_fraction")
+flags = claims.exceeds(per_seed(TARGET, "narrow", "greedy_rare_fraction"), 0.5)
+report.claim("greedy_prefers_rarely_taken_actions", claims.in_at_least(flags, NEED),
+             f"with a target network on the narrow data, the greedy policy picks the behaviour's rarely taken action "
+             f"in {fmt(per_seed(TARGET, 'narrow', 'greedy_rare_fraction'))} of the data's states (> 0.5 required) "
+             f"while the data took it in {fmt(rare_share)}: in {claims.k_of_n(flags)}; its return "
+             f"{fmt(per_seed(TARGET, 'narrow', 'return'))} vs the behaviour's {fmt(behaviour['narrow'])}")
+flags = claims.within(per_seed(TARGET, "broad", "peak"), mc_max["broad"])
+report.claim("broad_data_keeps_target_network_q_grounded", claims.in_at_least(flags, NEED),
+             f"the same agent on the broad data (both actions common everywhere): peak q_max "
+             f"{fmt(per_seed(TARGET, 'broad', 'peak'))} <= the data's best Monte-Carlo return {fmt(mc_max['broad'])} "
+             f"in {claims.k_of_n(flags)}; greedy choice on the less frequent action "
+             f"{fmt(per_seed(TARGET, 'broad', 'greedy_rare_fraction'))} (the data: "
+             f"{fmt(per_seed(TARGET, 'broad', 'data_rare_fraction'))})")
+flags = claims.exceeds(per_seed(NAIVE, "broad", "peak"), MAX)
+report.claim("missing_target_network_inflates_q_with_full_coverage", claims.in_at_least(flags, NEED),
+             f"naive DQN (no target network) on the broad data: peak q_max {fmt(per_seed(NAIVE, 'broad', 'peak'))} > "
+             f"{MAX:.0f} in {claims.k_of_n(flags)}: the deadly triad, with no unseen action needed")
+report.add("runs", {f"{a} | {d}": {"seeds": SEEDS, "peak_q_max": per_seed(a, d, "peak"),
+                                   "final_q_mean": per_seed(a, d, "q_mean"), "return": per_seed(a, d, "return"),
+                                   "coverage": [r.diagnostics["coverage"] for r in runs[(a, d)]]} for a, d in keys})
 report.add("behaviour_return", behaviour)
-report.add("steps", STEPS)
-report.claim("naive_q_exceeds_possible_max", all(q > cartpole.Q_POSSIBLE_MAX for q in q_max_final),
-             f"final q_max per seed {[f'{q:.3g}' for q in q_max_final]} vs the possible maximum "
-             f"{cartpole.Q_POSSIBLE_MAX:.0f}")
-report.claim("naive_q_exceeds_data_returns",
-             all(q > facts[s]["mc_return_max"] for q, s in zip(q_mean_final, SEEDS)),
-             f"final mean Q at the data's actions {[f'{q:.3g}' for q in q_mean_final]} vs each dataset's best "
-             f"Monte-Carlo return {[round(facts[s]['mc_return_max'], 1) for s in SEEDS]}")
-report.claim("naive_policy_worse_than_behaviour", np.mean(naive_ret) < np.mean(behaviour),
-             f"naive greedy return {cartpole.mean_std(naive_ret)} vs behaviour {cartpole.mean_std(behaviour)} "
-             f"({EVAL_EPISODES} episodes per seed)")
+report.add("mc_return_max", mc_max)
+report.add("design", {"steps": STEPS, "batch_size": BATCH, "eval_episodes": EVAL_EPISODES, "data": DATA,
+                      "agents": AGENTS})
 report.save()
 
 # %% [markdown]
 # ## Take-away
-# Q-learning's `max` over actions is an optimizer, and offline it optimizes against the errors of Q
-# on actions the data never tried. Lesson 2 (CQL) and lesson 3 (IQL) are two ways to stop that.
+# Read the 2 x 2 table against the claims. With the target network, the only thing that differs between
+# the narrow and the broad run is what the data covers: on the narrow data Q still passes what CartPole
+# can pay, the action the data hardly ever took is valued above the one it took, and the greedy policy
+# chooses it; on the broad data the same agent stays grounded. Without the target network Q runs away on
+# both datasets: that is the deadly triad, a second cause of the same symptom, which a target network
+# removes and unseen actions do not need. The two causes act on different time scales: without a target
+# network Q passes 100 within the first few hundred steps on both datasets; with one, on the narrow data, Q
+# crosses 100 only late in the 3000 steps (the left panel), decades lower. With a budget of a few hundred
+# steps only the missing target network would show, which is why this lesson trains 3000. Yet the greedy
+# choice is wrong on the narrow data long before Q passes 100 (the `--quick` run shows it after 300 steps):
+# the ranking of the actions goes first. Offline RL's own problem is the first one: Q-learning's `max`
+# is an optimizer, and offline it optimizes against the errors of Q on the actions the data never tried.
+# Lesson 2 (CQL) and lesson 3 (IQL) are two ways to stop that.
 #
-# Look at the seeds one by one, too. Inflated Q is not always a wrong *ranking*: when the error is
-# about the same for both actions, argmax Q can still pick well, and a seed may balance for hundreds
-# of steps with Q in the tens of thousands (one of the three seeds of the full run does). Nothing in
-# the training signal tells you which case you are in — the Q values themselves are no longer
-# evidence of anything — and that is the real problem with naive offline Q-learning.
+# The Q values themselves are no evidence: nothing in the training signal tells you that 150 is wrong
+# when the data's honest values are around 99. Compare Q with 1/(1-gamma) and with the data's own returns.

@@ -13,13 +13,19 @@
 # V is the *mean* of Q over the data's actions (the behaviour's value). As tau -> 1, V moves up to the
 # *maximum* over the data's actions: Q-learning's max, restricted to what was actually done. The
 # policy is advantage-weighted regression: copy the data's actions, weighting the ones with A > 0 more.
+#
+# **Where the episode's sketch was wrong.** Its IQL learned V and Q and stopped there: it had no policy
+# extraction at all, so it never said how to act. The tempting shortcut, argmax_a Q(s, a), brings back
+# the `max` over actions that IQL was built to avoid; the last section measures it beside the AWR policy.
 
 # %%
 import numpy as np
 import torch
 
 from offline_rl import plotting
-from offline_rl.course import LessonReport, cartpole, lesson_args
+from offline_rl.algos.iql_discrete import IQLAgent
+from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
+from offline_rl.course import LessonReport, cartpole, lesson_args, show_source
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(3, quick=QUICK)
@@ -34,6 +40,14 @@ common = dict(batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES
 datasets = {s: cartpole.dataset(seed=s) for s in SEEDS}
 facts = {s: cartpole.dataset_facts(ds) for s, ds in datasets.items()}
 behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
+
+# %% [markdown]
+# ## The code this lesson runs
+# The two pieces IQL adds to Q-learning (shared with the continuous IQL of lesson 5), the three losses of
+# one batch, and the two ways of turning the result into a policy.
+
+# %%
+show_source(expectile_loss, advantage_weights, IQLAgent.losses, IQLAgent.policy)
 
 # %% [markdown]
 # ## An expectile on real numbers first
@@ -54,8 +68,9 @@ for i, (tau, v) in enumerate(toy.items()):
 ax[0].axvline(float(g0.mean()), color="k", ls=":", label=f"mean {float(g0.mean()):.1f}")
 ax[0].axvline(float(g0.max()), color="k", ls="--", label=f"max {float(g0.max()):.1f}")
 ax[0].set_xlabel("discounted return from the first step")
+ax[0].set_ylabel("episodes")
 ax[0].set_title("expectiles of the data's returns from s0")
-ax[0].legend(fontsize=7)
+ax[0].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2)  # below the axes, off the data
 report.add("toy_expectiles", {str(k): v for k, v in toy.items()})
 
 # %% [markdown]
@@ -102,9 +117,12 @@ path = plotting.save(fig, args.out / "expectiles.png")
 report.figure(path)
 
 # %% [markdown]
-# ## IQL against CQL and the behaviour policy
-# IQL (tau = 0.7, AWR policy, beta = 3) and, for comparison, IQL's greedy argmax_a Q; CQL with
-# cql_alpha = 1 on the same data and budget.
+# ## IQL against CQL and the behaviour policy, and the policy the sketch did not have
+# IQL (tau = 0.7, AWR policy, beta = 3) and, from the very same trained networks, the greedy
+# argmax_a Q(s, a); CQL with cql_alpha = 1 on the same data and budget. With 70% random actions both
+# actions occur in every state of this data, so the greedy argmax is not over unseen actions here; what
+# it measures is whether acting on Q's own ranking of the two actions does as well as the
+# advantage-weighted imitation of the data's good actions. The two are evaluated on the same episodes.
 
 # %%
 cql = [cartpole.run("cql", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
@@ -114,9 +132,25 @@ ret = {"behaviour": behaviour, "naive DQN": [r.final_return for r in naive], "CQ
        "IQL (greedy Q)": [r.extra_returns["greedy"] for r in iql[0.7]]}
 for k, v in ret.items():
     print(f"{k:15s} return {cartpole.mean_std(v)}")
-fig, ax = plotting.new_figure(ncols=1, width=6)
-plotting.bars(ax, ret, ylabel="episode return", title="CartPole return (same data and budget)")
+awr_minus_greedy = np.array(ret["IQL (AWR)"]) - np.array(ret["IQL (greedy Q)"])
+n_awr_better = int((awr_minus_greedy > 0).sum())
+print(f"AWR policy minus greedy argmax Q, per seed: {awr_minus_greedy.round(1)}: AWR ahead in {n_awr_better} of "
+      f"{len(SEEDS)} seeds (same networks, same evaluation episodes)")
+fig, ax = plotting.new_figure(ncols=1, width=8)
+labels = list(ret)
+means = np.array([np.mean(v) for v in ret.values()])
+stds = np.array([np.std(v) for v in ret.values()])
+lo, hi = np.clip(means - stds, 0, 500), np.clip(means + stds, 0, 500)  # CartPole returns lie in [0, 500]
+ax.bar(labels, means, yerr=[means - lo, hi - means], capsize=4, color=[f"C{i}" for i in range(len(labels))],
+       alpha=0.7, label="mean over seeds, +- std (clipped to [0, 500])")
+for i, v in enumerate(ret.values()):
+    ax.scatter(np.full(len(v), i), v, color="k", s=12, zorder=3, label="one seed" if i == 0 else None)
+ax.axhline(500, ls="--", lw=1, color="gray", label="CartPole's maximum (500)")
+ax.set_ylim(0, 530)
+ax.set_ylabel("episode return")
+ax.set_title("CartPole return (same data and budget)")
 ax.tick_params(axis="x", labelsize=8)
+ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
 path = plotting.save(fig, args.out / "iql_returns.png")
 report.figure(path)
 
@@ -136,17 +170,31 @@ report.claim("v_increases_with_tau", bool((np.diff(v_by_tau, axis=0) > 0).all())
 report.claim("toy_expectile_moves_to_max", toy[0.5] < toy[0.7] < toy[0.9] <= float(g0.max()) + 1e-3
              and abs(toy[0.5] - float(g0.mean())) < 0.05,
              f"expectiles {toy} vs mean {float(g0.mean()):.2f}, max {float(g0.max()):.2f}")
+
+
+def higher_in(a, b) -> str:
+    """How many seeds (seed k of both on the same data) a is higher than b in."""
+    return f"higher in {int((np.array(a) > np.array(b)).sum())} of {len(a)} seeds"
+
+
 report.claim("iql_beats_behaviour", np.mean(ret["IQL (AWR)"]) > np.mean(behaviour),
-             f"IQL {cartpole.mean_std(ret['IQL (AWR)'])} vs behaviour {cartpole.mean_std(behaviour)}")
+             f"mean over {len(SEEDS)} seeds (+- std): IQL {cartpole.mean_std(ret['IQL (AWR)'])} vs behaviour "
+             f"{cartpole.mean_std(behaviour)}; {higher_in(ret['IQL (AWR)'], behaviour)}")
 report.claim("iql_beats_naive", np.mean(ret["IQL (AWR)"]) > np.mean(ret["naive DQN"]),
-             f"IQL {cartpole.mean_std(ret['IQL (AWR)'])} vs naive {cartpole.mean_std(ret['naive DQN'])}")
+             f"mean over {len(SEEDS)} seeds (+- std): IQL {cartpole.mean_std(ret['IQL (AWR)'])} vs naive "
+             f"{cartpole.mean_std(ret['naive DQN'])}; {higher_in(ret['IQL (AWR)'], ret['naive DQN'])}")
 report.claim("cql_beats_behaviour", np.mean(ret["CQL"]) > np.mean(behaviour),
-             f"CQL {cartpole.mean_std(ret['CQL'])} vs behaviour {cartpole.mean_std(behaviour)}")
+             f"mean over {len(SEEDS)} seeds (+- std): CQL {cartpole.mean_std(ret['CQL'])} vs behaviour "
+             f"{cartpole.mean_std(behaviour)}; {higher_in(ret['CQL'], behaviour)}")
 report.add("iql_vs_cql", f"IQL {cartpole.mean_std(ret['IQL (AWR)'])} vs CQL {cartpole.mean_std(ret['CQL'])}")
+report.add("awr_minus_greedy_per_seed", awr_minus_greedy.tolist())
+report.add("awr_ahead_of_greedy_in_seeds", f"{n_awr_better} of {len(SEEDS)}")
 report.save()
 
 # %% [markdown]
 # ## Take-away
 # IQL's only "max" is the expectile, and it is taken over actions that exist in the data; there is
 # nothing for the Q-function to exploit. The price: V can only be as good as the best *logged*
-# behaviour from each state, stitched together across states.
+# behaviour from each state, stitched together across states. And V and Q are not yet a policy: the
+# advantage-weighted extraction is the third loss, not an afterthought (the printed per-seed difference
+# against the greedy argmax says how much it is worth on this data).

@@ -14,17 +14,35 @@
 #
 # Because the return-to-go is an *input*, we can ask for a return when acting: start with R_1 = target
 # and after each reward set R_{t+1} = R_t - r_t. On data of mixed quality the same model then plays a
-# poor, a medium or a good game depending on what it is asked for. What it cannot do is play better than
-# anything it has seen: it imitates trajectories, and no trajectory in the data earns more than the best.
+# poor, a medium or a good game depending on what it is asked for. What it should not do is play better
+# than anything it has seen: it imitates trajectories, and no trajectory in the data earns more than the
+# best. This lesson measures both, on data whose best episode is well below CartPole's 500, so that
+# "no better than the data's best" is something the model could fail.
 #
-# Everything here comes from `offline_rl.algos.decision_transformer` (model, trajectory sampler, agent,
-# acting policy); the lesson only runs it and measures. Details worth knowing:
-# - returns-to-go run to the end of the *episode*, not of the sampled window, and are divided by an RTG
-#   scale (for CartPole 100: the power of ten below the best return, so R/100 is in [0, 5]);
-# - windows of K = 20 steps end at a uniformly drawn step; early steps are left-padded and masked, so
-#   short episodes are kept;
-# - CartPole's actions are *sampled* from the model's softmax when acting, as the original DT does on
-#   Atari: to earn "20 to go" the data acted almost at random, and an argmax would refuse to.
+# ## What the episode's sketch got wrong, and the test that fails when the bug is put back
+#
+# All in `tests/test_decision_transformer.py`; the code below is the package's, which has none of them.
+#
+# 1. **It passed the token sequence to `nn.TransformerDecoder` as both target and memory.** The target
+#    side is causally masked, but cross-attention reads the memory unmasked: the prediction at s_t sees
+#    a_t and every later token, training becomes a copy task, and acting has nothing to copy. Here: causal
+#    self-attention only. Test: `test_prediction_at_t_ignores_later_tokens` (and
+#    `test_the_sketchs_decoder_memory_leaks_the_future`: the same check catches the sketch's construction).
+# 2. **It compared `pred[:, :-1]` with `actions[:, 1:]`.** The output at the state token of step t is the
+#    guess of a_t, the action taken in s_t, not of a_{t+1}. Here: `action_loss`. Tests:
+#    `test_loss_compares_prediction_at_s_t_with_a_t`, `test_tiny_model_overfits_a_tiny_dataset`.
+# 3. **It summed returns-to-go within the window.** Every window would then end with "nothing left to
+#    earn"; R_t runs to the end of the *episode*. Here: `OfflineDataset.returns_to_go`, cut into windows by
+#    `TrajectorySampler.window`. Test: `test_window_returns_to_go_are_suffix_sums_to_episode_end`.
+# 4. **It kept the target return constant while acting.** The model is told "all of it is still to come"
+#    at every step, a situation no training window shows after its first step. Here: `next_return_to_go`
+#    in `DTPolicy.observe`. Tests: `test_target_decreases_by_the_rewards`,
+#    `test_target_decreases_in_evaluate`, `test_policy_uses_its_rtg_update`.
+# 5. **It crashed with zero batches when the batch size exceeded the episode count.** It batched whole
+#    episodes (`n_episodes // batch_size` batches); here windows are drawn per step. Test:
+#    `test_batch_larger_than_the_episode_count`.
+#
+# Exercise 3 has you write the three middle rows yourself, with a check for each.
 
 # %%
 from __future__ import annotations
@@ -34,7 +52,7 @@ import torch
 
 from offline_rl import plotting
 from offline_rl.algos import decision_transformer as dt
-from offline_rl.course import LessonReport, cartpole, lesson_args
+from offline_rl.course import LessonReport, cartpole, lesson_args, show_source
 from offline_rl.data import DatasetSpec
 from offline_rl.evaluation import evaluate
 from offline_rl.training import smooth, train
@@ -44,41 +62,56 @@ args = lesson_args(4, quick=QUICK)
 report = LessonReport(args)
 QUICK = args.quick
 SEEDS = [args.seed + i for i in range(3)]
-EPISODES_PER_FRACTION = 3 if QUICK else 10  # per random fraction; 6 fractions
-STEPS = 200 if QUICK else 1000
+EPISODES_PER_FRACTION = 5 if QUICK else 10  # per random fraction; 4 fractions
+RANDOM_FRACTIONS = (1.0, 0.9, 0.7, 0.5)  # no heuristic-only episodes: the data's best stays well below 500
+STEPS = 120 if QUICK else 1000
 # "small": embedding 64, 2 layers, 4 heads, context 20 (CartPole needs no more); "tiny" for --quick.
 PRESET = "tiny" if QUICK else "small"
-EVAL_EPISODES = 6 if QUICK else 20
-TARGETS = {"low": 50.0, "medium": 200.0, "high": 500.0, "beyond (2x best)": 1000.0}
+EVAL_EPISODES = 4 if QUICK else 20
+# Requested returns as multiples of each seed's best episode return in the data.
+TARGETS = {"low": 0.2, "medium": 0.5, "high (the data's best)": 1.0, "beyond (2x best)": 2.0}
 print(f"device {args.device}; {'quick' if QUICK else 'full'} run: {STEPS} steps, preset {PRESET}, seeds {SEEDS}")
 
 # %% [markdown]
-# ## Data of genuinely mixed quality
-#
-# The CartPole behaviour policy of `offline_rl.collect` at six random fractions, from 1.0 (uniformly
-# random, return ~20) to 0.0 (the heuristic alone, return 500), concatenated. The histogram should show
-# returns from ~10 to 500: room for the dial to turn.
+# ## The code this lesson runs
+# The model (`DecisionTransformer.forward`: embeddings, interleaved tokens, a causal mask with padding,
+# the action read at the state tokens), the loss, the windows and the target's update while acting.
 
 # %%
-datasets = {seed: cartpole.mixed_quality_dataset(EPISODES_PER_FRACTION, seed=seed, device=args.torch_device)
-            for seed in SEEDS}
-ret0 = datasets[SEEDS[0]].episode_returns().cpu().numpy()
+show_source(dt.DecisionTransformer.forward, dt.action_loss, dt.TrajectorySampler.window, dt.next_return_to_go)
+
+# %% [markdown]
+# ## Data of mixed quality, with a best episode well below 500
+#
+# The CartPole behaviour policy of `offline_rl.collect` at four random fractions, from 1.0 (uniformly
+# random, return ~20) to 0.5 (half the heuristic, up to ~270), concatenated. Without the
+# heuristic-only episodes (return 500, CartPole's cap), the data's best is a ceiling a model could
+# pass.
+
+# %%
+datasets = {seed: cartpole.mixed_quality_dataset(EPISODES_PER_FRACTION, RANDOM_FRACTIONS, seed=seed,
+                                                 device=args.torch_device) for seed in SEEDS}
 best = {seed: float(d.episode_returns().max()) for seed, d in datasets.items()}
 for seed, d in datasets.items():
     r = d.episode_returns().cpu().numpy()
     print(f"seed {seed}: {d.n_episodes} episodes, {len(d)} steps, return min {r.min():.0f} "
           f"median {np.median(r):.0f} max {r.max():.0f}")
+report.add("random_fractions", list(RANDOM_FRACTIONS))
 report.add("data_return_min", float(min(d.episode_returns().min() for d in datasets.values())))
 report.add("data_return_max", best)
 report.add("data_episodes", datasets[SEEDS[0]].n_episodes)
-report.claim("data_is_mixed", all(float(d.episode_returns().min()) < 50 and b > 300 for d, b in
-                                  zip(datasets.values(), best.values())),
-             "every seed's data holds episodes below 50 and above 300 (return range in data_return_*)")
+report.claim("data_is_mixed", all(float(d.episode_returns().min()) < 50 and 150 < best[s] < 450
+                                  for s, d in datasets.items()),
+             "every seed's data holds episodes below 50 and its best lies between 150 and 450 (below CartPole's "
+             f"500): best per seed {best}")
 fig, ax = plotting.new_figure()
-ax.hist(ret0, bins=25, color="C0", alpha=0.8)
+for i, (seed, d) in enumerate(datasets.items()):
+    ax.hist(d.episode_returns().cpu().numpy(), bins=np.linspace(0, 500, 26), histtype="step", lw=1.5,
+            color=f"C{i}", label=f"seed {seed}")
 ax.set_xlabel("episode return")
 ax.set_ylabel("episodes")
-ax.set_title(f"Mixed CartPole data (seed {SEEDS[0]})")
+ax.set_title("Mixed CartPole data (one line per seed's data)")
+ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
 report.figure(plotting.save(fig, args.out / "data_returns.png"))
 
 # %% [markdown]
@@ -107,68 +140,89 @@ report.add("loss_last", [logs[s]["metrics"]["loss_action"][-1] for s in SEEDS])
 report.claim("loss_falls", all(logs[s]["metrics"]["loss_action"][-1] < logs[s]["metrics"]["loss_action"][0] - 0.05
                                for s in SEEDS),
              "the action loss falls by more than 0.05 nats in every seed (loss_first -> loss_last)")
-fig, ax = plotting.new_figure()
+fig, ax = plotting.new_figure(width=6.5)
 steps_axis = logs[SEEDS[0]]["steps"]
-plotting.curves_with_spread(ax, steps_axis, {"action loss (cross-entropy)": np.array(
-    [smooth(logs[s]["metrics"]["loss_action"], 3) for s in SEEDS])}, ylabel="loss",
-    title="Decision Transformer training loss", hlines={"log 2 (coin flip)": float(np.log(2))})
+for i, s in enumerate(SEEDS):
+    ax.plot(steps_axis, smooth(logs[s]["metrics"]["loss_action"], 3), color=f"C{i}", lw=1.2, label=f"seed {s}")
+ax.axhline(float(np.log(2)), ls="--", lw=1, color="gray", label="log 2 (a coin flip)")
+ax.set_xlabel("training step")
+ax.set_ylabel("action loss (cross-entropy, nats)")
+ax.set_title("Decision Transformer training loss")
+ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+ax.grid(alpha=0.3)
 report.figure(plotting.save(fig, args.out / "training_loss.png"))
 
 # %% [markdown]
 # ## Turning the dial
 #
-# Each trained model is evaluated at a low (50), medium (200) and high (500 = the data's best) target,
-# and at twice the best (1000). The policy decrements its target by every reward, so "R_t" always says
-# how much is still to come. All targets are compared on the same evaluation episodes (the same seed).
+# Each trained model is evaluated at 0.2, 0.5, 1 and 2 times the best return in its data. The policy
+# decrements its target by every reward, so "R_t" always says how much is still to come. All targets of
+# a seed are compared on the same evaluation episodes (the same seed).
 #
 # What to look at: the achieved return should climb with the requested one, tracking the diagonal at
-# first, and flatten at about the best return in the data: asking for 1000 gets no more than asking for
-# 500.
+# first, and stay below the data's best however much more is asked for.
 
 # %%
 achieved = {name: [] for name in TARGETS}  # per target: one mean per seed
 episode_returns = {name: [] for name in TARGETS}
 for seed in SEEDS:
     env_fn = DatasetSpec.from_dataset(datasets[seed]).make_env
-    for name, g in TARGETS.items():
-        r = evaluate(agents[seed].policy(target_return=g), env_fn, episodes=EVAL_EPISODES,
+    for name, f in TARGETS.items():
+        r = evaluate(agents[seed].policy(target_return=f * best[seed]), env_fn, episodes=EVAL_EPISODES,
                      num_envs=EVAL_EPISODES, seed=50_000 + seed).returns
         achieved[name].append(float(r.mean()))
         episode_returns[name].append(r.tolist())
-    print(f"seed {seed}: " + ", ".join(f"{name} {TARGETS[name]:.0f} -> {achieved[name][-1]:.0f}"
+    print(f"seed {seed}: " + ", ".join(f"{name} {TARGETS[name] * best[seed]:.0f} -> {achieved[name][-1]:.0f}"
                                        for name in TARGETS))
-report.add("targets", TARGETS)
+report.add("target_multiples_of_best", TARGETS)
+report.add("targets_per_seed", {name: [f * best[s] for s in SEEDS] for name, f in TARGETS.items()})
 report.add("achieved_return_mean_per_seed", achieved)
 report.add("achieved_episode_returns", episode_returns)
 report.add("eval_episodes", EVAL_EPISODES)
 
+names = list(TARGETS)
 mean = {k: float(np.mean(v)) for k, v in achieved.items()}
-per_seed = np.array([achieved[k] for k in ("low", "medium", "high")])  # (3 targets, seeds)
-rises = bool(mean["low"] < mean["medium"] < mean["high"] and (per_seed[2] > per_seed[0]).all())
+per_seed = np.array([achieved[k] for k in names[:3]])  # (3 targets up to the best, seeds)
+rises = bool(mean[names[0]] < mean[names[1]] < mean[names[2]] and (per_seed[2] > per_seed[0]).all())
 report.claim("higher_target_higher_return", rises,
-             f"mean achieved over {len(SEEDS)} seeds: low {mean['low']:.0f} < medium {mean['medium']:.0f} < "
-             f"high {mean['high']:.0f}, and high > low in every seed ({per_seed[2].round(0)} vs "
+             f"mean achieved over {len(SEEDS)} seeds: low {mean[names[0]]:.0f} < medium {mean[names[1]]:.0f} < "
+             f"at the best {mean[names[2]]:.0f}, and at the best > low in every seed ({per_seed[2].round(0)} vs "
              f"{per_seed[0].round(0)})")
-# The ceiling: no significant gain beyond the best. Two standard errors of the difference, pooled over all
-# seeds' episodes (CartPole returns vary by ~100 between episodes).
-hi = np.array(episode_returns["high"]).ravel()
-beyond = np.array(episode_returns["beyond (2x best)"]).ravel()
+# The ceiling, stated so that it can fail: the data's best is below CartPole's 500, so a model that did
+# better than its data could show it.
+top = np.array(achieved[names[-1]])
+bests = np.array([best[s] for s in SEEDS])
+report.add("achieved_at_2x_best_minus_data_best", (top - bests).tolist())
+report.claim("ceiling_below_data_best", bool((top < bests).all()),
+             f"asking for 2x the data's best, the mean achieved return stays below that seed's data best in "
+             f"{int((top < bests).sum())} of {len(SEEDS)} seeds (achieved {top.round(0)} vs best {bests.round(0)})")
+# And asking beyond the best buys nothing: two standard errors of the difference, pooled over all seeds'
+# episodes (CartPole returns vary by ~100 between episodes).
+hi = np.array(episode_returns[names[-2]]).ravel()
+beyond = np.array(episode_returns[names[-1]]).ravel()
 gain = float(beyond.mean() - hi.mean())
 se = float(np.sqrt(hi.var(ddof=1) / len(hi) + beyond.var(ddof=1) / len(beyond)))
 report.add("gain_beyond_best", gain)
 report.add("gain_beyond_best_2se", 2 * se)
-report.claim("ceiling_at_data_best", gain <= 2 * se and beyond.mean() <= max(best.values()),
-             f"asking for 1000 instead of 500 changes the achieved return by {gain:+.0f} (2 standard errors: "
-             f"{2 * se:.0f}); achieved {beyond.mean():.0f} <= data best {max(best.values()):.0f}")
+report.claim("no_gain_beyond_best", gain <= 2 * se,
+             f"asking for 2x the best instead of the best changes the achieved return by {gain:+.0f} (pooled over "
+             f"{len(hi)} episodes; 2 standard errors: {2 * se:.0f})")
 
-fig, ax = plotting.new_figure()
-xs = list(TARGETS.values())
-plotting.sweep(ax, xs, np.array([achieved[k] for k in TARGETS]).T, xlabel="requested return (target)",
-               ylabel="achieved return", title="Requested vs achieved return",
-               label=f"Decision Transformer (n={len(SEEDS)} seeds)")
-ax.plot([0, max(xs)], [0, max(xs)], ls=":", color="gray", label="achieved = requested")
-ax.axhline(max(best.values()), ls="--", color="C3", lw=1, label="best return in the data")
-ax.legend(fontsize=8)
+fig, ax = plotting.new_figure(width=7.5)
+xs = np.array(list(TARGETS.values()))
+ys = np.array([achieved[k] for k in TARGETS]).T / bests[:, None]  # (seeds, targets), in units of the data's best
+for i, s in enumerate(SEEDS):
+    ax.plot(xs, ys[i], "o", color=f"C{i}", alpha=0.8, ms=5,
+            label=f"seed {s} (mean of {EVAL_EPISODES} episodes; data's best {best[s]:.0f})")
+ax.plot(xs, ys.mean(0), "-", color="k", lw=1.5, label=f"mean over {len(SEEDS)} seeds")
+ax.plot([0, xs.max()], [0, xs.max()], ls=":", color="gray", label="achieved = requested")
+ax.axhline(1.0, ls="--", color="C3", lw=1.2, label="the data's best return")
+ax.set_xlabel("requested return / the data's best return")
+ax.set_ylabel("achieved return / the data's best return")
+ax.set_ylim(0, max(2.1, float(ys.max()) * 1.05))
+ax.set_title("Requested vs achieved return (each seed's own data)")
+ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+ax.grid(alpha=0.3)
 report.figure(plotting.save(fig, args.out / "return_dial.png"))
 
 # %% [markdown]
@@ -176,8 +230,10 @@ report.figure(plotting.save(fig, args.out / "return_dial.png"))
 #
 # The Decision Transformer turns "which behaviour in the data should I imitate?" into an input. It never
 # estimates a value and never queries an action the data does not support, so it has no over-estimation
-# to fight; the price is that it cannot improve on the data's best trajectory the way a Q-learner can
-# (by stitching good pieces of different trajectories). Exercise 3 sweeps the dial more finely.
+# to fight; the price is that it has no mechanism to improve on the data's best trajectory the way a
+# Q-learner can (by stitching good pieces of different trajectories): the claims above say whether this
+# run stayed under that ceiling. Lesson 6 puts it beside BC and the value-based methods on the same data;
+# exercise 3 has you write its three delicate parts.
 
 # %%
 report.save()

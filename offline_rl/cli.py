@@ -238,8 +238,10 @@ def cmd_check(args) -> int:
         path, where = Path(args.file), "given with --file"
     else:
         path = course.learner_exercise_path(ex)
-        where = ("your copy in the current folder" if path != course.exercise_path(ex) else
-                 f"the course's copy: there is no exercises/{ex.file} in the current folder")
+        if (Path.cwd() / "exercises" / ex.file).is_file():  # also when the current folder is the course itself
+            where = "the copy in the current folder"
+        else:
+            where = f"the course's copy: there is no exercises/{ex.file} in the current folder"
     learner = load_module_from(path, f"learner_ex{ex.number}")
     solution = load_module_from(course.exercise_path(ex, "solutions"), f"solution_ex{ex.number}")
     print(f"Checking exercise {ex.number} ({ex.title}) in {_shown(path)} ({where})\n")

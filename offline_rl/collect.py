@@ -125,7 +125,7 @@ def make_tiny_pen_dataset(dataset_id: str, minari_path, episodes: int = 4, steps
 
     Actions are a fixed random pose plus Gaussian noise, clipped to [-1, 1]: nothing an agent should do
     well on, only real pen transitions with D4RL's pen reference scores, so the whole pipeline (Minari,
-    recover_environment, normalized scores) runs anywhere in seconds without ../shared.
+    recover_environment, normalized scores) runs anywhere in seconds, with no dataset to download.
     """
     import gymnasium_robotics  # noqa: F401 - registers the Adroit envs
 

@@ -550,25 +550,6 @@ class EpochSampler(UniformSampler):
         self._pos, self.epoch = int(state["pos"]), int(state["epoch"])
 
 
-class PackedSampler(EpochSampler):
-    """EpochSampler (without replacement) that gathers a batch with ONE index of a packed table
-    [s | a | r | s' | terminal] instead of five; the Batch fields are column views of that gather."""
-
-    def __init__(self, dataset: OfflineDataset, batch_size: int, seed: int = 0):
-        super().__init__(dataset, batch_size, seed)
-        d = dataset
-        self.table = torch.cat([d.observations.flatten(1), d.actions.float(), d.rewards[:, None],
-                                d.next_observations.flatten(1), d.terminations[:, None]], 1).contiguous()
-        o, a = d.obs_dim, d.action_dim
-        self._cols = [(0, o), (o, o + a), (o + a, o + a + 1), (o + a + 1, 2 * o + a + 1),
-                      (2 * o + a + 1, 2 * o + a + 2)]
-
-    def sample(self) -> Batch:
-        rows = self.table[self.sample_indices()]
-        (s0, s1), (a0, a1), (r0, _), (n0, n1), (t0, _) = self._cols
-        return Batch(rows[:, s0:s1], rows[:, a0:a1], rows[:, r0], rows[:, n0:n1], rows[:, t0])
-
-
 # ---------------------------------------------------------------------- what a trained agent needs to know
 @dataclass
 class DatasetSpec:

@@ -237,7 +237,7 @@ class StackedSampler:
         if any(s.dataset is not self.dataset for s in self.samplers):
             raise ValueError("StackedSampler needs samplers of one dataset")
         if any(not hasattr(s, "sample_indices") for s in self.samplers):
-            raise ValueError("StackedSampler needs transition samplers (UniformSampler, EpochSampler, PackedSampler)")
+            raise ValueError("StackedSampler needs transition samplers (UniformSampler, EpochSampler)")
 
     def sample(self) -> Batch:
         return self.dataset.batch(torch.stack([s.sample_indices() for s in self.samplers]))

@@ -61,8 +61,9 @@ def test_resume_equals_uninterrupted_and_run_folder_is_complete(algo, kind, data
     if algo not in algos.available():
         pytest.skip(f"{algo} not implemented")
     ds, root = datasets[kind], datasets["root"]
-    _train(algo, ds, root, tmp_path / "full", 60)
-    _train(algo, ds, root, tmp_path / "part", 40)
+    small = ("--preset", "tiny") if algo == "dt" else ()  # resuming is what is tested, not the model's size
+    _train(algo, ds, root, tmp_path / "full", 60, *small)
+    _train(algo, ds, root, tmp_path / "part", 40, *small)
     torch.manual_seed(999)  # a fresh process would have other RNG states; the checkpoint restores them
     assert main(["train", algo, "--resume", str(tmp_path / "part"), "--steps", "60"]) == 0
     a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")

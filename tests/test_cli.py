@@ -25,17 +25,20 @@ def test_help_and_lessons_list():
 
 
 @pytest.mark.parametrize("args,expect", [
-    (["lesson", "9"], "there is no lesson 9; lessons: 0, 1, 2, 3, 4, 5"),
+    (["lesson", "9"], "there is no lesson 9; lessons: 0, 1, 2, 3, 4, 5, 6"),
     (["exercise", "7"], "there is no exercise 7; exercises: 1, 2, 3"),
     (["check", "0"], "there is no exercise 0"),
     (["lessons", "--bogus"], "unrecognized arguments: --bogus"),
     (["frobnicate"], "invalid choice"),
     (["lesson", "one"], "invalid int value"),
 ])
-def test_unknown_numbers_and_bad_flags_are_one_line_errors_with_status_2(args, expect):
-    r = run(*args)
-    assert r.returncode == 2, r.stderr
-    err = r.stderr.strip()
+def test_unknown_numbers_and_bad_flags_are_one_line_errors_with_status_2(args, expect, capsys):
+    # in-process (a subprocess per case costs seconds of imports); test_train_steps_minus_5_from_the_shell
+    # checks the same through a real shell
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == 2, err
     assert expect in err and len(err.splitlines()) == 1, err
 
 
@@ -269,7 +272,7 @@ def test_check_reads_the_exercise_in_the_current_folder_first(tmp_path, monkeypa
     shutil.copyfile(course.exercise_path(ex), tmp_path / "exercises" / ex.file)  # the stub, unanswered
     assert main(["check", "1"]) == 1
     out = capsys.readouterr().out
-    assert f"in exercises/{ex.file} (your copy in the current folder)" in out and "stub" in out
+    assert f"in exercises/{ex.file} (the copy in the current folder)" in out and "stub" in out
     (tmp_path / "exercises" / ex.file).unlink()
     assert course.learner_exercise_path(ex) == course.exercise_path(ex)
 

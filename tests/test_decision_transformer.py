@@ -1,8 +1,10 @@
-"""The Decision Transformer: each test fails on one of the episode sketch's bugs.
+"""The Decision Transformer: each test fails on one of the episode sketch's bugs (lesson 4's box lists them).
 
-Sketch bug -> test: unmasked memory (future leaks) -> test_prediction_at_t_ignores_later_tokens;
+Sketch bug -> test: unmasked memory (future leaks) -> test_prediction_at_t_ignores_later_tokens (and
+test_the_sketchs_decoder_memory_leaks_the_future: the same check catches the sketch's construction);
 pred[:, :-1] vs actions[:, 1:] -> test_loss_compares_prediction_at_s_t_with_a_t and test_tiny_model_overfits;
 RTG inside the window -> test_window_returns_to_go_are_suffix_sums_to_episode_end;
+zero batches when the batch size exceeds the episode count -> test_batch_larger_than_the_episode_count;
 short episodes dropped -> test_short_episodes_are_sampled_left_padded; padding must not change anything ->
 test_padding_gives_the_same_predictions_as_the_short_episode; constant target ->
 test_target_decreases_by_the_rewards / test_target_decreases_in_evaluate.
@@ -85,10 +87,39 @@ def test_prediction_at_t_ignores_later_tokens(discrete):
     assert (m(rtg, s3, a, ts)[:, 2] - base[:, 2]).abs().max() > 1e-4
 
 
+def _changes_before(fn, K=6, d=16) -> bool:
+    """True if changing the tokens after position i changes fn's output at some position <= i."""
+    torch.manual_seed(0)
+    x = torch.randn(2, 3 * K, d)
+    base = fn(x)
+    for i in range(3 * K - 1):
+        x2 = x.clone()
+        x2[:, i + 1:] += torch.randn_like(x2[:, i + 1:])
+        if not torch.allclose(fn(x2)[:, : i + 1], base[:, : i + 1], atol=1e-5):
+            return True
+    return False
+
+
+def test_the_sketchs_decoder_memory_leaks_the_future():
+    """The episode passed the tokens to nn.TransformerDecoder as target (causally masked) *and* memory (not
+    masked): cross-attention then reads every later token. The causality check above catches it; our
+    model's attention blocks pass it."""
+    torch.manual_seed(0)
+    d, L = 16, 18
+    layer = torch.nn.TransformerDecoderLayer(d, 2, 32, dropout=0.0, batch_first=True)
+    decoder = torch.nn.TransformerDecoder(layer, 1).eval()
+    causal = torch.nn.Transformer.generate_square_subsequent_mask(L)
+    with torch.no_grad():
+        assert _changes_before(lambda x: decoder(x, x, tgt_mask=causal))  # the sketch: it leaks
+        block = dt.Block(d, 2, 0.0).eval()
+        mask = torch.zeros(L, L).masked_fill_(~torch.ones(L, L, dtype=torch.bool).tril(), float("-inf"))[None, None]
+        assert not _changes_before(lambda x: block(x, mask))  # ours: it does not
+
+
 # ---------------------------------------------------------------------- the loss's alignment
 def test_loss_compares_prediction_at_s_t_with_a_t():
     ds = _dataset([12, 9])
-    sampler = dt.TrajectorySampler(ds, 5, 16, 1.0, *ds.obs_stats(), max_timestep=50, seed=0)
+    sampler = dt.TrajectorySampler(ds, 5, 16, 1.0, max_timestep=50, seed=0)
     batch = sampler.sample()
     # Logits that put all mass on a_t at step t: the aligned loss is ~0; the shifted one would not be.
     pred = 50.0 * F.one_hot(batch.actions, 3).float()
@@ -119,7 +150,7 @@ def test_tiny_model_overfits_a_tiny_dataset():
 def test_window_returns_to_go_are_suffix_sums_to_episode_end():
     ds = _dataset([30, 7, 25])
     scale = 10.0
-    sampler = dt.TrajectorySampler(ds, 6, 64, scale, *ds.obs_stats(), max_timestep=50, seed=1)
+    sampler = dt.TrajectorySampler(ds, 6, 64, scale, max_timestep=50, seed=1)
     rewards = ds.rewards.double().numpy()
     starts, lengths = ds.episode_starts.numpy(), ds.episode_lengths.numpy()
     end = torch.arange(len(ds))
@@ -141,7 +172,7 @@ def test_window_returns_to_go_are_suffix_sums_to_episode_end():
 def test_short_episodes_are_sampled_left_padded():
     ds = _dataset([3, 40])  # the first episode is shorter than the context
     K = 10
-    sampler = dt.TrajectorySampler(ds, K, 4300, 1.0, *ds.obs_stats(), max_timestep=50, seed=0)
+    sampler = dt.TrajectorySampler(ds, K, 4300, 1.0, max_timestep=50, seed=0)
     # The windows ending at the short episode's steps: left-padded, its states right-aligned.
     b = sampler.window(torch.arange(3))
     for t in range(3):
@@ -172,6 +203,20 @@ def test_padding_gives_the_same_predictions_as_the_short_episode():
     padded = m(rtg_p, s_p, a_p, ts_p, mask)
     torch.testing.assert_close(padded[:, pad:], short, atol=1e-5, rtol=1e-5)
     assert torch.isfinite(padded).all()
+
+
+def test_batch_larger_than_the_episode_count():
+    """The sketch batched whole episodes (n_episodes // batch_size batches: zero for 3 episodes and batch 64).
+    Windows are drawn per step, so 3 episodes fill a batch of 64 and training proceeds."""
+    ds = _dataset([12, 9, 15])
+    agent = dt.make_agent(DatasetSpec.from_dataset(ds), "cpu", preset="tiny", batch_size=64, precision="fp32")
+    sampler = dt.make_sampler(ds, agent, seed=0)
+    batch = sampler.sample()
+    assert len(batch) == 64 and batch.mask.any(1).all()
+    before = [p.detach().clone() for p in agent.model.parameters()]
+    m = agent.train_step(batch)
+    assert torch.isfinite(m["loss_action"])
+    assert any(not torch.equal(a, b.detach()) for a, b in zip(before, agent.model.parameters()))
 
 
 # ---------------------------------------------------------------------- acting
@@ -253,7 +298,7 @@ def test_make_agent_round_trip_and_continuous_head():
 
 def test_sampler_is_seeded_and_resumable():
     ds = _dataset([20, 15])
-    mk = lambda: dt.TrajectorySampler(ds, 5, 8, 1.0, *ds.obs_stats(), max_timestep=50, seed=3)  # noqa: E731
+    mk = lambda: dt.TrajectorySampler(ds, 5, 8, 1.0, max_timestep=50, seed=3)  # noqa: E731
     s1, s2 = mk(), mk()
     s1.sample()
     state = s1.state_dict()
@@ -261,3 +306,57 @@ def test_sampler_is_seeded_and_resumable():
     s2.load_state_dict(state)
     b2 = s2.sample()
     assert torch.equal(b1.states, b2.states) and torch.equal(b1.actions, b2.actions)
+
+
+# ---------------------------------------------------------------------- plain construction
+def test_plain_constructor_trains_and_acts_like_from_spec():
+    """Built from plain sizes (the episode's usage) or from a dataset spec: the same model and losses."""
+    ds = _dataset([20, 15, 9])
+    spec = DatasetSpec.from_dataset(ds)
+    torch.manual_seed(0)
+    plain = dt.DecisionTransformerAgent(obs_dim=3, n_actions=3, obs_mean=spec.obs_mean, obs_std=spec.obs_std,
+                                        target_return=spec.return_max, max_timestep=spec.episode_length_max,
+                                        **dt.PRESETS["tiny"])
+    torch.manual_seed(0)
+    from_spec = dt.DecisionTransformerAgent.from_spec(spec, preset_config := dt.DTConfig(**dt.PRESETS["tiny"]))
+    assert plain.config == from_spec.config and preset_config.rtg_scale is None  # the caller's config is not mutated
+    batch = dt.make_sampler(ds, plain, seed=0).sample()
+    (l1, m1), (l2, _) = plain.loss(batch), from_spec.loss(batch)
+    torch.testing.assert_close(l1, l2)
+    assert set(m1) == {"loss_action", "action_accuracy"} and l1.requires_grad
+    # One normalizer: the loss and the policy both read agent.normalizer.
+    assert torch.allclose(plain.normalizer.mean, ds.observations.mean(0))
+    pol = plain.policy()
+    pol.reset(2)
+    pol.act(np.ones((2, 3), np.float32))
+    torch.testing.assert_close(pol.states[:, -1], plain.normalizer(torch.ones(2, 3)))
+    # Without data: identity normalizer, rtg_scale from the target, and a clear error without a target.
+    bare = dt.DecisionTransformerAgent(obs_dim=4, n_actions=2, embed_dim=32, n_layers=1, n_heads=2)
+    assert not bare.normalizer.enabled and bare.config.rtg_scale == 1.0 and bare.config.max_timestep == 1000
+    assert dt.DecisionTransformerAgent(obs_dim=4, n_actions=2, target_return=500).config.rtg_scale == 100.0
+    with pytest.raises(ValueError, match="target_return"):
+        bare.policy()
+    bare.policy(target_return=100.0).act(np.zeros((1, 4), np.float32))
+    cont = dt.DecisionTransformerAgent(obs_dim=5, action_dim=2, max_action=2.0, embed_dim=32, n_layers=1, n_heads=2)
+    pol = cont.policy(target_return=10.0)
+    pol.reset(3)
+    a = pol.act(np.zeros((3, 5), np.float32))
+    assert a.shape == (3, 2) and np.abs(a).max() <= 2.0
+    with pytest.raises(ValueError, match="exactly one of n_actions"):
+        dt.DecisionTransformerAgent(obs_dim=4)
+    with pytest.raises(ValueError, match="exactly one of n_actions"):
+        dt.DecisionTransformerAgent(obs_dim=4, n_actions=2, action_dim=2)
+
+
+def test_policy_uses_its_rtg_update():
+    """DTPolicy.observe goes through next_return_to_go (so exercise 3 can put the learner's in its place)."""
+    agent, _ = _cartpole_agent(context=4)
+    pol = agent.policy(target_return=50.0)
+    assert pol.rtg_update is dt.next_return_to_go
+    pol.reset(2)
+    pol.act(np.zeros((2, 4), np.float32))
+    pol.observe(np.array([1.0, 1.0]), np.array([False, True]))
+    assert pol.target.tolist() == [49.0, 50.0]
+    pol.rtg_update = lambda rtg, r, d, g: rtg  # the sketch: a constant target
+    pol.observe(np.array([1.0, 1.0]), np.array([False, False]))
+    assert pol.target.tolist() == [49.0, 50.0]

@@ -71,6 +71,24 @@ def test_cql_alpha_zero_is_exactly_the_naive_loss_with_a_target_network(spec):
         assert torch.allclose(p, q)
 
 
+def test_the_target_network_follows_q_and_a_frozen_one_does_not(spec):
+    """The episode's CQL made a target network and never updated it: y then comes from the random initial
+    network forever. Ours moves it by Polyak averaging after every step: target <- (1 - tau) target + tau q."""
+    batch = tiny_batch()
+    agent = cql.make_agent(spec, target_tau=0.1)
+    before = [p.detach().clone() for p in agent.q_target.parameters()]
+    agent.train_step(batch)
+    for t, b, q in zip(agent.q_target.parameters(), before, agent.q.parameters()):
+        assert torch.allclose(t, 0.9 * b + 0.1 * q.detach(), atol=1e-6)
+    assert any(not torch.equal(t, b) for t, b in zip(agent.q_target.parameters(), before))
+    frozen = cql.make_agent(spec, target_tau=0.0)  # the episode's sketch
+    initial = [p.detach().clone() for p in frozen.q_target.parameters()]
+    for _ in range(5):
+        frozen.train_step(batch)
+    assert all(torch.equal(t, b) for t, b in zip(frozen.q_target.parameters(), initial))
+    assert any(not torch.equal(q, b) for q, b in zip(frozen.q.parameters(), initial))  # while Q itself moved
+
+
 def test_cql_loss_is_td_plus_alpha_times_penalty(spec):
     agent = cql.make_agent(spec, cql_alpha=2.5)
     loss, m = agent.loss(tiny_batch())

@@ -12,7 +12,7 @@ import torch
 from offline_rl.algos.iql_continuous import make_agent
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
 from offline_rl.collect import make_tiny_pen_dataset
-from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset, PackedSampler
+from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset
 from offline_rl.networks import TanhNormalActor
 
 
@@ -122,7 +122,7 @@ def test_one_backward_of_the_sum_equals_three_separate_gradients(pen):
 def test_target_moves_by_exactly_tau_per_update(pen):
     _, ds, spec = pen
     agent = make_agent(spec, hidden=(32, 32), target_tau=0.05)
-    s = PackedSampler(ds, 64, seed=0)
+    s = EpochSampler(ds, 64, seed=0)
     for _ in range(3):
         agent.train_step(s.sample())
     before = [p.detach().clone() for p in agent.q_target.parameters()]
@@ -134,12 +134,9 @@ def test_target_moves_by_exactly_tau_per_update(pen):
         assert torch.allclose(t_new, 0.95 * t_old + 0.05 * q_new, atol=1e-7)
 
 
-def test_fused_adam_matches_plain_torch_adam_and_packed_sampler_matches_the_plain_one(pen):
-    """The agent's fused Adam gives torch.optim.Adam's (unfused) parameters; PackedSampler EpochSampler's rows."""
+def test_fused_adam_matches_plain_torch_adam(pen):
+    """The agent's fused Adam gives torch.optim.Adam's (unfused) parameters."""
     _, ds, spec = pen
-    b1, b2 = PackedSampler(ds, 32, seed=3).sample(), EpochSampler(ds, 32, seed=3).sample()
-    for f in ("observations", "actions", "rewards", "next_observations", "terminations"):
-        assert torch.equal(getattr(b1, f), getattr(b2, f))
     flats = []
     for plain in (False, True):
         torch.manual_seed(0)
@@ -147,7 +144,7 @@ def test_fused_adam_matches_plain_torch_adam_and_packed_sampler_matches_the_plai
         if plain:  # the same two parameter groups in an ordinary, unfused Adam
             agent.optimizer = torch.optim.Adam([{"params": g["params"], "lr": g["lr"]}
                                                 for g in agent.optimizer.param_groups], foreach=False)
-        s = PackedSampler(ds, 32, seed=0)
+        s = EpochSampler(ds, 32, seed=0)
         for _ in range(12):
             agent.train_step(s.sample())
         flats.append(torch.cat([p.detach().reshape(-1) for p in agent.parameters()]))

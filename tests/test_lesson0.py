@@ -1,4 +1,5 @@
-"""Lesson 0 --quick runs from a fresh folder (the expert is trained, not loaded) and its claims hold."""
+"""Lesson 0: the jolts move what they say they move, and the --quick run (fresh folder: the experts are trained,
+not loaded) writes its claims."""
 
 import json
 import os
@@ -6,33 +7,76 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
+
+from offline_rl.course import recap
+
 ROOT = Path(__file__).resolve().parent.parent
 
-# Measured and reported by the lesson, but not expected to hold with this expert and clone: the clone
-# from 50 episodes is only ~5% shorter from U(+-0.15) jolted starts (the cliff comes at larger jolts,
-# which `clone_cliff_at_largest_jolt` checks). The test only asserts that it was measured.
-MEASURED_NOT_REQUIRED = {"clone_jolted_clearly_shorter"}
+# Measured and reported by the lesson, but not required to hold at the --quick budget (3 seeds, 10 episodes
+# per jolt, clones trained for 500 steps): whether a clone degrades more than the expert beyond the seed
+# spread is the full run's question (5 seeds, 30 episodes; see the README's results).
+MEASURED_NOT_REQUIRED = {"clone_1_ep_degrades_more_than_expert", "clone_5_ep_degrades_more_than_expert",
+                         "clone_25_ep_degrades_more_than_expert", "clone_1_ep_on_manifold"}
 
 
-def test_lesson0_quick_writes_true_claims(tmp_path):
+def _reset_state(env_or_wrapper, seed):
+    obs, _ = env_or_wrapper.reset(seed=seed)
+    return obs, np.array(env_or_wrapper.unwrapped.state, dtype=np.float64)
+
+
+def test_state_jolt_moves_the_simulator_and_observation_jolt_does_not():
+    """The episode jolted the first observation only: the simulator's state stayed where reset put it."""
+    _, plain = _reset_state(gym.make("CartPole-v1"), 3)
+    obs_s, state_s = _reset_state(recap.JoltState(gym.make("CartPole-v1"), 0.3), 3)
+    obs_o, state_o = _reset_state(recap.JoltFirstObservation(gym.make("CartPole-v1"), 0.3), 3)
+    assert np.abs(state_s - plain).max() > 0.05  # the state moved ...
+    np.testing.assert_allclose(obs_s, state_s, atol=1e-6)  # ... and the policy sees it
+    np.testing.assert_allclose(state_o, plain)  # the episode's jolt: the state did not move ...
+    assert np.abs(obs_o - plain).max() > 0.05  # ... only the first observation did
+    np.testing.assert_allclose(obs_o - plain, state_s - plain, atol=1e-6)  # with the very same noise
+    # The next observation after the episode's jolt is the true (un-jolted) state's successor.
+    env = recap.JoltFirstObservation(gym.make("CartPole-v1"), 0.3)
+    ref = gym.make("CartPole-v1")
+    env.reset(seed=3)
+    ref.reset(seed=3)
+    np.testing.assert_allclose(env.step(0)[0], ref.step(0)[0])
+    # Jolt 0 is no jolt at all.
+    _, state_0 = _reset_state(recap.JoltState(gym.make("CartPole-v1"), 0.0), 3)
+    np.testing.assert_allclose(state_0, plain)
+
+
+def test_same_seed_gives_every_policy_the_same_jolted_starts():
+    starts = []
+    for _ in range(2):
+        env = recap.jolted_env_fn(0.2, "state")()
+        starts.append([env.reset(seed=11 if i == 0 else None)[0] for i in range(3)])
+    np.testing.assert_allclose(starts[0], starts[1])
+
+
+def test_lesson0_quick_writes_its_claims(tmp_path):
     out = tmp_path / "out"
     env = {**os.environ, "OFFLINE_RL_THREADS": "1", "MPLBACKEND": "Agg"}
     proc = subprocess.run([sys.executable, str(ROOT / "lessons" / "00_recap_irl_bc.py"), "--quick", "--out", str(out)],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["quick"] is True and summary["lesson"] == 0
     claims = summary["claims"]
     expected = {"irl_policy_matches_expert", "irl_reward_differs_from_true", "irl_reward_rises_towards_goal",
-                "expert_reaches_475", "clone_normal_near_500", "clone_jolted_clearly_shorter",
-                "clone_cliff_at_largest_jolt", "maxent_correlation_climbs", "maxent_full_data_finds_goal",
-                "maxent_blind_spot_loses_goal", "maxent_blind_spot_unconstrained"}
+                "expert_reaches_475", "observation_jolt_barely_perturbs", "maxent_correlation_climbs",
+                "maxent_full_data_finds_goal", "maxent_blind_spot_loses_goal", "maxent_blind_spot_unconstrained",
+                "continued_network_hides_blind_spot"}
+    expected |= {f"clone_{n}_ep_{what}" for n in (1, 5, 25) for what in ("on_manifold", "degrades_more_than_expert")}
     assert set(claims) == expected
     failing = {k for k, v in claims.items() if not v and k not in MEASURED_NOT_REQUIRED}
     assert not failing, {k: summary["claim_details"][k] for k in failing}
-    assert "U(+-0.15)" in summary["claim_details"]["clone_jolted_clearly_shorter"]
-    # a fresh folder: the expert was trained in this run, and cached under results/cache for the next
-    assert all(row["expert_trained_now"] for row in summary["numbers"]["bc_cliff"]["per_seed"])
+    cliff = summary["numbers"]["bc_cliff"]
+    assert len(cliff["seeds"]) == 2 and cliff["policies"] == ["expert", "clone 1 ep", "clone 5 ep", "clone 25 ep"]
+    assert summary["numbers"]["reward_fn_s0_is_cell_above"] is True
+    # a fresh folder: the experts were trained in this run, and cached under results/cache for the next
+    assert "trained now" in proc.stdout
     assert (tmp_path / "results" / "cache" / "cartpole_expert_seed0.pt").exists()
     for fig in summary["figures"]:
         assert Path(fig).stat().st_size > 10_000

@@ -1,17 +1,24 @@
-"""Lesson 4 (--quick) runs and reports measured claims; exercise 3's check fails the stub and passes the
-solution; the check's curve test tells a dial with a ceiling from a flat or still-climbing one."""
+"""Lesson 4 (--quick) runs, shows its code and reports measured claims; exercise 3's part checks fail on the
+stub and on each deliberately wrong answer with the named message, and pass with the solution; the whole check
+fails the stub and passes the solution end to end; the curve test tells a dial with a ceiling from a flat or
+still-climbing one; the exercise's plumbing really runs the learner's parts."""
 
 from __future__ import annotations
 
 import json
 import os
+import runpy
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+import torch.nn.functional as F
 
+from offline_rl.cli import load_module_from
+from offline_rl.course import dt_exercise
 from offline_rl.course.checks import ex3
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -29,32 +36,142 @@ def test_lesson4_quick_writes_measured_claims(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["lesson"] == 4 and s["quick"] is True
-    assert set(s["claims"]) == {"data_is_mixed", "loss_falls", "higher_target_higher_return", "ceiling_at_data_best"}
+    assert set(s["claims"]) == {"data_is_mixed", "loss_falls", "higher_target_higher_return",
+                                "ceiling_below_data_best", "no_gain_beyond_best"}
     assert all(isinstance(v, bool) for v in s["claims"].values())
     per_seed = s["numbers"]["achieved_return_mean_per_seed"]
-    assert set(per_seed) == {"low", "medium", "high", "beyond (2x best)"}
+    low, med, high, beyond = "low", "medium", "high (the data's best)", "beyond (2x best)"
+    assert set(per_seed) == {low, med, high, beyond}
     assert all(len(v) == 3 for v in per_seed.values())  # every claim is measured over 3 seeds
-    # The claim is computed from the numbers it reports, not typed in.
+    # The claims are computed from the numbers they report, not typed in.
     m = {k: np.mean(v) for k, v in per_seed.items()}
-    rises = m["low"] < m["medium"] < m["high"] and all(h > lo for h, lo in zip(per_seed["high"], per_seed["low"]))
+    rises = m[low] < m[med] < m[high] and all(h > lo for h, lo in zip(per_seed[high], per_seed[low]))
     assert s["claims"]["higher_target_higher_return"] == rises
+    best = s["numbers"]["data_return_max"]
+    assert max(best.values()) < 500  # the ceiling can fail: the data's best is below CartPole's cap
+    assert s["claims"]["ceiling_below_data_best"] == all(a < b for a, b in zip(per_seed[beyond], best.values()))
+    # It shows the code it runs.
+    for name in ("DecisionTransformer.forward", "action_loss", "TrajectorySampler.window", "next_return_to_go"):
+        assert f"# {name}: offline_rl/algos/decision_transformer.py, lines" in p.stdout
     for f in s["figures"]:
         assert Path(f).exists() and Path(f).stat().st_size > 1000
 
 
+def test_lesson4_box_names_tests_that_exist():
+    """Every test the box of lesson 4 names beside a bug of the episode's sketch is a test of the DT's file."""
+    import re
+
+    box = (ROOT / "lessons" / "04_decision_transformer.py").read_text().split("# %%\n")[0]
+    named = set(re.findall(r"`(test_\w+)`", box))
+    defined = set(re.findall(r"^def (test_\w+)\(", (ROOT / "tests" / "test_decision_transformer.py").read_text(), re.M))
+    assert len(named) >= 8 and named <= defined, named - defined
+    for bug in ("TransformerDecoder", "pred[:, :-1]", "within the window", "constant", "zero batches"):
+        assert bug in box, bug
+
+
 def test_check3_fails_on_the_stub_and_passes_the_solution():
-    p = _run("-m", "offline_rl.cli", "check", "3")
-    assert p.returncode == 1, p.stdout + p.stderr
-    assert "NotImplementedError" in p.stdout and "YOUR CODE HERE" in p.stdout
+    # The stub in this process (it fails before any training); the solution end to end through the CLI.
+    result = ex3.check(STUB)
+    text = result.report()
+    assert not result.ok, text
+    assert text.count("still a stub (raises NotImplementedError)") == 3 and "YOUR CODE HERE" in text
+    assert "0 of 3 parts hold" in text  # progress, part by part
     p = _run("-m", "offline_rl.cli", "check", "3", "--file", "solutions/ex3_return_dial.py")
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "Your answer holds." in p.stdout and "Spearman" in p.stdout
+    assert p.stdout.count("[ok] part ") == 3
 
 
-def test_exercise_script_explains_what_to_fill_in(tmp_path):
-    p = _run("exercises/ex3_return_dial.py", "--quick", "--out", str(tmp_path / "ex3"), timeout=60)
-    assert p.returncode != 0
-    assert "not written yet" in p.stderr
+# ---------------------------------------------------------------------- the three parts, one by one
+SOLUTION = load_module_from(ROOT / "solutions" / "ex3_return_dial.py", "ex3_solution_for_tests")
+STUB = load_module_from(ROOT / "exercises" / "ex3_return_dial.py", "ex3_stub_for_tests")
+
+
+def _suffix(r):
+    return r.flip(0).cumsum(0).flip(0)
+
+
+PART1_WRONG = {
+    "summed within the window": lambda r, s, n: _suffix(r[s:s + n]),
+    "left out r_t itself": lambda r, s, n: (_suffix(r) - r)[s:s + n],
+    "the return so far": lambda r, s, n: r.cumsum(0)[s:s + n],
+}
+PART2_WRONG = {
+    "pred[:, :-1] vs actions[:, 1:]": lambda tl, a, m: F.cross_entropy(tl[:, 1::3][:, :-1][m[:, 1:]],
+                                                                       a[:, 1:][m[:, 1:]]),
+    "the action tokens": lambda tl, a, m: F.cross_entropy(tl[:, 2::3][m], a[m]),
+    "the return tokens": lambda tl, a, m: F.cross_entropy(tl[:, 0::3][m], a[m]),
+    "padded steps (mask False) are counted": lambda tl, a, m: F.cross_entropy(tl[:, 1::3].flatten(0, 1), a.flatten()),
+    "no gradient": lambda tl, a, m: F.cross_entropy(tl[:, 1::3][m], a[m]).detach(),
+}
+PART3_WRONG = {
+    "stays constant": lambda R, r, d, g: R,
+    "added the reward": lambda R, r, d, g: torch.where(d, torch.full_like(R, g), R + r),
+    "must start again at target_return": lambda R, r, d, g: R - r,
+    "not at 0": lambda R, r, d, g: torch.where(d, torch.zeros_like(R), R - r),
+}
+CHECKS = {1: (ex3.check_part1, "window_returns_to_go", PART1_WRONG), 2: (ex3.check_part2, "action_loss", PART2_WRONG),
+          3: (ex3.check_part3, "next_return_to_go", PART3_WRONG)}
+
+
+@pytest.mark.parametrize("part", [1, 2, 3])
+def test_part_check_passes_the_solution_and_fails_the_stub(part):
+    check, name, _ = CHECKS[part]
+    _, ok, why = check(getattr(SOLUTION, name))
+    assert ok, why
+    _, ok, why = check(getattr(STUB, name))
+    assert not ok and "still a stub" in why and name in why
+    _, ok, why = check(None)
+    assert not ok and "missing" in why
+
+
+@pytest.mark.parametrize("part,mistake", [(p, k) for p, (_, _, wrong) in CHECKS.items() for k in wrong])
+def test_part_check_names_the_mistake(part, mistake):
+    check, _, wrong = CHECKS[part]
+    _, ok, why = check(wrong[mistake])
+    assert not ok and mistake in why, why
+
+
+def test_part1_message_points_at_the_step():
+    _, ok, why = ex3.check_part1(PART1_WRONG["summed within the window"])
+    assert not ok and "your RTG at t=2 is 10, expected 13: summed within the window?" in why
+
+
+def test_plumbing_runs_the_learners_parts():
+    """The exercise's training and acting really use the learner's functions (a wrong part changes them)."""
+    from offline_rl.algos import decision_transformer as dt
+    from offline_rl.course import cartpole
+
+    data = cartpole.mixed_quality_dataset(2, (1.0, 0.5), seed=0)
+    right = dt_exercise.learner_rtg_table(data, 5, SOLUTION.window_returns_to_go)
+    sampler = dt.TrajectorySampler(data, 5, 8, 1.0, max_timestep=500)
+    torch.testing.assert_close(right, sampler.window(torch.arange(len(data))).returns_to_go)
+    wrong = dt_exercise.learner_rtg_table(data, 5, PART1_WRONG["summed within the window"])
+    assert not torch.allclose(right, wrong)
+    calls = []
+
+    def counting_loss(tl, a, m):
+        calls.append(tl.shape)
+        return SOLUTION.action_loss(tl, a, m)
+
+    parts = type("Parts", (), {"window_returns_to_go": staticmethod(SOLUTION.window_returns_to_go),
+                               "action_loss": staticmethod(counting_loss),
+                               "next_return_to_go": staticmethod(PART3_WRONG["stays constant"])})
+    agent = dt_exercise.train_with_parts(parts, data, 3, seed=0, batch_size=4, context=5)
+    assert len(calls) == 3 and calls[0] == (4, 15, 2)  # all 3K token outputs
+    pol = dt_exercise.policy_with_parts(agent, parts, 80.0)
+    pol.reset(1)
+    pol.act(np.zeros((1, 4), np.float32))
+    pol.observe(np.array([1.0]), np.array([False]))
+    assert pol.target.tolist() == [80.0]  # the learner's (constant) update, not the package's
+
+
+def test_exercise_script_explains_what_to_fill_in(tmp_path, monkeypatch):
+    # Run as `python exercises/ex3_return_dial.py --quick` would, in this process (no second torch import).
+    monkeypatch.setattr(sys, "argv", ["ex3_return_dial.py", "--quick", "--out", str(tmp_path / "ex3")])
+    with pytest.raises(SystemExit) as exit_info:
+        runpy.run_path(str(ROOT / "exercises" / "ex3_return_dial.py"), run_name="__main__")
+    assert "not written yet" in str(exit_info.value.code) and "offline-rl check 3" in str(exit_info.value.code)
 
 
 def _curve(means, n=10, noise=30.0, seed=0):

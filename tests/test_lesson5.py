@@ -1,12 +1,21 @@
-"""Lesson 5 runs end to end with --quick anywhere (it generates its own tiny pen dataset)."""
+"""Lesson 5 (the Adroit pen): it picks mixed-v0 when a local folder holds it and falls back as before, and
+its helpers (offline_rl.course.pen) measure what they say. Tiny data is generated here: nothing needs ../shared."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
 from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from offline_rl.course import pen
+from offline_rl.data import OfflineDataset
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -14,29 +23,217 @@ ROOT = Path(__file__).resolve().parent.parent
 def _env(tmp_path):
     env = dict(os.environ, OFFLINE_RL_THREADS="1", MPLBACKEND="Agg", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     env["MINARI_DATASETS_PATH"] = str(tmp_path / "empty_minari")  # no D4RL/pen/human-v2 here
+    (tmp_path / "empty_minari").mkdir(exist_ok=True)
     return env
 
 
-def test_lesson5_quick_through_the_cli(tmp_path):
+def _tiny(folder: Path, dataset_id: str, episodes: int = 8, steps: int = 20, seed: int = 0) -> None:
+    from offline_rl.collect import make_tiny_pen_dataset
+
+    make_tiny_pen_dataset(dataset_id, folder, episodes=episodes, steps=steps, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def tiny_minari(tmp_path_factory):
+    """A Minari folder holding a tiny `dapg/pen/mixed-v0` (8 noise episodes of 20 steps): the id, not the data."""
+    folder = tmp_path_factory.mktemp("minari")
+    _tiny(folder, pen.MIXED_ID)
+    return folder
+
+
+# ---------------------------------------------------------------------- the lesson end to end
+def _fake_record(path: Path, ds: OfflineDataset, protocol: dict, sweep_steps: int) -> None:
+    """A record in bench/results/pen_mixed.json's format: 3 seeds of IQL and BC at `protocol`, and a sweep at
+    `sweep_steps` (with BC) whose runs at one tau share their critic (q_mean_final), as real ones do."""
+    def row(algo, seed, score, steps, overrides=None, share=None, q_end=None):
+        return {"algo": algo, "preset": "tutorial", "overrides": overrides or {}, "seed": seed,
+                "final_normalized_score": score, "final_return_mean": 96.262799 + score * 29.8,
+                "best_eval_normalized": None, "train_seconds": 1.0, "steps": steps, "top_weight_share": share,
+                "q_mean_final": q_end}
+
+    rows = [row("iql", s, 50.0 + s, protocol["steps"]) for s in (0, 1, 2)]
+    rows += [row("bc", s, 10.0 + s, protocol["steps"]) for s in (0, 1, 2)]
+    rows.append(row("bc", 0, 5.0, sweep_steps))
+    for tau in pen.SWEEP_EXPECTILES:
+        for i, beta in enumerate(pen.SWEEP_BETAS):
+            rows.append(row("iql", 0, 20.0 + 5 * i, sweep_steps, {"beta": beta, "expectile": tau}, 0.3 + 0.1 * i,
+                            q_end=100.0 * tau))
+    pen.write_record(path, pen.MIXED_ID, protocol, rows, "a test record", dataset_facts=pen.dataset_facts(ds),
+                     sweep_protocol={"steps": sweep_steps, "eval_every": 0, "eval_episodes": 2, "final_episodes": 4})
+
+
+def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, tiny_minari):
+    """As the full lesson: its own runs at a shorter budget than the record's table, which it reads whole
+    (and says so); its runs are set beside the record's runs of the same budget and config (the sweep)."""
+    ds = OfflineDataset.from_minari(pen.MIXED_ID, minari_path=tiny_minari)
+    steps = 40
+    record = tmp_path / "record.json"
+    _fake_record(record, ds, {"steps": 120, "eval_every": 40, "eval_episodes": 2, "final_episodes": 4},
+                 sweep_steps=steps)
     out = tmp_path / "out"
-    # `offline-rl lesson 5` forwards the lesson's own options (--steps here).
     proc = subprocess.run([sys.executable, "-m", "offline_rl.cli", "lesson", "5", "--quick", "--out", str(out),
-                           "--steps", "150"], env=_env(tmp_path), cwd=tmp_path, capture_output=True, text=True,
-                          timeout=300)
+                           "--steps", str(steps), "--minari-path", str(tiny_minari), "--from", str(record)],
+                          env=_env(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
-    assert s["numbers"]["dataset"] == "tiny/pen/noise-v0" and "generated" in s["numbers"]["dataset_source"]
-    assert s["numbers"]["episode_steps"] == 25
-    assert s["claims"], "the lesson made no claims"
-    assert all(s["claims"].values()), {k: s["claim_details"][k] for k, v in s["claims"].items() if not v}
-    assert (out / "iql_pen_curves.png").stat().st_size > 1000
-    assert s["numbers"]["final_normalized_score"] is not None
-    if "video_error" not in s["numbers"]:
+    n = s["numbers"]
+    # what every quick run must say and show (the noise-data fallback itself: test_choose_dataset_...)
+    assert "1872.69" in proc.stdout and "these numbers mean nothing" in proc.stdout
+    assert "def losses" in proc.stdout and "def expectile_loss" in proc.stdout  # the code it runs is shown
+    assert {r["algo"] for r in n["runs_here"]} == {"iql", "bc"} and n["final_normalized_score"] is not None
+    for png in ("iql_pen_curves.png", "advantage_weights.png", "pen_scores.png"):
+        assert (out / png).stat().st_size > 1000, png
+    if "video_error" not in n:
         assert (out / "iql_pen_episode.gif").stat().st_size > 1000
+    assert n["dataset"] == pen.MIXED_ID and "mixed-quality" in n["dataset_source"]
+    assert n["record"] == str(record) and n["table_protocol"]["steps"] == 120
+    # the table is the record's (seeds 0-2 at 120 iterations); the 40-iteration runs here are not in it
+    for algo in ("iql", "bc"):
+        assert n["scores"][algo]["seeds"] == [0, 1, 2] and n["scores"][algo]["read_from_record"] == [0, 1, 2]
+        assert n["scores"][algo]["steps"] == 120
+    assert "read from" in proc.stdout and str(record) in proc.stdout and "are not in it" in proc.stdout
+    name = next(k for k in s["claims"] if k.startswith("IQL's final normalized score exceeds BC's"))
+    assert "3 and 3 seeds, 120 iterations" in name
+    i, b = n["scores"]["iql"], n["scores"]["bc"]
+    assert s["claims"][name] == (i["mean"] - i["std"] > b["mean"] + b["std"])
+    # this lesson's IQL (beta 3, tau 0.7) and BC found their twins in the record's sweep (made up: not the same)
+    assert n["reproduces_record_iql_s0"] is False and n["reproduces_record_bc_s0"] is False
+    # the sweep comes from the record: 3 betas x 2 expectiles, and its claim follows the record's numbers
+    assert len(n["sweep"]) == len(pen.SWEEP_BETAS) * len(pen.SWEEP_EXPECTILES)
+    assert s["claims"]["beta only moves the actor: the sweep's runs at one tau and seed end with the same q_mean"]
+    assert (out / "beta_tau_sweep.png").stat().st_size > 1000
+    for k in ("the final evaluation replays exactly with its seed", "batches are drawn without replacement"):
+        assert s["claims"][k], s["claim_details"][k]
 
 
-def test_lesson5_without_data_says_what_to_do(tmp_path):
-    proc = subprocess.run([sys.executable, str(ROOT / "lessons" / "05_iql_adroit_pen.py"), "--out", str(tmp_path)],
-                          env=_env(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert "D4RL/pen/human-v2" in proc.stderr and "dapg/pen/expert-25ep-v0" in proc.stderr
+def test_merge_seeds_joins_only_the_same_protocol():
+    def row(algo, seed, steps, score):
+        return {"algo": algo, "overrides": {}, "seed": seed, "steps": steps, "final_normalized_score": score}
+
+    here = [row("iql", 0, 100, 1.0)]
+    rec = [row("iql", s, 100, 10.0 + s) for s in (0, 1, 2)] + [row("iql", 0, 50, 99.0), row("bc", 1, 100, 5.0)]
+    rows, read = pen.merge_seeds(here, rec, "iql", {}, 100, joins=True)
+    assert [r["final_normalized_score"] for r in rows] == [1.0, 11.0, 12.0] and read == [1, 2]
+    rows, read = pen.merge_seeds(here, rec, "iql", {}, 100, joins=False)  # another protocol here: all read
+    assert [r["final_normalized_score"] for r in rows] == [10.0, 11.0, 12.0] and read == [0, 1, 2]
+    assert pen.merge_seeds(here, rec, "bc", {}, 100, joins=True) == ([rec[-1]], [1])
+    assert pen.merge_seeds(here, [], "iql", {"beta": 1.0}, 100, joins=True) == ([], [])
+
+
+# ---------------------------------------------------------------------- which data
+def test_choose_dataset_prefers_mixed_then_expert_then_noise(tmp_path, tiny_minari):
+    chosen = pen.choose_dataset(None, tiny_minari, quick=False)
+    assert chosen[1] == pen.MIXED_ID and chosen[2] == str(tiny_minari)
+    only_expert = tmp_path / "expert_only"
+    _tiny(only_expert, pen.EXPERT_ID, episodes=2, steps=10)
+    assert pen.choose_dataset(None, only_expert, quick=False)[1] == pen.EXPERT_ID  # falls back as before
+    assert pen.choose_dataset(pen.EXPERT_ID, only_expert, quick=False)[3] == "given with --dataset"
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert pen.choose_dataset(None, empty, quick=False) is None  # the lesson then exits 2 with NO_DATA_MESSAGE
+    for name in (pen.HUMAN_ID, pen.MIXED_ID, pen.EXPERT_ID, "--minari-path", "MINARI_DATASETS_PATH", "--quick"):
+        assert name in pen.NO_DATA_MESSAGE, name
+    assert "shared" not in pen.NO_DATA_MESSAGE  # users have no ../shared folder
+    noise = pen.choose_dataset(None, empty, quick=True)  # --quick with no data: tiny noise data, 25-step episodes
+    assert noise[1] == "tiny/pen/noise-v0" and "generated" in noise[3]
+    assert noise[0].n_episodes == 8 and int(noise[0].episode_lengths.max()) == 25
+
+
+# ---------------------------------------------------------------------- what the helpers measure
+def _two_episode_dataset() -> OfflineDataset:
+    """Two truncated 3-step episodes with rewards (1, 2, 3) and (10, 10, 10)."""
+    import gymnasium as gym
+
+    eps = []
+    for rewards in ((1.0, 2.0, 3.0), (10.0, 10.0, 10.0)):
+        eps.append({"observations": np.zeros((4, 2)), "actions": np.zeros((3, 1), dtype=np.float32),
+                    "rewards": np.array(rewards), "terminations": np.zeros(3, bool),
+                    "truncations": np.array([False, False, True])})
+    box = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    return OfflineDataset.from_episodes(eps, gym.spaces.Box(-np.inf, np.inf, (2,)), box,
+                                        metadata={"ref_min_score": 0.0, "ref_max_score": 100.0})
+
+
+def test_value_references_by_hand():
+    ds = _two_episode_dataset()
+    g = 0.5
+    refs = pen.value_references(ds, gamma=g)
+    mc = [1 + g * 2 + g * g * 3, 2 + g * 3, 3, 10 + g * 10 + g * g * 10, 10 + g * 10, 10]
+    assert math.isclose(refs["mc_mean"], np.mean(mc), rel_tol=1e-6)
+    # the tail past the time limit: gamma^(T - t) * (mean of the last rewards) / (1 - gamma)
+    tail = [g ** k * 2.0 / (1 - g) for k in (3, 2, 1)] + [g ** k * 10.0 / (1 - g) for k in (3, 2, 1)]
+    assert math.isclose(refs["bootstrapped_mean"], np.mean(np.add(mc, tail)), rel_tol=1e-6)
+
+
+def test_top_episodes_and_weight_split():
+    ds = _two_episode_dataset()
+    ep_top, top, threshold = pen.top_episodes(ds, top_fraction=0.5)
+    assert ep_top.tolist() == [False, True] and top.tolist() == [False] * 3 + [True] * 3 and threshold == 30.0
+    w = np.array([1.0, 1.0, 2.0, 100.0, 50.0, 46.0])
+    s = pen.weight_split(w, top, max_weight=100.0)
+    assert math.isclose(s["top_weight_share"], 196.0 / 200.0) and s["top_fraction_of_data"] == 0.5
+    assert math.isclose(s["clipped_fraction"], 1 / 6) and s["top_weight_median"] == 50.0
+    facts = pen.dataset_facts(ds, top_fraction=0.5)
+    assert facts["top_normalized_mean"] == 30.0 and facts["rest_normalized_mean"] == 6.0
+    with pytest.raises(ValueError, match="top_fraction"):
+        pen.top_episodes(ds, top_fraction=1.0)
+
+
+def test_advantage_weights_on_data_match_the_agent_loss(tiny_minari):
+    """The per-transition weights are the ones the actor loss uses: their mean over a batch is weight_mean."""
+    from offline_rl.algos.iql_continuous import make_agent
+    from offline_rl.data import DatasetSpec
+
+    ds = OfflineDataset.from_minari(pen.MIXED_ID, minari_path=tiny_minari)
+    torch.manual_seed(0)
+    agent = make_agent(DatasetSpec.from_dataset(ds), beta=3.0)
+    aw = pen.advantage_weights_on_data(agent, ds, chunk=37)  # chunks must not change anything
+    full = agent.losses(ds.batch(torch.arange(len(ds))))
+    assert aw["weight"].shape == (len(ds),)
+    assert math.isclose(float(aw["weight"].mean()), float(full["weight_mean"]), rel_tol=1e-5)
+    assert math.isclose(float(aw["advantage"].mean()), float(full["adv_mean"]), rel_tol=1e-4, abs_tol=1e-6)
+
+
+def test_weights_at_betas_grade_then_switch():
+    """Small beta: graded weights (BC-like, nothing clipped); large beta: a 0-or-100 switch on the sign of A."""
+    rng = np.random.default_rng(0)
+    adv = rng.normal(0.0, 60.0, 4000)  # the spread of the pen's advantages
+    top = np.zeros(4000, bool)
+    top[:1000] = True
+    adv[top] += 10.0  # the best quarter's actions are a little better
+    by = pen.weights_at_betas(adv, top, betas=(0.001, 3.0, 10.0))
+    assert by[0.001]["clipped_fraction"] == 0.0 and by[0.001]["effective_sample_fraction"] > 0.95
+    assert by[3.0]["switch_fraction"] > 0.95 and by[10.0]["switch_fraction"] > by[3.0]["switch_fraction"] - 1e-12
+    assert abs(by[3.0]["clipped_fraction"] - np.mean(adv > np.log(100) / 3)) < 1e-9
+    assert by[3.0]["top_weight_share"] > 0.25 and by[0.001]["top_weight_share"] < by[3.0]["top_weight_share"]
+
+
+def test_record_rows_are_checked_and_selected(tmp_path):
+    rows = [{"algo": "iql", "preset": "tutorial", "overrides": {}, "seed": s, "final_normalized_score": float(s),
+             "final_return_mean": 1.0, "best_eval_normalized": None, "train_seconds": 1.0, "steps": 10}
+            for s in (2, 0, 1)]
+    path = pen.write_record(tmp_path / "r.json", pen.MIXED_ID, {"steps": 10}, rows, "cmd")
+    rec = pen.read_record(path)
+    assert rec["command"] == "cmd" and "versions" in rec
+    assert [r["seed"] for r in pen.select(rec["runs"], "iql", steps=10)] == [0, 1, 2]
+    assert pen.select(rec["runs"], "iql", {"beta": 1.0}) == [] and pen.select(rec["runs"], "iql", steps=5) == []
+    with pytest.raises(ValueError, match="lacks"):
+        pen.write_record(tmp_path / "bad.json", pen.MIXED_ID, {}, [{"algo": "bc"}], "cmd")
+    with pytest.raises(FileNotFoundError, match="bench_iql_pen.py --mixed"):
+        pen.read_record(tmp_path / "missing.json")
+
+
+def test_train_run_is_the_cli_and_reuses_finished_runs(tmp_path, tiny_minari):
+    kw = dict(dataset=pen.MIXED_ID, minari_path=str(tiny_minari), steps=20, eval_every=0, eval_episodes=2,
+              final_episodes=2, preset="tutorial")
+    out = tmp_path / "iql"
+    row = pen.train_run("iql", out=str(out), seed=0, **kw)
+    assert row["steps"] == 20 and row["dir"] == str(out) and row["final_normalized_score"] is not None
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["run_args"]["preset"] == "tutorial" and summary["config"]["beta"] == 3.0
+    mtime = (out / "summary.json").stat().st_mtime_ns
+    assert pen.train_run("iql", out=str(out), seed=0, **kw) == row  # reused, not retrained
+    assert (out / "summary.json").stat().st_mtime_ns == mtime
+    again = pen.train_run("iql", out=str(out), seed=0, overrides={"beta": 1.0}, **kw)  # another setting: retrained
+    assert json.loads((out / "summary.json").read_text())["config"]["beta"] == 1.0
+    assert again["overrides"] == {"beta": 1.0}

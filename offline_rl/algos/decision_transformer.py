@@ -16,21 +16,31 @@ Pieces of this file, top to bottom:
 - `DTConfig`: every hyper-parameter (paper/CORL defaults; the RTG scale and target resolved from the data).
 - `DecisionTransformer`: embeddings, interleaved tokens, causal attention blocks, the action head.
 - `TrajectorySampler`: windows of K steps from any episode, left-padded, built on the device in one go.
-- `DecisionTransformerAgent`: AdamW + warm-up + gradient clipping; the training-loop protocol.
-- `DTPolicy`: acts in several environments at once, decrementing the target by each reward.
+- `action_loss`: the masked cross-entropy (or squared error) of the prediction read at s_t against a_t.
+- `DecisionTransformerAgent`: AdamW + warm-up + gradient clipping; the training-loop protocol
+  (`loss(batch) -> (loss, metrics)`, `train_step`, `policy`, state dicts).
+- `next_return_to_go` and `DTPolicy`: acting in several environments at once, the target decremented by
+  each reward.
 - `make_agent` / `make_sampler`: what `offline-rl train dt` calls.
+
+    agent = DecisionTransformerAgent(obs_dim=4, n_actions=2, target_return=500)      # CartPole, plain sizes
+    agent = DecisionTransformerAgent(obs_dim=45, action_dim=24, embed_dim=64)        # continuous actions
+    agent = DecisionTransformerAgent.from_spec(spec)       # sizes, statistics, RTG scale and target from data
+    sampler = make_sampler(dataset, agent)
 
 Pitfalls this file avoids (each has a test in tests/test_decision_transformer.py): future tokens must not
 leak into the prediction (a causal mask, not a decoder's unmasked memory); the prediction read at s_t is
 compared with a_t (not a_{t+1}); returns-to-go run to the end of the episode, not of the sampled window;
-episodes shorter than the context are kept (left-padding + attention mask); the target is decremented.
+episodes shorter than the context are kept (left-padding + attention mask); the target is decremented;
+a batch larger than the number of episodes is fine (windows are drawn per step, not per episode).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -39,6 +49,8 @@ import torch.nn.functional as F
 
 from offline_rl.algos import make_config
 from offline_rl.data import DatasetSpec, OfflineDataset
+from offline_rl.networks import ObsNormalizer
+from offline_rl.utils import get_device
 
 
 @dataclass
@@ -50,7 +62,8 @@ class DTConfig:
     n_heads: int = 4
     context: int = 20  # K: steps per window (3K tokens)
     dropout: float = 0.1
-    max_timestep: int | None = None  # size of the timestep embedding; None: the data's episode length
+    max_timestep: int | None = None  # size of the timestep embedding; None: the data's episode length (1000
+    #                                  when built from plain sizes without data)
     batch_size: int = 64
     lr: float = 1e-4
     weight_decay: float = 1e-4  # AdamW, on the linear maps' weights only (not biases, norms, embeddings)
@@ -58,10 +71,13 @@ class DTConfig:
     warmup_steps: int = 1000  # linear learning-rate warm-up: lr * min(1, (step + 1) / warmup)
     grad_clip: float = 0.25  # max global gradient norm
     # Returns-to-go are divided by this before embedding. None: the power of ten just below the best
-    # return in the data (CartPole, best <= 500: 100; Adroit pen, best ~3500: 1000), so R/scale is O(1-10).
+    # return in the data (CartPole, best <= 500: 100; Adroit pen, best ~3500: 1000), so R/scale is O(1-10);
+    # without data, the power of ten below target_return (or 1).
     rtg_scale: float | None = None
-    # The return asked for at evaluation. None: the best episode return in the data.
+    # The return asked for at evaluation. None: the best episode return in the data (without data, pass
+    # one to policy(target_return=...)).
     target_return: float | None = None
+    normalize_obs: bool = True  # states (s - mean) / std with the data's statistics, in training and acting
     fused_adam: bool = True  # one fused AdamW kernel instead of a loop over parameters
     # Discrete actions at evaluation: sample from the predicted distribution (as the original DT does on
     # Atari) or take the argmax. Sampling is what makes the return dial work on mixed data: where the data
@@ -145,7 +161,9 @@ class DecisionTransformer(nn.Module):
 
     forward(returns_to_go (B,K), states (B,K,obs_dim), actions (B,K) long | (B,K,act_dim), timesteps (B,K)
     long, mask (B,K) bool or None) -> (B, K, n_actions) logits or (B, K, act_dim) actions in
-    [-max_action, max_action]. `mask[b, t]` is False at left-padding; None means no padding.
+    [-max_action, max_action], read at the state tokens. `mask[b, t]` is False at left-padding; None means
+    no padding. `all_tokens=True` returns the head's output at every token instead, (B, 3K, ...) in the
+    order R_1, s_1, a_1, R_2, ... (exercise 3 asks the learner to pick the right ones).
     """
 
     def __init__(self, obs_dim: int, act_dim: int, discrete: bool, n_actions: int | None = None,
@@ -176,7 +194,7 @@ class DecisionTransformer(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def forward(self, returns_to_go: torch.Tensor, states: torch.Tensor, actions: torch.Tensor,
-                timesteps: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+                timesteps: torch.Tensor, mask: torch.Tensor | None = None, all_tokens: bool = False) -> torch.Tensor:
         B, K = returns_to_go.shape
         t_emb = self.embed_timestep(timesteps.clamp(0, self.max_timestep - 1))
         r_tok = self.embed_return(returns_to_go.unsqueeze(-1)) + t_emb
@@ -197,8 +215,9 @@ class DecisionTransformer(nn.Module):
         for block in self.blocks[:-1]:
             x = block(x, attn_mask)
         # Only the state tokens s_t (positions 1, 4, 7, ...) are read: they have seen R_<=t, s_<=t, a_<t.
-        # The last block computes just those outputs (a third of its queries, MLP and dropout).
-        x = self.blocks[-1](x, attn_mask, queries=slice(1, None, 3))
+        # (The token of a_t has seen a_t itself; the token of R_t has not seen s_t yet.) The last block
+        # computes just those outputs (a third of its queries, MLP and dropout).
+        x = self.blocks[-1](x, attn_mask, queries=None if all_tokens else slice(1, None, 3))
         h = self.ln_f(x)
         out = self.head(h)
         return out if self.discrete else self.max_action * torch.tanh(out)
@@ -210,7 +229,7 @@ class TrajectoryBatch:
     """B windows of K steps (left-padded): what the model reads, scaled as it reads them."""
 
     returns_to_go: torch.Tensor  # (B, K) float, R_t / rtg_scale, to the end of the episode
-    states: torch.Tensor  # (B, K, obs_dim) float, (s - mean) / std
+    states: torch.Tensor  # (B, K, obs_dim) float, as in the data (the agent normalizes them)
     actions: torch.Tensor  # (B, K) long | (B, K, act_dim) float
     timesteps: torch.Tensor  # (B, K) long, step within the episode (clamped to the embedding)
     mask: torch.Tensor  # (B, K) bool, False at padding
@@ -224,17 +243,23 @@ class TrajectorySampler:
 
     The window's *last* step is drawn uniformly from all N transitions, so every step is a window's end
     equally often; steps before the episode's start become left-padding (mask False, zeros). Episodes
-    shorter than K are therefore kept, as padded windows.
+    shorter than K are therefore kept, as padded windows. With fewer episodes than `batch_size` the batch
+    simply holds several windows of the same episode (windows are drawn per step, not per episode).
+    States come out as they are in the data: the agent's normalizer (the one its policy acts with)
+    normalizes them in `loss`.
     """
 
     def __init__(self, dataset: OfflineDataset, context: int, batch_size: int, rtg_scale: float,
-                 obs_mean: torch.Tensor, obs_std: torch.Tensor, max_timestep: int, seed: int = 0):
-        self.dataset, self.context, self.batch_size = dataset, context, batch_size
+                 max_timestep: int, seed: int = 0):
+        if len(dataset) == 0:
+            raise ValueError("TrajectorySampler: the dataset has no transitions")
+        self.dataset, self.context, self.batch_size = dataset, int(context), int(batch_size)
         self.rtg_scale, self.max_timestep = float(rtg_scale), int(max_timestep)
         dev = dataset.device
         self.generator = torch.Generator(device=dev).manual_seed(seed)
-        # Scaled once, up front: normalized states and returns-to-go (suffix sums to the episode's end).
-        self.states = (dataset.observations - obs_mean.to(dev)) / obs_std.to(dev)
+        # Scaled once, up front: returns-to-go are suffix sums to the end of each row's *episode*
+        # (OfflineDataset.returns_to_go), R_t = r_t + r_{t+1} + ... + r_T, whatever window is cut later.
+        self.states = dataset.observations
         self.rtg = dataset.returns_to_go / self.rtg_scale
         self.timesteps = dataset.timesteps.clamp(max=self.max_timestep - 1)
         self.start_of = dataset.episode_starts[dataset.episode_ids]  # (N,) first index of each row's episode
@@ -266,7 +291,11 @@ class TrajectorySampler:
 
 # ---------------------------------------------------------------------- the agent
 def action_loss(pred: torch.Tensor, batch: TrajectoryBatch, discrete: bool) -> torch.Tensor:
-    """Masked supervised loss: the prediction read at s_t against a_t (same index t, no shift)."""
+    """Masked supervised loss: the prediction read at s_t against a_t (same index t, no shift).
+
+    pred: (B, K, n_actions) logits or (B, K, act_dim) actions, as DecisionTransformer.forward reads them at
+    the state tokens. Padded steps (mask False) count for nothing; the mean is over the real steps.
+    """
     w = batch.mask.float()
     if discrete:
         per_step = F.cross_entropy(pred.flatten(0, 1), batch.actions.flatten(), reduction="none").view_as(w)
@@ -275,18 +304,57 @@ def action_loss(pred: torch.Tensor, batch: TrajectoryBatch, discrete: bool) -> t
     return (per_step * w).sum() / w.sum().clamp(min=1.0)
 
 
-class DecisionTransformerAgent:
-    """The training-loop protocol (see offline_rl.training) around a DecisionTransformer."""
+def default_rtg_scale(best_return: float) -> float:
+    """The power of ten just below the best return (at least 1): 500 -> 100, 3500 -> 1000."""
+    return float(10 ** math.floor(math.log10(max(best_return, 1.0)))) if best_return >= 10 else 1.0
 
-    def __init__(self, spec: DatasetSpec, config: DTConfig, device: str | torch.device = "cpu"):
-        self.spec, self.config, self.device = spec, config, torch.device(device)
-        c = config
-        max_action = float(np.max(np.abs(spec.action_high))) if not spec.discrete and spec.action_high else 1.0
+
+class DecisionTransformerAgent:
+    """The training-loop protocol (see offline_rl.training) around a DecisionTransformer.
+
+    Plain sizes and hyper-parameters (keyword arguments replace single fields of `config`):
+        agent = DecisionTransformerAgent(obs_dim=4, n_actions=2, target_return=500, context=10)
+        agent = DecisionTransformerAgent(obs_dim=45, action_dim=24, max_action=1.0)   # continuous actions
+    or everything a dataset knows (sizes, observation statistics, RTG scale, target, episode length):
+        agent = DecisionTransformerAgent.from_spec(spec)
+    `obs_mean` / `obs_std` are the data's observation statistics; without them states go in as they are.
+    Unset data-dependent fields are resolved here and stored in `config` (rtg_scale: the power of ten below
+    target_return, or 1; max_timestep: 1000), so `dataclasses.asdict(agent.config)` rebuilds the same agent.
+    """
+
+    Config = DTConfig
+
+    def __init__(self, obs_dim: int, n_actions: int | None = None, action_dim: int | None = None,
+                 config: DTConfig | None = None, device: str | torch.device = "cpu",
+                 obs_mean: Sequence[float] | torch.Tensor | None = None,
+                 obs_std: Sequence[float] | torch.Tensor | None = None, max_action: float = 1.0,
+                 **hyperparameters: Any):
+        if (n_actions is None) == (action_dim is None):
+            raise ValueError("DecisionTransformerAgent needs exactly one of n_actions (discrete actions, e.g. "
+                             "n_actions=2 for CartPole) or action_dim (continuous actions in [-max_action, "
+                             "max_action])")
+        config = config or self.Config()
+        c = dataclasses.replace(config, **hyperparameters) if hyperparameters else dataclasses.replace(config)
+        if c.rtg_scale is None:
+            c.rtg_scale = default_rtg_scale(c.target_return) if c.target_return else 1.0
+        if c.max_timestep is None:
+            c.max_timestep = 1000
+        c.betas = tuple(c.betas)
+        self.config = c
+        self.device = get_device(str(device))
+        self.discrete = n_actions is not None
+        self.obs_dim, self.n_actions = int(obs_dim), (int(n_actions) if self.discrete else None)
+        self.action_dim = 1 if self.discrete else int(action_dim)
+        self.max_action = float(max_action)
+        if obs_mean is None:
+            self.normalizer = ObsNormalizer.identity(self.obs_dim)
+        else:
+            self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs)
+        self.normalizer.to(self.device)
         self.model = DecisionTransformer(
-            spec.obs_dim, spec.action_dim, spec.discrete, spec.n_actions, embed_dim=c.embed_dim,
+            self.obs_dim, self.action_dim, self.discrete, self.n_actions, embed_dim=c.embed_dim,
             n_layers=c.n_layers, n_heads=c.n_heads, context=c.context, dropout=c.dropout,
-            max_timestep=c.max_timestep, max_action=max_action).to(self.device)
-        self.obs_mean, self.obs_std = spec.obs_stats(self.device)
+            max_timestep=c.max_timestep, max_action=self.max_action).to(self.device)
         # Weight decay on the linear maps' weights only (minGPT's rule): not biases, layer norms, embeddings.
         decay = [m.weight for m in self.model.modules() if isinstance(m, nn.Linear)]
         decay_ids = {id(p) for p in decay}
@@ -294,69 +362,116 @@ class DecisionTransformerAgent:
         fused = c.fused_adam and (self.device.type in ("cpu", "cuda"))
         self.optimizer = torch.optim.AdamW([{"params": decay, "weight_decay": c.weight_decay},
                                             {"params": no_decay, "weight_decay": 0.0}],
-                                           lr=c.lr, betas=tuple(c.betas), fused=fused)
+                                           lr=c.lr, betas=c.betas, fused=fused)
         self.precision = resolve_precision(c.precision, self.device)
         warmup = max(1, c.warmup_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: min(1.0, (s + 1) / warmup))
 
+    @classmethod
+    def from_spec(cls, spec: DatasetSpec, config: DTConfig | None = None, device: str | torch.device = "cpu",
+                  **hyperparameters: Any) -> "DecisionTransformerAgent":
+        """The agent for a dataset: its sizes and observation statistics; unset, the RTG scale (the power of
+        ten below the best return), the target (the best return) and the timestep embedding's size (the
+        longest episode or the env's limit) come from the data."""
+        c = config or cls.Config()
+        c = dataclasses.replace(c, **hyperparameters) if hyperparameters else dataclasses.replace(c)
+        if c.rtg_scale is None:
+            c.rtg_scale = default_rtg_scale(spec.return_max)
+        if c.target_return is None:
+            c.target_return = float(spec.return_max)
+        if c.max_timestep is None:
+            c.max_timestep = int(max(spec.max_episode_steps or 0, spec.episode_length_max))
+        if spec.discrete:
+            return cls(spec.obs_dim, n_actions=spec.n_actions, config=c, device=device, obs_mean=spec.obs_mean,
+                       obs_std=spec.obs_std)
+        max_action = float(np.max(np.abs(spec.action_high))) if spec.action_high else 1.0
+        return cls(spec.obs_dim, action_dim=spec.action_dim, config=c, device=device, obs_mean=spec.obs_mean,
+                   obs_std=spec.obs_std, max_action=max_action)
+
+    def predict(self, batch: TrajectoryBatch, all_tokens: bool = False) -> torch.Tensor:
+        """The model's output on a batch of windows (states normalized here, with the policy's normalizer)."""
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
+            pred = self.model(batch.returns_to_go, self.normalizer(batch.states), batch.actions, batch.timesteps,
+                              batch.mask, all_tokens=all_tokens)
+        return pred.float()
+
+    def loss(self, batch: TrajectoryBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The action loss (prediction at s_t against a_t, padding masked) and detached metrics."""
+        pred = self.predict(batch)
+        loss = action_loss(pred, batch, self.discrete)
+        metrics = {"loss_action": loss.detach()}
+        if self.discrete:
+            w = batch.mask.float()
+            metrics["action_accuracy"] = ((pred.argmax(-1) == batch.actions).float() * w).sum() / w.sum()
+        return loss, metrics
+
     def train_step(self, batch: TrajectoryBatch) -> dict[str, torch.Tensor]:
         self.model.train()
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
-            pred = self.model(batch.returns_to_go, batch.states, batch.actions, batch.timesteps, batch.mask)
-        pred = pred.float()
-        loss = action_loss(pred, batch, self.spec.discrete)
+        loss, metrics = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
-        metrics = {"loss_action": loss.detach(), "grad_norm": grad_norm.detach()}
-        if self.spec.discrete:
-            w = batch.mask.float()
-            metrics["action_accuracy"] = ((pred.argmax(-1) == batch.actions).float() * w).sum() / w.sum()
-        return metrics
+        return {**metrics, "grad_norm": grad_norm.detach()}
 
     def policy(self, target_return: float | None = None) -> "DTPolicy":
         """The acting policy, conditioned on `target_return` (default: config.target_return)."""
-        return DTPolicy(self, self.config.target_return if target_return is None else target_return)
+        target = self.config.target_return if target_return is None else target_return
+        if target is None:
+            raise ValueError("no target return: pass policy(target_return=...) or build the agent with "
+                             "target_return=... (from_spec uses the best return in the data)")
+        return DTPolicy(self, target)
 
     def state_dict(self) -> dict[str, Any]:
         return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "scheduler": self.scheduler.state_dict()}
+                "scheduler": self.scheduler.state_dict(), "normalizer": self.normalizer.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        if "normalizer" in state:
+            self.normalizer.load_state_dict(state["normalizer"])
 
 
 # ---------------------------------------------------------------------- acting
+def next_return_to_go(returns_to_go: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor,
+                      target_return: float) -> torch.Tensor:
+    """R_{t+1} = R_t - r_t: what is still to come after reward r_t; a finished episode restarts at the target.
+
+    All (n,) tensors, one entry per environment; unscaled returns (the policy divides by rtg_scale).
+    """
+    return torch.where(dones, torch.full_like(returns_to_go, float(target_return)), returns_to_go - rewards)
+
+
 class DTPolicy:
     """Acts in n environments at once, each with its own history of the last K steps.
 
-    R_1 = target; after reward r_t, R_{t+1} = R_t - r_t (`observe`). An env whose episode ended gets its
-    history cleared and its target reset; with SAME_STEP autoreset the next observation it is shown is
-    already the new episode's first one.
+    R_1 = target; after reward r_t, R_{t+1} = R_t - r_t (`observe`, through `self.rtg_update`, which is
+    `next_return_to_go`). An env whose episode ended gets its history cleared and its target reset; with
+    SAME_STEP autoreset the next observation it is shown is already the new episode's first one.
     """
 
     def __init__(self, agent: DecisionTransformerAgent, target_return: float):
         self.agent, self.model, self.target_return = agent, agent.model, float(target_return)
         self.K, self.device = agent.config.context, agent.device
         self.scale = float(agent.config.rtg_scale)
+        self.rtg_update = next_return_to_go
         self.reset(1)
 
     def reset(self, n_envs: int) -> None:
-        K, dev, spec = self.K, self.device, self.agent.spec
+        K, dev, agent = self.K, self.device, self.agent
         self.n = n_envs
-        self.states = torch.zeros(n_envs, K, spec.obs_dim, device=dev)
-        self.actions = (torch.zeros(n_envs, K, dtype=torch.long, device=dev) if spec.discrete
-                        else torch.zeros(n_envs, K, spec.action_dim, device=dev))
+        self.states = torch.zeros(n_envs, K, agent.obs_dim, device=dev)  # normalized, as the model reads them
+        self.actions = (torch.zeros(n_envs, K, dtype=torch.long, device=dev) if agent.discrete
+                        else torch.zeros(n_envs, K, agent.action_dim, device=dev))
         self.returns_to_go = torch.zeros(n_envs, K, device=dev)  # unscaled R_t, for reading
         self.timesteps = torch.zeros(n_envs, K, dtype=torch.long, device=dev)
         self.mask = torch.zeros(n_envs, K, dtype=torch.bool, device=dev)
         self.target = torch.full((n_envs,), self.target_return, device=dev)  # R_t of the coming step
         self.t = torch.zeros(n_envs, dtype=torch.long, device=dev)
-        self.generator = torch.Generator(device=dev).manual_seed(self.agent.config.action_seed)
+        self.generator = torch.Generator(device=dev).manual_seed(agent.config.action_seed)
 
     @staticmethod
     def _push(buf: torch.Tensor, new: torch.Tensor) -> torch.Tensor:
@@ -367,15 +482,14 @@ class DTPolicy:
         with torch.inference_mode():
             self.model.eval()
             s = torch.as_tensor(obs, dtype=torch.float32, device=self.device).view(self.n, -1)
-            s = (s - self.agent.obs_mean) / self.agent.obs_std
-            self.states = self._push(self.states, s)
+            self.states = self._push(self.states, self.agent.normalizer(s))
             self.actions = self._push(self.actions, torch.zeros_like(self.actions[:, 0]))  # a_t: unknown yet
             self.returns_to_go = self._push(self.returns_to_go, self.target)
             self.timesteps = self._push(self.timesteps, self.t)
             self.mask = self._push(self.mask, torch.ones_like(self.mask[:, 0]))
             pred = self.model(self.returns_to_go / self.scale, self.states, self.actions, self.timesteps,
                               self.mask)[:, -1]
-            if not self.agent.spec.discrete:
+            if not self.agent.discrete:
                 a = pred
             elif self.agent.config.sample_actions:  # a_t ~ softmax(logits)
                 a = torch.multinomial(torch.softmax(pred.float(), -1), 1, generator=self.generator).squeeze(-1)
@@ -387,7 +501,7 @@ class DTPolicy:
     def observe(self, rewards: np.ndarray, dones: np.ndarray) -> None:
         r = torch.as_tensor(np.asarray(rewards, dtype=np.float32), device=self.device)
         d = torch.as_tensor(np.asarray(dones, dtype=bool), device=self.device)
-        self.target = torch.where(d, torch.full_like(self.target, self.target_return), self.target - r)
+        self.target = self.rtg_update(self.target, r, d, self.target_return)
         self.t = torch.where(d, torch.zeros_like(self.t), self.t + 1)
         self.mask = self.mask & ~d[:, None]  # a finished episode's history is forgotten
 
@@ -404,31 +518,19 @@ PRESETS: dict[str, dict] = {
 }
 
 
-def default_rtg_scale(best_return: float) -> float:
-    """The power of ten just below the best return (at least 1): 500 -> 100, 3500 -> 1000."""
-    return float(10 ** math.floor(math.log10(max(best_return, 1.0)))) if best_return >= 10 else 1.0
-
-
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,
                dataset: OfflineDataset | None = None, **overrides) -> DecisionTransformerAgent:
-    """A Decision Transformer for `spec`; `preset` then `overrides` replace config fields.
+    """A Decision Transformer for `spec` (`offline-rl train dt`); `preset` then `overrides` replace config fields.
 
-    The fields learned from the data (rtg_scale, target_return, max_timestep) are resolved here from the
-    spec and stored in the config, so `offline-rl evaluate` (make_agent(spec, **saved_config)) rebuilds
-    the same agent without the dataset. States are normalized with spec.obs_mean / obs_std.
+    The fields learned from the data (rtg_scale, target_return, max_timestep) are resolved by `from_spec`
+    and stored in the config, so `offline-rl evaluate` (make_agent(spec, **saved_config)) rebuilds the same
+    agent without the dataset. States are normalized with spec.obs_mean / obs_std.
     """
-    config = make_config(DTConfig, preset, PRESETS, overrides, "dt")
-    if config.rtg_scale is None:
-        config.rtg_scale = default_rtg_scale(spec.return_max)
-    if config.target_return is None:
-        config.target_return = float(spec.return_max)
-    if config.max_timestep is None:
-        config.max_timestep = int(max(spec.max_episode_steps or 0, spec.episode_length_max))
-    config.betas = tuple(config.betas)
-    return DecisionTransformerAgent(spec, config, device)
+    return DecisionTransformerAgent.from_spec(spec, make_config(DTConfig, preset, PRESETS, overrides, "dt"), device)
 
 
 def make_sampler(dataset: OfflineDataset, agent: DecisionTransformerAgent, seed: int = 0) -> TrajectorySampler:
+    """Windows of the agent's context and batch size, RTG scaled by its rtg_scale."""
     c = agent.config
-    return TrajectorySampler(dataset, c.context, c.batch_size, c.rtg_scale, agent.obs_mean, agent.obs_std,
-                             c.max_timestep, seed=seed)
+    return TrajectorySampler(dataset.to(agent.device), c.context, c.batch_size, c.rtg_scale, c.max_timestep,
+                             seed=seed)

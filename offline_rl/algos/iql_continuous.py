@@ -39,7 +39,7 @@ import torch.nn as nn
 
 from offline_rl.algos import make_config
 from offline_rl.algos.iql_losses import EXP_ADV_MAX, advantage_weights, expectile_loss
-from offline_rl.data import Batch, DatasetSpec, OfflineDataset, PackedSampler
+from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import EnsembleQ, ObsNormalizer, TanhNormalActor, make_adam, mlp, polyak_update
 
@@ -197,9 +197,10 @@ class IQLContinuousAgent(nn.Module):
         self.step = int(state.get("step", 0))
 
 
-def make_sampler(dataset: OfflineDataset, agent: IQLContinuousAgent, seed: int = 0) -> PackedSampler:
-    """What `offline-rl train iql` samples with: without replacement, one gather per batch."""
-    return PackedSampler(dataset, agent.config.batch_size, seed=seed)
+def make_sampler(dataset: OfflineDataset, agent: IQLContinuousAgent, seed: int = 0) -> EpochSampler:
+    """What `offline-rl train iql` samples with: without replacement (an epoch visits every transition once),
+    like the tutorial's SamplerWithoutReplacement."""
+    return EpochSampler(dataset, agent.config.batch_size, seed=seed)
 
 
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,

@@ -55,6 +55,20 @@ class LinearIRLHistory:
     gaps: list[float] = field(default_factory=list)  # ||mu_E - mu_i||, filled in at the end
 
 
+def projection_step(mu_bar: np.ndarray, mu_i: np.ndarray, mu_e: np.ndarray) -> np.ndarray:
+    """The projection method's update: the point of the line from mu_bar towards mu_i closest to mu_E,
+
+        mu_bar' = mu_bar + [(mu_i - mu_bar) . (mu_E - mu_bar) / ||mu_i - mu_bar||^2] (mu_i - mu_bar).
+
+    The next reward is w = mu_E - mu_bar', and its norm (the margin) never grows.
+    """
+    d = mu_i - mu_bar
+    dd = float(d @ d)
+    if dd == 0:  # the new policy has the same feature expectations: nothing to project onto
+        return mu_bar
+    return mu_bar + (float(d @ (mu_e - mu_bar)) / dd) * d
+
+
 class LinearIRL:
     """Apprenticeship learning via the projection method, with a pluggable RL solver."""
 
@@ -104,10 +118,7 @@ class LinearIRL:
             self.history.weights.append(w)
             self.history.policies.append(policy)
             self.history.feature_expectations.append(mu)
-            d = mu - mu_bar
-            dd = float(d @ d)
-            if dd > 0:  # orthogonal projection of mu_E onto the line mu_bar + s * (mu - mu_bar)
-                mu_bar = mu_bar + (float(d @ (mu_e - mu_bar)) / dd) * d
+            mu_bar = projection_step(mu_bar, mu, mu_e)
             w = mu_e - mu_bar
         # The answer is the reward whose optimal policy came closest to the expert (the last w is
         # mu_E - mu_bar, which is 0 once a policy matches the expert exactly).

@@ -39,6 +39,17 @@ BEHAVIOURS: dict[str, Callable | None] = {
     "mixed": None,  # the collector's default: 70% random, 30% the good heuristic
     "weak": weak_heuristic,  # 70% random, 30% the poor heuristic: the mode of the data is mediocre too
 }
+# The non-random part of each behaviour, for a whole (N, 4) array of observations at once (the same rules as
+# `offline_rl.collect.cartpole_heuristic` and `weak_heuristic`; tests/test_cartpole_course.py checks they agree).
+HEURISTIC_ACTIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "mixed": lambda obs: obs[:, 2] + 0.5 * obs[:, 3] > 0,
+    "weak": lambda obs: obs[:, 2] > 0,
+}
+
+# Lessons 1-2 and exercise 1: the good heuristic with only 10% random actions, 20 episodes (~9,700 steps).
+# In every state the data holds the heuristic's action (95%) and only rarely the other one (5%): the `max`
+# of Q-learning meets an action the data hardly ever took, in every state.
+NARROW = {"episodes": 20, "random_fraction": 0.1}
 
 
 @functools.lru_cache(maxsize=16)
@@ -107,6 +118,7 @@ class RunResult:
     steps_per_s: float | None
     config: dict[str, Any]
     extra_returns: dict[str, float] = field(default_factory=dict)  # e.g. IQL's greedy-Q policy
+    diagnostics: dict[str, Any] = field(default_factory=dict)  # e.g. `action_coverage` of the final Q
     agent: Any = None
 
     def final(self, name: str) -> float:
@@ -154,6 +166,78 @@ def run_seeds(algo: str, seeds: Sequence[int], steps: int, dataset_kwargs: dict 
     """`run` once per seed; seed k trains on the dataset collected with seed k (data and training vary)."""
     return [run(algo, dataset(seed=s, **(dataset_kwargs or {})), steps, seed=s, **run_kwargs)
             for s in seeds]
+
+
+def behaviour_actions(ds: OfflineDataset) -> torch.Tensor:
+    """The action the behaviour policy's heuristic takes in each of the data's states, (N,) long.
+
+    With probability 1 - random_fraction the behaviour took exactly this action, otherwise a uniformly
+    random one: the other action was taken with probability random_fraction / 2 (the "rarely seen" one).
+    """
+    behaviour = ds.metadata.get("behaviour_policy", "mixed")
+    if behaviour not in HEURISTIC_ACTIONS:
+        raise ValueError(f"this dataset's behaviour policy is '{behaviour}'; behaviour_actions knows "
+                         f"{', '.join(HEURISTIC_ACTIONS)} (datasets made by cartpole.dataset)")
+    return torch.as_tensor(HEURISTIC_ACTIONS[behaviour](ds.observations.cpu().numpy()), dtype=torch.long)
+
+
+def action_coverage(q_values: torch.Tensor, ds: OfflineDataset) -> dict[str, Any]:
+    """Where a Q-function's greedy choice falls, against what the data covers, on the data's own states.
+
+    `q_values`: Q(s, .) for every state of `ds` (N, A). Returns plain numbers:
+    - `data_action_fraction`: the share of each action in the data (the coverage of each action);
+    - `data_rare_fraction`: the share of transitions on the behaviour's rarely chosen action (not the
+      heuristic's), and `behaviour_rare_probability` = random_fraction / 2, what it is per state;
+    - `q_data` / `q_other`: mean Q at the data's action / at the action the data did not take;
+    - `q_heuristic` / `q_rare`: mean Q at the heuristic's action / at the rarely chosen one;
+    - `greedy_rare_fraction`: the share of states where argmax Q is the rarely chosen action.
+    """
+    q = q_values.detach().double().cpu()
+    a = ds.actions.cpu().long()
+    if q.shape[0] != len(a) or q.shape[1] != 2:
+        raise ValueError(f"q_values must be (N, 2) for the dataset's N = {len(a)} states, got {tuple(q.shape)}")
+    h = behaviour_actions(ds)
+    rare = 1 - h
+    at = lambda idx: q.gather(1, idx.view(-1, 1)).squeeze(1)  # noqa: E731 - Q at one action per state
+    rf = float(ds.metadata.get("random_fraction", float("nan")))
+    return {"data_action_fraction": [float((a == k).double().mean()) for k in range(q.shape[1])],
+            "data_rare_fraction": float((a != h).double().mean()), "behaviour_rare_probability": rf / 2,
+            "q_data": float(at(a).mean()), "q_other": float(at(1 - a).mean()),
+            "q_heuristic": float(at(h).mean()), "q_rare": float(at(rare).mean()),
+            "greedy_rare_fraction": float((q.argmax(1) == rare).double().mean())}
+
+
+def run_job(algo: str, seed: int, steps: int, data: dict | None = None, **run_kwargs) -> RunResult:
+    """One run for `offline_rl.parallel.run_parallel`: collect `dataset(seed=seed, **data)`, train `algo` on it
+    with `run`, and add the final Q's `action_coverage` on the data (agents with `q_values`) as diagnostics."""
+    ds = dataset(seed=seed, **(data or {}))
+    r = run(algo, ds, steps, seed=seed, keep_agent=True, **run_kwargs)
+    if hasattr(r.agent, "q_values"):
+        r.diagnostics["coverage"] = action_coverage(r.agent.q_values(ds.observations), ds)
+    r.diagnostics["data"] = dataset_facts(ds)
+    r.agent = None  # results travel back from worker processes; the agent stays there
+    return r
+
+
+def call_file_function(path: str, function: str, **kwargs) -> Any:
+    """Load the Python file at `path` as a module and return `function(**kwargs)` from it.
+
+    A job function for `offline_rl.parallel.run_parallel` when the code to run lives in a learner's file
+    (exercise 2's `train_and_evaluate`), which worker processes cannot import by module name. The file's
+    `if __name__ == "__main__":` part does not run.
+    """
+    import hashlib
+    import importlib.util
+    from pathlib import Path
+
+    path = str(Path(path).resolve())
+    name = "_offline_rl_file_" + hashlib.sha1(path.encode()).hexdigest()[:12]
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise FileNotFoundError(f"cannot load {path} as a Python file")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return getattr(module, function)(**kwargs)
 
 
 def curves(results: Sequence[RunResult], name: str) -> np.ndarray:
@@ -238,5 +322,6 @@ def plot_q_curves(ax, runs: dict[str, Sequence[RunResult]], metric: str = "q_max
     ax.set_ylabel(metric)
     if title:
         ax.set_title(title)
-    ax.legend(fontsize=7)
+    # Below the panel: Q curves that span decades leave no free corner inside it.
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1)
     ax.grid(alpha=0.3)

@@ -1,8 +1,10 @@
 """`offline-rl check 1`: the learner's td_target, conservative_penalty and q_loss against the solution's.
 
 First on hand-computed and random tensors (exact, up to float32 rounding), then end to end: a short
-seeded training run with the learner's loss must show what the solution's shows — naive Q passes
-1/(1-gamma) = 100, the conservative one does not, and the conservative policy balances longer.
+seeded training run with the learner's loss on the narrow CartPole log must show what the solution's
+shows. The two runs differ only by alpha (the same target network, learning rate, batch and budget:
+the exercise's SHARED settings): naive Q passes 1/(1-gamma) = 100, the conservative one does not, and
+the conservative policy balances longer.
 """
 
 from __future__ import annotations
@@ -89,8 +91,9 @@ def check(learner: ModuleType, solution: ModuleType) -> CheckResult:
         items.append(("training", False, "not run: fix the functions above first"))
         return CheckResult(items)
 
-    # End to end on one seeded run per agent (the lessons measure the claims over 3 seeds; here we
-    # check that the learner's loss produces the solution's behaviour on the same seed).
+    # End to end on one seeded run per agent (the lessons measure the claims over 5 seeds; here we
+    # check that the learner's loss produces the solution's behaviour on the same seed). Both runs use
+    # the exercise's SHARED settings (target network rate 0.05, Adam 3e-4): only alpha differs.
     cfg = dict(seed=SEED, steps=STEPS, batch_size=BATCH, eval_episodes=EPISODES, log_every=25)
     naive, ok = _call(items, "naive training", learner.train, **solution.NAIVE, **cfg)
     if not ok:

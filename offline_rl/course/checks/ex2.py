@@ -1,80 +1,133 @@
 """`offline-rl check 2`: the learner's cql_alpha sweep against the solution's.
 
-1. `u_shape` on made-up return tables, against the solution's answer (exact: it is arithmetic).
-2. `train_and_evaluate` and `sweep` on a small seeded budget (alphas 0, 1 and 20, one seed): the
-   learner's curve must match the solution's curve point by point, and show the behaviour the
-   solution shows at this budget: alpha = 0 fails like naive DQN, a conservative alpha balances far
-   longer. (Whether the full sweep is U-shaped is for the learner to measure and report; on the
-   default data it is not, see the README's results.)
+1. `u_shape` on made-up return tables, against the solution's answer (exact: it is arithmetic). The tables
+   include a U whose left end is below the peak only because of one seed: it is not a U beyond the spread.
+2. `train_and_evaluate` on a small seeded budget (alphas 0 and 100, seed 0): it must reproduce the
+   solution's run (same data, seed and agent).
+3. The learner's full sweep, read from `results/exercise_02/sweep.json` (what running the exercise
+   writes, in the folder the check runs from): the same alphas, seeds and budget as the solution's record
+   (`bench/results/ex2_sweep.json`), a mean return per alpha that matches the record, and the U-shape, by
+   the solution's `u_shape`: both ends lower than the best alpha by more than the seed spread.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 
-from offline_rl.course import CheckResult, call_learner
+from offline_rl.course import REPO_ROOT, CheckResult, call_learner
+from offline_rl.utils import read_json
 
-ALPHAS = [0.0, 1.0, 20.0]
-BUDGET = dict(steps=400, batch_size=128, eval_episodes=4)  # a few seconds per run on one core
-SEEDS = [0]
+SMALL_ALPHAS = [0.0, 100.0]
+SMALL_BUDGET = dict(steps=200, batch_size=64, eval_episodes=2)  # a few seconds per run on one core
+SMALL_SEED = 0
+LEARNER_SWEEP = Path("results") / "exercise_02" / "sweep.json"  # relative to where the check runs
+RECORD = REPO_ROOT / "bench" / "results" / "ex2_sweep.json"  # the solution's full sweep, for the record
 
 
 def _call(items: list, name: str, fn, *args, **kwargs):
     return call_learner(items, name, "ex2_cql_alpha_sweep.py", fn, *args, **kwargs)
 
 
+# 5 seeds x 7 alphas, made up so that each asks one question of u_shape.
+_ALPHAS = [0.0, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0]
+_U = np.array([[100, 200, 300, 280, 150, 60, 30], [120, 210, 320, 250, 140, 50, 35], [90, 190, 280, 300, 160, 70, 40],
+               [110, 230, 310, 260, 130, 55, 25], [95, 205, 290, 270, 150, 65, 30.0]])
+_ONE_SEED_LEFT = _U.copy()
+_ONE_SEED_LEFT[:, 0] = _U[:, 2] - np.array([900, 0, -30, 5, -20.0]) / 4  # the left "gap" is one seed's doing
+TABLES = {"a U beyond the spread": _U,
+          "a monotone curve": np.tile(np.arange(7, dtype=np.float64) * 10, (5, 1)),
+          "a peak at the first alpha": np.array([300, 250, 200, 150, 100, 80, 60.0]) + np.arange(5.0)[:, None],
+          "a U whose left end is low in one seed only": _ONE_SEED_LEFT}
+
+
+def _check_u_shape(items: list, learner: ModuleType, solution: ModuleType) -> None:
+    for what, table in TABLES.items():
+        got, ok = _call(items, "u_shape", learner.u_shape, _ALPHAS, table)
+        if not ok:
+            return
+        want = solution.u_shape(_ALPHAS, table)
+        keys = ("best_alpha", "best_return", "left_gap", "left_spread", "right_gap", "right_spread")
+        same = (isinstance(got, dict) and all(k in got for k in want) and bool(got["is_u"]) == want["is_u"]
+                and all(np.isclose(float(got[k]), want[k]) for k in keys))
+        if not same:
+            items.append(("u_shape", False, f"on {what}: got {got}, expected {want}"))
+            return
+    items.append(("u_shape", True, "finds the best alpha of the seed means, the per-seed gaps to both ends and their "
+                                   "spread, and tells a U beyond the spread from a monotone curve, a peak at an end, "
+                                   "and a U one seed makes"))
+
+
+def _check_small_runs(items: list, learner: ModuleType, solution: ModuleType) -> None:
+    mine, want = [], []
+    for alpha in SMALL_ALPHAS:
+        got, ok = _call(items, "train_and_evaluate", learner.train_and_evaluate, alpha, seed=SMALL_SEED,
+                        **SMALL_BUDGET)
+        if not ok:
+            return
+        if not (isinstance(got, dict) and {"return", "q_max"} <= set(got)):
+            items.append(("train_and_evaluate", False, f"must return {{'return': ..., 'q_max': ...}}, got {got!r}"))
+            return
+        mine.append(got)
+        want.append(solution.train_and_evaluate(alpha, seed=SMALL_SEED, **SMALL_BUDGET))
+    q, ref_q = np.array([m["q_max"] for m in mine], float), np.array([w["q_max"] for w in want], float)
+    r, ref_r = np.array([m["return"] for m in mine], float), np.array([w["return"] for w in want], float)
+    # Same seed, agent and data: only float rounding can differ. Q is a smooth function of the weights (5%);
+    # a return counts steps until the pole falls, where rounding can change an episode (25% or 25 steps).
+    ok = bool(np.all(np.abs(q - ref_q) <= 0.05 * np.abs(ref_q) + 1e-3)
+              and np.all(np.abs(r - ref_r) <= np.maximum(25.0, 0.25 * ref_r)))
+    items.append(("train_and_evaluate reproduces the solution", ok,
+                  f"alphas {SMALL_ALPHAS}, seed {SMALL_SEED}, {SMALL_BUDGET['steps']} steps: returns "
+                  f"{np.round(r, 1).tolist()} vs the solution's {np.round(ref_r, 1).tolist()}, peak q_max "
+                  f"{np.round(q, 2).tolist()} vs {np.round(ref_q, 2).tolist()}"))
+
+
+def _check_full_sweep(items: list, solution: ModuleType) -> None:
+    path = Path.cwd() / LEARNER_SWEEP
+    if not path.exists():
+        items.append(("your full sweep", False,
+                      f"no {LEARNER_SWEEP} here: run `offline-rl exercise 2` (the full sweep, {len(solution.ALPHAS)} "
+                      f"alphas x {solution.SEEDS} seeds; several minutes on 2 cores) from this folder first"))
+        return
+    if not RECORD.exists():
+        items.append(("your full sweep", False, f"the solution's record {RECORD} is missing from this checkout"))
+        return
+    try:
+        mine, record = read_json(path), read_json(RECORD)
+    except ValueError as e:
+        items.append(("your full sweep", False, str(e)))
+        return
+    design = ("alphas", "seeds", "steps", "batch_size", "eval_episodes", "data", "cql")
+    differs = [k for k in design if mine.get(k) != record.get(k)]
+    if differs:
+        items.append(("your full sweep", False,
+                      f"{path} was not made with the exercise's full design: {', '.join(differs)} differ from the "
+                      f"solution's record ({ {k: record.get(k) for k in differs} }); run it without --quick and "
+                      f"without changing ALPHAS, SEEDS, DATA, CQL or FULL"))
+        return
+    ret, ref = np.asarray(mine["return"], float), np.asarray(record["return"], float)
+    m, rm = ret.mean(0), ref.mean(0)
+    match = bool(np.all(np.abs(m - rm) <= np.maximum(25.0, 0.25 * rm)))
+    items.append(("your sweep matches the solution's record", match,
+                  f"mean return per alpha {np.round(m, 1).tolist()} vs the record's {np.round(rm, 1).tolist()} "
+                  f"(alphas {record['alphas']}; within 25 steps or 25% each)"))
+    shape = solution.u_shape(record["alphas"], ret)
+    items.append(("the sweep is U-shaped beyond the seed spread", shape["is_u"],
+                  f"best alpha {shape['best_alpha']:g} (return {shape['best_return']:.1f}); the first alpha is "
+                  f"{shape['left_gap']:.1f} +- {shape['left_spread']:.1f} below it and the last "
+                  f"{shape['right_gap']:.1f} +- {shape['right_spread']:.1f} (per-seed gaps, mean +- std; each gap "
+                  f"must exceed its spread)"))
+
+
 def check(learner: ModuleType, solution: ModuleType) -> CheckResult:
     items: list[tuple[str, bool, str]] = []
-
-    # u_shape: made-up tables with a known answer (3 seeds x 5 alphas).
-    alphas = [0.0, 0.1, 1.0, 5.0, 20.0]
-    tables = {"an interior peak": np.array([[10, 60, 300, 200, 50], [12, 80, 280, 150, 45], [9, 40, 320, 190, 60.0]]),
-              "a monotone curve": np.array([[10, 20, 30, 40, 50.0]] * 3),
-              "a peak at the end": np.array([[100, 20, 30, 40, 50.0], [120, 10, 30, 40, 50.0], [90, 20, 30, 40, 50]])}
-    ok_u = True
-    for what, table in tables.items():
-        got, ok = _call(items, "u_shape", learner.u_shape, alphas, table)
-        if not ok:
-            ok_u = False
-            break
-        want = solution.u_shape(alphas, table)
-        same = isinstance(got, dict) and all(k in got for k in want) and got["is_u"] == want["is_u"] and all(
-            np.isclose(float(got[k]), want[k]) for k in ("best_alpha", "best_return", "ends_return"))
-        if not same:
-            ok_u = False
-            items.append(("u_shape", False, f"on {what}: got {got}, expected {want}"))
-            break
-    if ok_u:
-        items.append(("u_shape", True, "finds the best alpha of the seed means and tells an interior peak from "
-                                       "a monotone curve or a peak at an end"))
-
-    # The sweep itself, on the check's budget, against the solution's.
-    res, ok = _call(items, "sweep", learner.sweep, ALPHAS, SEEDS, **BUDGET)
-    if not ok:
+    _check_u_shape(items, learner, solution)
+    if not all(ok for _, ok, _ in items):
         return CheckResult(items)
-    shape_ok = (isinstance(res, dict) and {"return", "q_max"} <= set(res)
-                and all(np.shape(res[k]) == (len(SEEDS), len(ALPHAS)) for k in ("return", "q_max")))
-    items.append(("sweep returns (seeds, alphas) arrays", shape_ok,
-                  "ok" if shape_ok else f"expected {{'return', 'q_max'}} arrays of shape {(len(SEEDS), len(ALPHAS))}"))
-    if not shape_ok:
+    _check_small_runs(items, learner, solution)
+    if not all(ok for _, ok, _ in items):
         return CheckResult(items)
-    ref = solution.sweep(ALPHAS, SEEDS, **BUDGET)
-    ret, q = np.asarray(res["return"], float)[0], np.asarray(res["q_max"], float)[0]
-    ref_ret, ref_q = ref["return"][0], ref["q_max"][0]
-    # Same seeds, same agent, same data: a correct answer reproduces the solution up to float rounding.
-    # Q is a smooth function of the weights, so 5% is generous; a return is a count of steps until the
-    # pole falls, where a rounding difference can change an episode, so allow 25% or 25 steps.
-    q_match = bool(np.all(np.abs(q - ref_q) <= 0.05 * np.abs(ref_q) + 1e-3))
-    r_match = bool(np.all(np.abs(ret - ref_ret) <= np.maximum(25.0, 0.25 * ref_ret)))
-    items.append(("peak q_max per alpha matches the solution", q_match,
-                  f"yours {np.round(q, 3).tolist()} vs the solution's {np.round(ref_q, 3).tolist()} (alphas {ALPHAS})"))
-    items.append(("return per alpha matches the solution", r_match,
-                  f"yours {np.round(ret, 1).tolist()} vs the solution's {np.round(ref_ret, 1).tolist()}"))
-    # The behaviour at this budget (measured with the solution over 3 seeds; see bench/README.md and the
-    # README's results table): alpha = 0 is naive DQN with a target network and its greedy policy falls
-    # at once (10 steps on seed 0), while alpha = 1 already balances for about 300.
-    items.append(("conservatism rescues the policy", ret[1] > ret[0] + 50,
-                  f"return at alpha=1 {ret[1]:.1f} vs alpha=0 {ret[0]:.1f} (must be at least 50 higher)"))
+    _check_full_sweep(items, solution)
     return CheckResult(items)

@@ -1,17 +1,20 @@
-"""Check for exercise 3 (the return dial): train the learner's DT on a small seeded budget, sweep the
-learner's targets, and test the curve.
+"""Check for exercise 3 (the Decision Transformer's hard parts, then the return dial).
 
-Properties (with why each tolerance is what it is):
-- targets: at least 6, from <= 0.2 x best to >= 1.5 x best, at least 4 at or below the best, so the
-  curve has a range to rise over and a part beyond the data to stay flat on.
+Each part is checked on small hand-computed tensors, and a wrong answer is matched against the mistakes
+the episode's sketch made (and a few others), so the message says which one it looks like:
+- part 1 `window_returns_to_go`: to the end of the *episode* (not of the window), r_t included;
+- part 2 `action_loss`: the output at the *state* token of step t against a_t (not a_{t+1}, not the
+  action or return token), the mean over real (unpadded) steps, with a gradient;
+- part 3 `next_return_to_go`: R_{t+1} = R_t - r_t (not constant, not +), reset to the target when done.
+Then, once the three hold, the end-to-end dial: the package's Decision Transformer trained and run with the
+learner's parts (offline_rl.course.dt_exercise) on a small seeded budget, and the curve tested:
 - rises: Spearman's rank correlation of mean achieved vs requested over the targets <= best is at least
-  0.7. With ~5-7 in-range targets and episode noise (CartPole returns vary by ~100 between episodes,
-  so target means carry standard errors of ~30), a real rise gives 0.85-1.0 in the solution's runs;
-  a flat dial (an argmax policy, or targets that never reach the model) gives ~0 +- 0.4.
-- ceiling: the mean achieved at the targets beyond the best is not above the mean at the target
-  nearest the best by more than two standard errors of that difference (a one-sided test at ~2.5%),
-  plus 5% of the best (the curve still rounds off near the top). A dial that kept climbing past the
-  data would fail it.
+  0.7. With 7 in-range targets and episode noise (CartPole returns vary by ~100 between episodes, so
+  target means carry standard errors of ~30), a real rise gives 0.85-1.0 in the solution's runs; a flat
+  dial (an argmax policy, or targets that never reach the model) gives ~0 +- 0.4.
+- ceiling: the mean achieved at the targets beyond the best is not above the mean at the target nearest
+  the best by more than two standard errors of that difference (a one-sided test at ~2.5%), plus 5% of
+  the best (the curve still rounds off near the top).
 The dataset is always the solution's mixed CartPole data, so a learner cannot change what is measured.
 """
 
@@ -20,8 +23,11 @@ from __future__ import annotations
 import math
 import time
 import traceback
+from typing import Any, Callable
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 
 from offline_rl.course import CheckResult
 
@@ -31,6 +37,11 @@ CHECK_EPISODES = 10
 CHECK_CONFIG = {"preset": "tiny", "precision": "fp32"}  # fp32: the same numbers on every CPU
 EPISODES_PER_FRACTION = 5
 MIN_RANK_CORRELATION = 0.7
+FILE = "exercises/ex3_return_dial.py"
+
+PART1 = "part 1: returns-to-go to the episode's end (window_returns_to_go)"
+PART2 = "part 2: the prediction at s_t targets a_t (action_loss)"
+PART3 = "part 3: the requested return falls by each reward (next_return_to_go)"
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:
@@ -50,13 +61,178 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
-def _stub(e: BaseException, name: str) -> str:
-    if isinstance(e, NotImplementedError):
-        return (f"`{name}` still raises NotImplementedError: replace its `# YOUR CODE HERE` part (see the "
-                "task at the top of exercises/ex3_return_dial.py; `offline-rl solution 3` runs the reference)")
-    return f"`{name}` raised {type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}"
+def _call(fn: Callable | None, name: str, *args) -> tuple[Any, str | None]:
+    """(result, None) or (None, why it could not be used)."""
+    if fn is None:
+        return None, f"`{name}` is missing from {FILE}"
+    try:
+        return fn(*args), None
+    except NotImplementedError:
+        return None, (f"still a stub (raises NotImplementedError): write the part marked YOUR CODE HERE in `{name}` "
+                      f"({FILE}); `offline-rl solution 3` runs the reference")
+    except Exception as e:  # noqa: BLE001 - any error in the learner's code becomes a message
+        return None, f"`{name}` raised {type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}"
 
 
+def _as_tensor(out: Any, name: str, shape: tuple[int, ...]) -> tuple[torch.Tensor | None, str | None]:
+    try:
+        t = torch.as_tensor(out, dtype=torch.float32)
+    except Exception:  # noqa: BLE001
+        return None, f"`{name}` returned {type(out).__name__}; return a tensor"
+    if tuple(t.shape) != shape:
+        return None, f"`{name}` returned shape {tuple(t.shape)}; expected {shape}"
+    return t, None
+
+
+# ---------------------------------------------------------------------- part 1
+# One episode of 8 steps; the window is steps 2..5 (length 4) of it.
+P1_REWARDS = (1.0, 0.0, 2.0, 3.0, 0.0, 5.0, 1.0, 2.0)
+P1_CASES = ((2, 4), (0, 3), (4, 4))  # (start, length): the middle, the start and the end of the episode
+
+
+def _suffix(r: torch.Tensor) -> torch.Tensor:
+    return r.flip(0).cumsum(0).flip(0)
+
+
+def check_part1(fn: Callable | None) -> tuple[str, bool, str]:
+    rewards = torch.tensor(P1_REWARDS)
+    for start, length in P1_CASES:
+        out, err = _call(fn, "window_returns_to_go", rewards.clone(), start, length)
+        if err:
+            return PART1, False, err
+        got, err = _as_tensor(out, "window_returns_to_go", (length,))
+        if err:
+            return PART1, False, err + f" for start={start}, length={length}"
+        sl = slice(start, start + length)
+        expected = _suffix(rewards)[sl]
+        if torch.allclose(got, expected, atol=1e-5):
+            continue
+        t = int((~torch.isclose(got, expected, atol=1e-5)).nonzero()[0])
+        head = (f"rewards {list(P1_REWARDS)}, window start={start} length={length}: your RTG at t={start + t} is "
+                f"{float(got[t]):g}, expected {float(expected[t]):g}")
+        window = rewards[sl]
+        diagnoses = [
+            (_suffix(window), "summed within the window? R_t runs to the end of the episode, not of the window"),
+            (_suffix(rewards)[sl] - rewards[sl], "left out r_t itself? R_t = r_t + r_{t+1} + ... + r_T"),
+            (rewards.cumsum(0)[sl], "summed the rewards up to t (the return so far), not those still to come?"),
+            (window.cumsum(0), "summed the window's rewards up to t: that is the return so far, within the window"),
+            (_suffix(rewards)[sl].flip(0), "reversed: the steps come out in the wrong order"),
+        ]
+        why = next((msg for wrong, msg in diagnoses if torch.allclose(got, wrong, atol=1e-5)), None)
+        return PART1, False, head + (f": {why}" if why else "")
+    return PART1, True, (f"suffix sums to the episode's end for windows in the middle, at the start and at the end "
+                         f"of an episode (rewards {list(P1_REWARDS)})")
+
+
+# ---------------------------------------------------------------------- part 2
+def _part2_inputs():
+    g = torch.Generator().manual_seed(3)
+    B, K, A = 2, 4, 3
+    token_logits = torch.randn(B, 3 * K, A, generator=g) * 2
+    actions = torch.tensor([[0, 2, 1, 2], [1, 1, 0, 2]])
+    mask = torch.tensor([[True, True, True, True], [False, False, True, True]])  # row 1: 2 steps of padding
+    return token_logits, actions, mask
+
+
+def _masked_ce(logits: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return F.cross_entropy(logits[mask], actions[mask])
+
+
+def _part2_reference(token_logits, actions, mask) -> tuple[torch.Tensor, list[tuple[torch.Tensor, str]]]:
+    s_tok, a_tok, r_tok = token_logits[:, 1::3], token_logits[:, 2::3], token_logits[:, 0::3]
+    right = _masked_ce(s_tok, actions, mask)
+    per_step = F.cross_entropy(s_tok.flatten(0, 1), actions.flatten(), reduction="none").view_as(mask.float())
+    shifted = ("it pairs the prediction at s_t with a_{t+1} (the episode's pred[:, :-1] vs actions[:, 1:]); the "
+               "output at the state token of step t is the model's guess of a_t, the action taken in s_t")
+    wrongs = [(_masked_ce(s_tok[:, :-1], actions[:, 1:], m), shifted)
+              for m in (mask[:, 1:] & mask[:, :-1], mask[:, 1:], mask[:, :-1])]
+    wrongs += [
+        (F.cross_entropy(s_tok[:, :-1].flatten(0, 1), actions[:, 1:].flatten()),
+         "it pairs the prediction at s_t with a_{t+1} (the episode's pred[:, :-1] vs actions[:, 1:]) and counts "
+         "padding; the output at the state token of step t is the model's guess of a_t"),
+        (_masked_ce(a_tok, actions, mask),
+         "you read the outputs at the action tokens (positions 2, 5, 8, ...): the token of a_t has already seen "
+         "a_t, so the model learns to copy its input and has nothing to copy when acting. Read the state tokens"),
+        (_masked_ce(r_tok, actions, mask),
+         "you read the outputs at the return tokens (positions 0, 3, 6, ...): they have not seen s_t yet"),
+        (F.cross_entropy(s_tok.flatten(0, 1), actions.flatten()),
+         "right tokens, but the padded steps (mask False) are counted too: average over the real steps only"),
+        ((per_step * mask).sum() / per_step.numel(),
+         "right tokens and mask, but divided by all B x K steps: divide by the number of real steps"),
+        ((per_step * mask).sum(), "a sum over steps, not a mean: divide by the number of real steps"),
+    ]
+    return right, wrongs
+
+
+def check_part2(fn: Callable | None) -> tuple[str, bool, str]:
+    token_logits, actions, mask = _part2_inputs()
+    right, wrongs = _part2_reference(token_logits, actions, mask)
+    x = token_logits.clone().requires_grad_(True)
+    out, err = _call(fn, "action_loss", x, actions.clone(), mask.clone())
+    if err:
+        return PART2, False, err
+    if not isinstance(out, torch.Tensor) or out.numel() != 1:
+        return PART2, False, (f"`action_loss` returned {type(out).__name__}"
+                              f"{'' if not isinstance(out, torch.Tensor) else f' of shape {tuple(out.shape)}'}; "
+                              "return one scalar tensor (the mean loss)")
+    got = float(out.detach())
+    head = (f"on hand-made logits (B=2, K=4, 3 actions, 2 padded steps in row 1) your loss is {got:.4f}, expected "
+            f"{float(right):.4f}")
+    if not math.isclose(got, float(right), rel_tol=1e-4, abs_tol=1e-5):
+        why = next((msg for wrong, msg in wrongs if math.isclose(got, float(wrong), rel_tol=1e-4, abs_tol=1e-5)),
+                   None)
+        return PART2, False, head + (f": {why}" if why else "")
+    if not out.requires_grad:
+        return PART2, False, "the value is right but it carries no gradient (detached or computed in numpy?)"
+    # A model that predicts a_t perfectly at the state tokens: the loss must vanish.
+    perfect = torch.zeros_like(token_logits)
+    perfect[:, 1::3] = 30.0 * F.one_hot(actions, 3).float()
+    out, err = _call(fn, "action_loss", perfect, actions.clone(), mask.clone())
+    if err:
+        return PART2, False, err
+    if float(out) > 1e-6:
+        return PART2, False, f"logits that put all mass on a_t at each state token give loss {float(out):.4g}, not ~0"
+    return PART2, True, (f"loss {got:.4f} = cross-entropy of the state-token outputs against a_t over the 6 real "
+                         "steps; ~0 for a model that predicts a_t")
+
+
+# ---------------------------------------------------------------------- part 3
+P3_RTG = (100.0, 50.0, 20.0, 7.0)
+P3_REWARDS = (1.0, 2.5, 1.0, 3.0)
+P3_DONES = (False, False, True, False)
+P3_TARGET = 100.0
+
+
+def check_part3(fn: Callable | None) -> tuple[str, bool, str]:
+    rtg, r = torch.tensor(P3_RTG), torch.tensor(P3_REWARDS)
+    d = torch.tensor(P3_DONES)
+    expected = torch.where(d, torch.full_like(rtg, P3_TARGET), rtg - r)
+    out, err = _call(fn, "next_return_to_go", rtg.clone(), r.clone(), d.clone(), P3_TARGET)
+    if err:
+        return PART3, False, err
+    got, err = _as_tensor(out, "next_return_to_go", (len(P3_RTG),))
+    if err:
+        return PART3, False, err
+    if torch.allclose(got, expected, atol=1e-5):
+        return PART3, True, (f"R {list(P3_RTG)} after rewards {list(P3_REWARDS)} (dones {list(P3_DONES)}, target "
+                             f"{P3_TARGET:g}) -> {[round(float(v), 3) for v in got]}")
+    i = int((~torch.isclose(got, expected, atol=1e-5)).nonzero()[0])
+    head = (f"env {i}: R_t = {P3_RTG[i]:g}, reward {P3_REWARDS[i]:g}, done {P3_DONES[i]}: your next R is "
+            f"{float(got[i]):g}, expected {float(expected[i]):g}")
+    diagnoses = [
+        (rtg, "the target stays constant (as in the episode's sketch): after a reward r_t, what is still to come is "
+              "R_t - r_t, so the model keeps being told how much remains"),
+        (torch.full_like(rtg, P3_TARGET), "every entry is the target: only a finished episode restarts at it"),
+        (torch.where(d, torch.full_like(rtg, P3_TARGET), rtg + r), "you added the reward: what remains shrinks"),
+        (rtg - r, "a finished episode (done True) must start again at target_return"),
+        (torch.where(d, torch.zeros_like(rtg), rtg - r), "a finished episode restarts at target_return, not at 0"),
+        (torch.where(d, rtg - r, torch.full_like(rtg, P3_TARGET)), "done and not-done are swapped"),
+    ]
+    why = next((msg for wrong, msg in diagnoses if torch.allclose(got, wrong, atol=1e-5)), None)
+    return PART3, False, head + (f": {why}" if why else "")
+
+
+# ---------------------------------------------------------------------- the end-to-end dial
 def evaluate_dial(targets, runs: np.ndarray, best: float) -> list[tuple[str, bool, str]]:
     """The curve's two properties, from targets (T,) and achieved returns (T, episodes)."""
     items = []
@@ -82,49 +258,39 @@ def evaluate_dial(targets, runs: np.ndarray, best: float) -> list[tuple[str, boo
     return items
 
 
-def check(learner, solution) -> CheckResult:
-    from offline_rl.course import cartpole
+def check_parts(learner) -> list[tuple[str, bool, str]]:
+    """The three part checks, each independent of the others (so progress shows part by part)."""
+    return [check_part1(getattr(learner, "window_returns_to_go", None)),
+            check_part2(getattr(learner, "action_loss", None)),
+            check_part3(getattr(learner, "next_return_to_go", None))]
+
+
+def check(learner, solution=None) -> CheckResult:
+    from offline_rl.course import cartpole, dt_exercise
     from offline_rl.data import DatasetSpec
     from offline_rl.utils import configure_threads, seed_everything
 
+    items = check_parts(learner)
+    done = sum(ok for _, ok, _ in items)
+    if done < len(items):
+        items.append(("end-to-end return dial", False, f"{done} of {len(items)} parts hold; the dial is trained with "
+                                                       "your three parts once all of them do"))
+        return CheckResult(items)
     configure_threads()  # one torch thread (or $OFFLINE_RL_THREADS): many threads stall on a busy laptop
     seed_everything(CHECK_SEED)
-    items: list[tuple[str, bool, str]] = []
     data = cartpole.mixed_quality_dataset(EPISODES_PER_FRACTION, seed=CHECK_SEED)
     best = float(data.episode_returns().max())
-    spec = DatasetSpec.from_dataset(data)
-
-    try:
-        targets = [float(g) for g in learner.dial_targets(best)]
-    except BaseException as e:  # noqa: BLE001 - report any failure of the learner's code
-        return CheckResult([("dial_targets(best_return)", False, _stub(e, "dial_targets"))])
-    arr = np.asarray(targets)
-    ok = (len(arr) >= 6 and arr.min() <= 0.2 * best and arr.max() >= 1.5 * best and (arr <= best).sum() >= 4)
-    items.append(("dial_targets spans low to beyond the best", bool(ok),
-                  f"{len(arr)} targets from {arr.min():.0f} to {arr.max():.0f} (best {best:.0f}); need >= 6, "
-                  f"min <= {0.2 * best:.0f}, max >= {1.5 * best:.0f}, >= 4 at or below the best"))
-    if not ok:
-        return CheckResult(items)
-
     t0 = time.perf_counter()
     try:
-        agent = learner.train_dt(data, CHECK_STEPS, seed=CHECK_SEED, **CHECK_CONFIG)
-    except BaseException as e:  # noqa: BLE001
-        return CheckResult(items + [("train_dt(dataset, steps, seed, **config)", False, _stub(e, "train_dt"))])
-    if not hasattr(agent, "policy"):
-        return CheckResult(items + [("train_dt returns an agent", False,
-                                     f"train_dt returned {type(agent).__name__}; return the agent")])
-    try:
-        runs = np.asarray(learner.return_dial(agent, spec.make_env, targets, episodes=CHECK_EPISODES,
-                                              seed=10_000 + CHECK_SEED), dtype=np.float64)
-    except BaseException as e:  # noqa: BLE001
-        return CheckResult(items + [("return_dial(agent, env, targets, episodes, seed)", False,
-                                     _stub(e, "return_dial"))])
-    if runs.shape != (len(targets), CHECK_EPISODES):
-        return CheckResult(items + [("return_dial's shape", False,
-                                     f"got shape {runs.shape}; return one row of {CHECK_EPISODES} episode "
-                                     f"returns per target: ({len(targets)}, {CHECK_EPISODES})")])
-    items.append(("return_dial returns (targets, episodes) returns", True,
-                  f"trained {CHECK_STEPS} steps and swept {len(targets)} targets in {time.perf_counter() - t0:.0f}s"))
+        agent = dt_exercise.train_with_parts(learner, data, CHECK_STEPS, seed=CHECK_SEED, **CHECK_CONFIG)
+        targets = dt_exercise.dial_targets(best)
+        runs = dt_exercise.return_dial(agent, learner, DatasetSpec.from_dataset(data).make_env, targets,
+                                       episodes=CHECK_EPISODES, seed=10_000 + CHECK_SEED)
+    except Exception as e:  # noqa: BLE001 - the learner's parts run inside training and acting
+        return CheckResult(items + [("end-to-end return dial", False, f"training or acting with your parts raised "
+                                     f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=4)}")])
+    items.append(("end-to-end: a DT trained and run with your three parts", True,
+                  f"trained {CHECK_STEPS} steps and swept {len(targets)} targets x {CHECK_EPISODES} episodes in "
+                  f"{time.perf_counter() - t0:.0f}s"))
     items += evaluate_dial(targets, runs, best)
     return CheckResult(items)

@@ -1,0 +1,85 @@
+"""The statistics behind the claims of lessons 0-2, as small pure functions of measured numbers.
+
+A lesson's claim is only as good as its statistic, so each statistic lives here, where a test can feed it
+hand-made numbers and watch it fail (tests/test_claims.py). Conventions:
+
+- "in at least k of n seeds": `in_at_least(flags, k)`; lessons use k = `seeds_needed(n)` (4 of 5, 3 of 3).
+- "beyond the seed spread": the mean over seeds of a per-seed difference minus its (population) std over
+  seeds is positive, `mean_minus_std(diffs) > 0`. With 5 seeds that is a difference about twice its
+  standard error: not a formal test, but one a single lucky seed cannot pass.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+
+def seeds_needed(n_seeds: int, fraction: float = 0.8) -> int:
+    """How many of `n_seeds` seeds a claim "in at least k of n seeds" asks for: ceil(fraction * n), at least 1."""
+    if n_seeds < 1:
+        raise ValueError(f"a claim needs at least one seed, got {n_seeds}")
+    return max(1, math.ceil(fraction * n_seeds - 1e-9))
+
+
+def in_at_least(flags: Sequence[bool], k: int) -> bool:
+    """True when at least `k` of the per-seed `flags` are true."""
+    return sum(bool(f) for f in flags) >= k
+
+
+def k_of_n(flags: Sequence[bool]) -> str:
+    """ "3 of 5 seeds" for per-seed flags (the detail string of a claim)."""
+    return f"{sum(bool(f) for f in flags)} of {len(flags)} seeds"
+
+
+def mean_minus_std(values: Sequence[float] | np.ndarray, axis: int = 0) -> np.ndarray | float:
+    """mean - std over seeds (axis 0 by default; population std, numpy's default)."""
+    v = np.asarray(values, dtype=np.float64)
+    out = v.mean(axis) - v.std(axis)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def relative_drop(lengths: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
+    """1 - L(j) / L(0) for episode lengths of shape (seeds, jolts), jolt 0 first: the fraction of its own
+    normal length a policy loses at each jolt (0 at jolt 0; negative if it lasts longer)."""
+    L = np.asarray(lengths, dtype=np.float64)
+    if L.ndim != 2:
+        raise ValueError(f"lengths must have shape (seeds, jolts), got {L.shape}")
+    if (L[:, 0] <= 0).any():
+        raise ValueError("a length at jolt 0 is <= 0: the drop relative to it is undefined")
+    return 1.0 - L / L[:, :1]
+
+
+def excess_drop(clone_lengths: np.ndarray, expert_lengths: np.ndarray) -> np.ndarray:
+    """Per seed and jolt: the clone's relative drop minus the expert's, from the same starts (seeds, jolts).
+
+    Positive where the clone loses a larger share of its normal length than the expert does: what the
+    clone adds to the physics of being jolted.
+    """
+    return relative_drop(clone_lengths) - relative_drop(expert_lengths)
+
+
+def beyond_spread(diffs: np.ndarray) -> np.ndarray:
+    """Per column (e.g. jolt): is the mean over seeds (rows) of a difference larger than its std over seeds?"""
+    d = np.atleast_2d(np.asarray(diffs, dtype=np.float64))
+    return d.mean(0) - d.std(0) > 0
+
+
+def exceeds(values: Sequence[float], limits: Sequence[float] | float) -> list[bool]:
+    """Per seed: value > limit (a limit per seed, or one for all)."""
+    lim = np.broadcast_to(np.asarray(limits, dtype=np.float64), (len(values),))
+    return [bool(v > m) for v, m in zip(np.asarray(values, dtype=np.float64), lim)]
+
+
+def within(values: Sequence[float], limits: Sequence[float] | float) -> list[bool]:
+    """Per seed: value <= limit."""
+    return [not e for e in exceeds(values, limits)]
+
+
+def paired_greater(a: Sequence[float], b: Sequence[float]) -> list[bool]:
+    """Per seed: a > b (the same seed's data and training noise on both sides)."""
+    if len(a) != len(b):
+        raise ValueError(f"paired values need the same seeds on both sides, got {len(a)} and {len(b)}")
+    return [bool(x > y) for x, y in zip(a, b)]

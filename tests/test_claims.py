@@ -1,0 +1,50 @@
+"""The statistics behind lessons 0-2's claims, on hand-made numbers: each can fail, and fails when it should."""
+
+import numpy as np
+import pytest
+
+from offline_rl.course import claims
+
+
+def test_seeds_needed_is_four_of_five_and_all_of_three():
+    assert [claims.seeds_needed(n) for n in (1, 2, 3, 4, 5, 10)] == [1, 2, 3, 4, 4, 8]
+    with pytest.raises(ValueError):
+        claims.seeds_needed(0)
+
+
+def test_in_at_least_counts_seeds():
+    assert claims.in_at_least([True, True, False, True, True], 4)
+    assert not claims.in_at_least([True, False, False, True, True], 4)
+    assert claims.k_of_n([True, False, True]) == "2 of 3 seeds"
+
+
+def test_exceeds_within_and_paired():
+    assert claims.exceeds([101, 99, 1e7], 100) == [True, False, True]
+    assert claims.exceeds([50, 50], [40, 60]) == [True, False]  # a limit per seed
+    assert claims.within([100, 100.5], 100) == [True, False]  # the limit itself is within
+    assert claims.paired_greater([3, 1, 2], [1, 2, 2]) == [True, False, False]
+    with pytest.raises(ValueError):
+        claims.paired_greater([1, 2], [1])
+
+
+def test_mean_minus_std():
+    assert claims.mean_minus_std([2.0, 4.0]) == pytest.approx(2.0)  # mean 3, population std 1
+    np.testing.assert_allclose(claims.mean_minus_std([[0, 1], [2, 1]]), [0.0, 1.0])
+
+
+def test_relative_and_excess_drop():
+    expert = np.array([[500, 450, 250], [500, 500, 300.0]])
+    clone = np.array([[400, 200, 100], [500, 250, 150.0]])
+    np.testing.assert_allclose(claims.relative_drop(expert), [[0, 0.1, 0.5], [0, 0, 0.4]])
+    np.testing.assert_allclose(claims.excess_drop(clone, expert), [[0, 0.4, 0.25], [0, 0.5, 0.3]])
+    with pytest.raises(ValueError):
+        claims.relative_drop([[0, 1]])  # nothing to be relative to
+    with pytest.raises(ValueError):
+        claims.relative_drop([1, 2])  # not (seeds, jolts)
+
+
+def test_beyond_spread_fails_on_one_lucky_seed():
+    consistent = np.array([[0, 0.30], [0, 0.25], [0, 0.35], [0, 0.20], [0, 0.30]])
+    assert claims.beyond_spread(consistent).tolist() == [False, True]
+    one_lucky = np.array([[0, 0.9], [0, -0.05], [0, 0.0], [0, 0.05], [0, -0.1]])  # mean 0.16, std 0.37
+    assert claims.beyond_spread(one_lucky).tolist() == [False, False]
