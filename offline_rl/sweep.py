@@ -123,6 +123,28 @@ def _label(setting: dict[str, str]) -> str:
 
 
 # ---------------------------------------------------------------------- one run, anywhere
+def _run_captured(run, target: Path, pack: bool) -> dict[str, Any]:
+    """Call `run()` (-> exit status) with stderr teed; {"rc", "error"} and, with `pack`, `target`'s files."""
+    err = _Tee(sys.stderr)
+    old_err, sys.stderr = sys.stderr, err
+    try:
+        rc = int(run() or 0)
+    except SystemExit as e:
+        rc = e.code if isinstance(e.code, int) else 1
+    except (ValueError, FileExistsError, FileNotFoundError) as e:
+        print(f"offline-rl: error: {e}", file=sys.stderr)
+        rc = 1
+    finally:
+        sys.stderr = old_err
+    res: dict[str, Any] = {"rc": rc, "error": None if rc == 0 else err.tail()}
+    if pack:
+        import shutil
+
+        res["files"] = _pack(target)
+        shutil.rmtree(target, ignore_errors=True)
+    return res
+
+
 def train_run(argv: list[str], out: str, pack: bool = False) -> dict[str, Any]:
     """Run `offline-rl train` with `argv` (+ `--out out`) in this process; what a sweep job runs.
 
@@ -133,21 +155,7 @@ def train_run(argv: list[str], out: str, pack: bool = False) -> dict[str, Any]:
     from offline_rl import cli
 
     target = Path(tempfile.mkdtemp(prefix="offline_rl_run_")) if pack else Path(out)
-    err = _Tee(sys.stderr)
-    old_err, sys.stderr = sys.stderr, err
-    try:
-        rc = int(cli.main(["train", *argv, "--out", str(target)]) or 0)
-    except SystemExit as e:
-        rc = e.code if isinstance(e.code, int) else 1
-    finally:
-        sys.stderr = old_err
-    res: dict[str, Any] = {"rc": rc, "error": None if rc == 0 else err.tail()}
-    if pack:
-        res["files"] = _pack(target)
-        import shutil
-
-        shutil.rmtree(target, ignore_errors=True)
-    return res
+    return _run_captured(lambda: cli.main(["train", *argv, "--out", str(target)]), target, pack)
 
 
 def train_seeds_run(argv: list[str], seeds: list[int], out: str, pack: bool = False) -> dict[str, Any]:
@@ -155,24 +163,7 @@ def train_seeds_run(argv: list[str], seeds: list[int], out: str, pack: bool = Fa
     target = Path(tempfile.mkdtemp(prefix="offline_rl_seeds_")) if pack else Path(out)
     args = _train_namespace([*argv, "--out", str(target)])
     args.seeds = ",".join(map(str, seeds))
-    err = _Tee(sys.stderr)
-    old_err, sys.stderr = sys.stderr, err
-    try:
-        rc = train_seeds(args)
-    except SystemExit as e:
-        rc = e.code if isinstance(e.code, int) else 1
-    except (ValueError, FileExistsError, FileNotFoundError) as e:
-        print(f"offline-rl: error: {e}", file=sys.stderr)
-        rc = 1
-    finally:
-        sys.stderr = old_err
-    res: dict[str, Any] = {"rc": rc, "error": None if rc == 0 else err.tail()}
-    if pack:
-        res["files"] = _pack(target)
-        import shutil
-
-        shutil.rmtree(target, ignore_errors=True)
-    return res
+    return _run_captured(lambda: train_seeds(args), target, pack)
 
 
 class _Tee(io.TextIOBase):
