@@ -138,8 +138,9 @@ print(f"before training: L_V {m['loss_v'].item():.4g}, L_Q {m['loss_q'].item():.
 # %% [markdown]
 # ## 4. BC and IQL, trained side by side
 # Each run is exactly `offline-rl train ALGO --dataset D --preset P --steps N --eval-every 1000
-# --eval-episodes 20 --final-episodes 100 --seed S` (`offline_rl.course.pen.train_run` calls the CLI; the full
-# lesson: N = 10,000 and `--eval-every 0`; the tutorial's protocol with `--steps 50000`), the
+# --eval-episodes 20 --final-episodes 100 --seed S` (`offline_rl.course.pen.train_run` calls
+# `offline_rl.runs.train_run`, as the command does; the full lesson: N = 10,000 and `--eval-every 0`; the
+# tutorial's protocol with `--steps 50000`), the
 # runs spread over the cores with `offline_rl.parallel.run_parallel`, one torch thread each. The shared loop
 # logs the metrics once every 100 steps, evaluates several environments stepped together with one batched
 # policy call, and ends with 100 episodes. Finished runs in OUT/runs are reused (`--fresh` retrains).

@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib.util
 import json
 import runpy
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from offline_rl import course
 from offline_rl.utils import StrictParser, TeeStream
+
+if TYPE_CHECKING:
+    from offline_rl.runs import RunConfig
 
 COMMANDS = ["lessons", "lesson", "notebook", "book", "exercise", "solution", "check", "train", "evaluate", "dataset"]
 
@@ -297,233 +299,81 @@ def parse_overrides(items: Sequence[str] | None) -> dict:
     return out
 
 
-def _default_out(algo: str, dataset_id: str, seed: int) -> str:
-    return str(Path("runs") / f"{algo}_{dataset_id.replace('/', '_')}_seed{seed}")
+def _run_config(args) -> "RunConfig":
+    """The RunConfig of `offline-rl train`'s options (no --resume): one-line usage errors for what is missing."""
+    from offline_rl import algos
+    from offline_rl.runs import RunConfig
+
+    if not args.algo:
+        _fail(f"train needs an algorithm ({', '.join(algos.ALGOS)}) and --dataset ID, or --resume DIR")
+    if not args.dataset:
+        _fail("train needs --dataset ID (or --resume DIR)")
+    try:
+        overrides = parse_overrides(args.set)
+    except ValueError as e:
+        _fail(str(e))
+    return RunConfig(algo=args.algo, dataset=args.dataset, out=args.out,
+                     steps=50_000 if args.steps is None else args.steps, seed=args.seed, preset=args.preset,
+                     overrides=overrides, batch=args.batch, minari_path=args.minari_path, eval_every=args.eval_every,
+                     eval_episodes=args.eval_episodes, final_episodes=args.final_episodes, log_every=args.log_every,
+                     checkpoint_every=args.checkpoint_every, max_abs_q=args.max_abs_q, device=args.device,
+                     compile=args.compile, clip_actions=args.clip_actions, tensorboard=args.tensorboard,
+                     overwrite=args.overwrite)
 
 
-RUN_ARGS = ("dataset", "minari_path", "preset", "steps", "seed", "eval_every", "eval_episodes", "final_episodes",
-            "checkpoint_every", "max_abs_q", "log_every", "batch")
-
-
-def _resume_args(args) -> tuple[Path, dict]:
+def _check_resume(args, run_dir: Path, run: dict) -> None:
     """`train --resume DIR`: the algorithm and every option come from DIR/run.json (only --steps may change)."""
-    from offline_rl.utils import read_json
-
-    out = Path(args.resume)
-    run_file = out / "run.json"
-    if not run_file.exists():
-        _fail(f"--resume {out}: no run.json there, so it is not a run folder of `offline-rl train`; start a new run "
-              "with --out")
-    run = read_json(run_file)
     if args.algo and args.algo != run["algo"]:
-        _fail(f"--resume {out} continues a {run['algo']} run: `offline-rl train --resume {out}` reads the algorithm "
-              f"from {run_file}, so leave out '{args.algo}'")
+        _fail(f"--resume {run_dir} continues a {run['algo']} run: `offline-rl train --resume {run_dir}` reads the "
+              f"algorithm from {run_dir / 'run.json'}, so leave out '{args.algo}'")
     recorded = run["args"]
-    for flag, given in (("--set", getattr(args, "set", None)),  # naming the run's own value again is fine
+    for flag, given in (("--set", bool(args.set)),  # naming the run's own value again is fine
                         ("--preset", args.preset is not None and args.preset != recorded.get("preset")),
                         ("--batch", args.batch is not None and args.batch != recorded.get("batch")),
                         ("--dataset", args.dataset is not None and args.dataset != recorded.get("dataset"))):
         if given:
-            _fail(f"{flag} cannot change a run being resumed ({out} keeps the options in {run_file}); only --steps "
-                  "may change; start a new run with --out to train differently")
-    args.algo = run["algo"]
-    steps = args.steps  # --steps with --resume extends the run; the rest is the run's own
-    for k in RUN_ARGS:
-        setattr(args, k, run["args"][k])
-    if steps is not None:
-        from offline_rl.training import load_checkpoint
-
-        ckpt = out / "checkpoint.pt"
-        done = int(load_checkpoint(ckpt)["step"]) if ckpt.exists() else 0
-        if steps < done:
-            _fail(f"--steps {steps} is fewer than the {done} steps {out} has already trained; give --steps >= {done}")
-        args.steps = steps
-    return out, run
-
-
-def _possible_returns(ds, max_steps: int | None) -> tuple[float, float] | None:
-    """What an episode's return can be, if the environment pays what the data's rewards span:
-    [T * min(r_min, 0), T * max(r_max, 0)] for episodes of at most T steps ([0, 500] on CartPole)."""
-    if not max_steps or len(ds) == 0:
-        return None
-    r_min, r_max = float(ds.rewards.min()), float(ds.rewards.max())
-    return max_steps * min(r_min, 0.0), max_steps * max(r_max, 0.0)
-
-
-def _check_tensorboard(args) -> None:
-    """--tensorboard without the package: one line saying what to install, before anything is written."""
-    if getattr(args, "tensorboard", False):
-        from offline_rl.training import TENSORBOARD_MISSING, tensorboard_available
-
-        if not tensorboard_available():
-            _fail(TENSORBOARD_MISSING)
+            _fail(f"{flag} cannot change a run being resumed ({run_dir} keeps the options in {run_dir / 'run.json'}); "
+                  "only --steps may change; start a new run with --out to train differently")
 
 
 def cmd_train(args) -> int:
-    _check_tensorboard(args)
-    if getattr(args, "seeds", None):  # several seeds: stacked in one process where the algorithm allows
-        from offline_rl.sweep import train_seeds
+    """`offline-rl train`: parse into `offline_rl.runs` (train_run, resume, train_seeds, resume_seeds)."""
+    from offline_rl import runs
 
-        return train_seeds(args)
-    from offline_rl import algos
-    from offline_rl.training import TrainingDiverged, train
-    from offline_rl.utils import check_out_dir, configure_threads, get_device, prepare_out_dir, seed_everything
-
-    if args.resume:
-        out, run = _resume_args(args)
-    else:
-        if not args.algo:
-            _fail(f"train needs an algorithm ({', '.join(algos.ALGOS)}) and --dataset ID, or --resume DIR")
-        if not args.dataset:
-            _fail("train needs --dataset ID (or --resume DIR)")
-        if args.steps is None:
-            args.steps = 50_000
-        out = Path(args.out or _default_out(args.algo, args.dataset, args.seed))
-    args.run_dir = str(out)  # the folder a Ctrl-C message names (`interrupted_message`)
-    try:  # every check that needs no data comes before anything is written
-        algo = algos.get_algo(args.algo)
-        device = get_device(args.device)
-        check_out_dir(out, overwrite=args.overwrite, resume=bool(args.resume))
-        overrides = {} if args.resume else parse_overrides(args.set)
-    except (ValueError, FileExistsError) as e:
-        _fail(str(e))
-    configure_threads()
-    seed_everything(args.seed)
-
-    from offline_rl.data import DatasetSpec, OfflineDataset
-
-    ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path, device=device,
-                                    clip_actions=args.clip_actions)
-    spec = DatasetSpec.from_dataset(ds)
-    if args.resume:  # rebuild exactly the agent that was checkpointed
-        agent = algo.make_agent(spec, device=device, dataset=ds, **run["config"])
-    else:
-        if args.batch:
-            overrides = {"batch_size": args.batch, **overrides}
-        agent = algo.make_agent(spec, device=device, preset=args.preset, dataset=ds, **overrides)
-    sampler = algos.sampler_for(algo, ds, agent, args.seed)
-    if getattr(args, "compile", False):  # torch.compile the loss (forward and backward); eager stays the default
-        from offline_rl.training import compile_agent
-
-        compile_agent(agent)
-    kept = episode_filter_of(sampler)
-    run = run_record(args, agent.config, spec, device, episode_filter=kept)
-    from offline_rl.utils import write_json
-
-    prepare_out_dir(out, overwrite=args.overwrite, resume=bool(args.resume))
-    write_json(out / "run.json", run)
-    print(f"training {args.algo} on {args.dataset} ({len(ds)} transitions, {ds.n_episodes} episodes) for "
-          f"{args.steps} steps on {device}; writing to {out}")
-    if kept:
-        print(episode_filter_text(kept))
+    options = {"device": args.device, "compile": args.compile, "clip_actions": args.clip_actions,
+               "tensorboard": args.tensorboard}
     try:
-        res = train(agent, sampler, args.steps, out_dir=out, eval_env=spec.make_env, eval_every=args.eval_every,
-                    eval_episodes=args.eval_episodes, final_episodes=args.final_episodes, seed=args.seed,
-                    log_every=args.log_every, checkpoint_every=args.checkpoint_every,
-                    resume=bool(args.resume) and (out / "checkpoint.pt").exists(),  # none: stopped before step 1
-                    max_abs_q=args.max_abs_q, ref_min_score=spec.ref_min_score, ref_max_score=spec.ref_max_score,
-                    tensorboard=getattr(args, "tensorboard", False))
-    except TrainingDiverged as e:  # Ctrl-C (TrainingInterrupted) is main()'s: `interrupted_message`
-        print(f"\ntraining diverged: {e}", file=sys.stderr)
-        return 1
-    final = res["final"] or {}
-    summary = summary_record(args, agent.config, spec, device, res, episode_filter=kept)
-    write_json(out / "summary.json", summary)
-    _plot_run(out, res["log"], args.algo, possible=_possible_returns(ds, spec.max_episode_steps),
-              final_returns=final.get("returns"), final_step=args.steps)
-    from offline_rl.training import result_line
+        runs.check_tensorboard(args.tensorboard)
+        if args.seeds:  # several seeds: stacked in one process where the algorithm allows
+            from offline_rl.sweep import parse_seeds
 
-    print(f"done: {result_line(res)}\nsummary: {out / 'summary.json'}")
-    return 0
-
-
-def episode_filter_of(sampler: Any) -> dict[str, Any] | None:
-    """Which episodes a run trains on when its algorithm keeps only some (bc's `top_fraction`): the record of
-    `OfflineDataset.top_episodes` on the sampler's data; None when it trains on all of them."""
-    return getattr(getattr(sampler, "dataset", None), "metadata", {}).get("episode_filter")
-
-
-def episode_filter_text(kept: dict[str, Any]) -> str:
-    """One line for the console: what `episode_filter_of` kept."""
-    return (f"keeping the best {kept['top_fraction']:g} of the episodes by return: {kept['episodes_kept']} of "
-            f"{kept['episodes_total']} episodes, {kept['transitions_kept']} of {kept['transitions_total']} "
-            f"transitions, return >= {kept['return_threshold']:.6g} (mean {kept['kept_return_mean']:.6g}, the "
-            f"data's {kept['return_mean']:.6g})")
-
-
-def run_record(args: argparse.Namespace, config, spec, device,
-               episode_filter: dict[str, Any] | None = None) -> dict[str, Any]:
-    """run.json of a run folder, as `offline-rl train` writes it (what `evaluate` and `--resume` read);
-    `episode_filter` (`episode_filter_of`) when the run trained on some of the episodes only."""
-    run = {"algo": args.algo, "args": {k: getattr(args, k) for k in RUN_ARGS}, "device": str(device),
-           "config": dataclasses.asdict(config), "spec": dataclasses.asdict(spec)}
-    if episode_filter is not None:
-        run["episode_filter"] = episode_filter
-    return run
-
-
-def summary_record(args: argparse.Namespace, config, spec, device, res: dict[str, Any],
-                   episode_filter: dict[str, Any] | None = None) -> dict[str, Any]:
-    """summary.json of a run folder, as `offline-rl train` writes it.
-
-    Speed: `train_steps_per_s` is the steady state (the steps after the first log window, over their
-    seconds), `warmup_seconds` / `warmup_steps` the first log window (allocations, torch.compile's
-    compilation), `train_steps_per_s_overall` all steps over all training seconds (`train_seconds`);
-    evaluations and checkpoints are not training time. Returns: `final_*` is the final evaluation
-    (`final_episodes` episodes after the last step); `last_eval_*` is the last periodic evaluation
-    (`last_eval_episodes` episodes at step `last_eval_step`), where the curve of training_curves.png ends.
-    """
-    from offline_rl.utils import versions
-
-    final = res["final"] or {}
-    last = res.get("last_eval") or {}
-    speed_and_last_eval = {
-        "train_steps_per_s_overall": res.get("train_steps_per_s_overall"),
-        "warmup_seconds": res.get("warmup_seconds"), "warmup_steps": res.get("warmup_steps"),
-        "last_eval_step": last.get("step"), "last_eval_episodes": last.get("episodes"),
-        "last_eval_return_mean": last.get("return_mean"), "last_eval_return_std": last.get("return_std")}
-    run = run_record(args, config, spec, device)
-    return {**({"episode_filter": episode_filter} if episode_filter is not None else {}),
-        "algo": args.algo, "dataset": args.dataset, "seed": args.seed, "device": run["device"],
-        "steps": args.steps, "config": run["config"], "run_args": run["args"],
-        "train_steps_per_s": res["train_steps_per_s"], "train_seconds": res["train_seconds"], **speed_and_last_eval,
-        "final_return_mean": final.get("return_mean"), "final_return_std": final.get("return_std"),
-        "final_normalized_score": final.get("normalized_mean"), "final_normalized_std": final.get("normalized_std"),
-        "final_returns": final.get("returns"), "final_episodes": final.get("episodes"),
-        "eval_episodes_per_s": final.get("episodes_per_s"), "eval_steps_per_s": final.get("steps_per_s"),
-        "max_episode_steps": spec.max_episode_steps, "curves": res["log"], "versions": versions(),
-    }
-
-
-def _plot_run(out: Path, log: dict, title: str, possible: tuple[float, float] | None = None,
-              final_returns: Sequence[float] | None = None, final_step: int | None = None) -> Path:
-    """OUT/training_curves.png (`offline_rl.plotting.training_curves`)."""
-    from offline_rl import plotting
-
-    return plotting.training_curves(log, title, out / "training_curves.png", possible=possible,
-                                    final_returns=final_returns, final_step=final_step)
-
-
-def load_run(run_dir: str | Path, device=None):
-    """Rebuild a finished run's agent from its directory: (agent, spec, run dict)."""
-    from offline_rl import algos
-    from offline_rl.data import DatasetSpec
-    from offline_rl.training import load_checkpoint
-    from offline_rl.utils import get_device, read_json
-
-    run_dir = Path(run_dir)
-    if not (run_dir / "run.json").exists():
-        _fail(f"{run_dir} holds no run.json; is it the --out folder of `offline-rl train`?")
-    run = read_json(run_dir / "run.json")
-    device = get_device(device)
-    spec = DatasetSpec(**run["spec"])
-    agent = algos.get_algo(run["algo"]).make_agent(spec, device=device, **run["config"])
-    agent.load_state_dict(load_checkpoint(run_dir / "checkpoint.pt", map_location=device)["agent"])
-    return agent, spec, run
+            seeds = parse_seeds(args.seeds)
+            if args.resume:
+                args.run_dir = args.resume  # the folder a Ctrl-C message names (`interrupted_message`)
+                return 0 if runs.resume_seeds(args.resume, seeds, steps=args.steps, **options).ok else 1
+            config = _run_config(args)
+            args.run_dir = str(runs.seeds_dir(config, seeds))
+            return 0 if runs.train_seeds(config, seeds).ok else 1
+        if args.resume:
+            run_dir = Path(args.resume)
+            try:
+                run = runs.read_run(run_dir)
+            except runs.RunSetupError:
+                _fail(f"--resume {run_dir}: no run.json there, so it is not a run folder of `offline-rl train`; "
+                      "start a new run with --out")
+            _check_resume(args, run_dir, run)
+            args.algo, args.run_dir = run["algo"], str(run_dir)
+            return 0 if runs.resume(run_dir, steps=args.steps, **options).ok else 1
+        config = _run_config(args)
+        args.run_dir = str(config.run_dir())
+        return 0 if runs.train_run(config).ok else 1
+    except runs.RunSetupError as e:
+        _fail(str(e))
 
 
 def cmd_evaluate(args) -> int:
     from offline_rl.evaluation import evaluate
+    from offline_rl.runs import RunSetupError, load_run
     from offline_rl.training import eval_seed
     from offline_rl.utils import configure_threads, write_json
 
@@ -535,7 +385,10 @@ def cmd_evaluate(args) -> int:
         except ValueError as e:
             _fail(f"--video: {e}")
     configure_threads()
-    agent, spec, run = load_run(args.dir, args.device)
+    try:
+        agent, spec, run = load_run(args.dir, args.device)
+    except RunSetupError as e:
+        _fail(str(e))
     seed = eval_seed(run["args"]["seed"] if args.seed is None else args.seed, run["args"]["steps"] + 1)
     res = evaluate(agent.policy(), spec.make_env, episodes=args.episodes, num_envs=args.num_envs, seed=seed,
                    ref_min_score=spec.ref_min_score, ref_max_score=spec.ref_max_score, progress=True)
@@ -740,9 +593,6 @@ def _seed_list(text: str) -> list[int]:
         return []
 
 
-_RUNNING: list[argparse.Namespace] = []  # the commands main() is running in this process, outermost first
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """`offline-rl ...`: the exit status (0 ok, 1 a failed run or check, 2 a usage error, 130 Ctrl-C)."""
     try:
@@ -765,20 +615,15 @@ def _main(argv: Sequence[str] | None = None) -> int:
         args.lesson_extra = extra
     from offline_rl.data import DatasetNotFoundError
 
-    _RUNNING.append(args)
     try:
         return int(args.fn(args) or 0)
     except KeyboardInterrupt:  # one line, no traceback (a lesson says its own: cmd_lesson)
-        if len(_RUNNING) > 1:  # a run of a sweep, in the sweep's process: the sweep says what stopped
-            raise
         sys.stderr.write(f"{interrupted_message(args, argv)}\n")
         return 130
     except DatasetNotFoundError as e:
         _fail(str(e), 1)
     except (ValueError, FileExistsError, FileNotFoundError) as e:
         _fail(str(e), 1)
-    finally:
-        _RUNNING.pop()
 
 
 if __name__ == "__main__":

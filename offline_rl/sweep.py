@@ -21,8 +21,9 @@ What a sweep writes in OUT:
 - `sweep.png`: the final return per setting, a point per seed, the mean +- std beside them;
 - `sweep_timing.json`: executor, workers, wall time, each run's train steps/s, load averages.
 
-`train_seeds` is what `offline-rl train ALGO ... --seeds 0,1,2,3` runs: the seeds stacked in one process
-where the algorithm allows it (naive DQN, CQL, IQL and BC without dropout; see
+Every job is a `offline_rl.runs.RunConfig` (with `--stack`, a RunConfig and its seeds), run by
+`runs.train_run` or `runs.train_seeds`. `train_seeds` is also what `offline-rl train ALGO ... --seeds 0,1,2,3`
+runs: the seeds stacked in one process where the algorithm allows it (naive DQN, CQL, IQL and BC without dropout; see
 `offline_rl.stacked.why_not_stackable`), otherwise one `train` after another; `DIR/seed_N/` run folders
 and a `DIR/summary.json` with the per-seed results, their mean +- std and `train_seed_steps_per_s`
 (seeds x steps per second of training).
@@ -31,7 +32,6 @@ and a `DIR/summary.json` with the per-seed results, their mean +- std and `train
 from __future__ import annotations
 
 import argparse
-import copy
 import csv
 import dataclasses
 import itertools
@@ -46,6 +46,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from offline_rl import runs
+from offline_rl.runs import RunConfig, aggregate
 from offline_rl.utils import TeeStream
 
 # ---------------------------------------------------------------------- parsing the command line
@@ -123,16 +125,15 @@ def _label(setting: dict[str, str]) -> str:
     return re.sub(r"[^A-Za-z0-9._=,+-]", "_", ",".join(parts))
 
 
-# ---------------------------------------------------------------------- one run, anywhere
+# ---------------------------------------------------------------------- one job, anywhere
 def _run_captured(run, target: Path, pack: bool) -> dict[str, Any]:
-    """Call `run()` (-> exit status) with stderr teed; {"rc", "error"} and, with `pack`, `target`'s files."""
+    """Call `run()` (-> a RunResult or SeedsResult) with stderr teed; {"rc", "error"} and, with `pack`,
+    `target`'s files. A run that cannot start or whose data is missing fails its job, not the sweep."""
     err = TeeStream(sys.stderr, max_parts=400)
     old_err, sys.stderr = sys.stderr, err
     try:
-        rc = int(run() or 0)
-    except SystemExit as e:
-        rc = e.code if isinstance(e.code, int) else 1
-    except (ValueError, FileExistsError, FileNotFoundError) as e:
+        rc = 0 if run().ok else 1
+    except (ValueError, FileExistsError, FileNotFoundError) as e:  # RunSetupError, DatasetNotFoundError
         print(f"offline-rl: error: {e}", file=sys.stderr)
         rc = 1
     finally:
@@ -146,25 +147,21 @@ def _run_captured(run, target: Path, pack: bool) -> dict[str, Any]:
     return res
 
 
-def train_run(argv: list[str], out: str, pack: bool = False) -> dict[str, Any]:
-    """Run `offline-rl train` with `argv` (+ `--out out`) in this process; what a sweep job runs.
+def run_job(config: RunConfig, pack: bool = False) -> dict[str, Any]:
+    """One sweep job: `runs.train_run(config)` in this process.
 
     Returns {"rc", "error"} (the last lines the run wrote to stderr, when it failed) and, with `pack`
     (Ray tasks, which may run on another machine), the run folder's files as {relative path: bytes}: the
-    run trains into a temporary folder here and the driver writes the files into `out` on its side.
+    run trains into a temporary folder here and the driver writes the files into `config.out` on its side.
     """
-    from offline_rl import cli
-
-    target = Path(tempfile.mkdtemp(prefix="offline_rl_run_")) if pack else Path(out)
-    return _run_captured(lambda: cli.main(["train", *argv, "--out", str(target)]), target, pack)
+    target = Path(tempfile.mkdtemp(prefix="offline_rl_run_")) if pack else config.run_dir()
+    return _run_captured(lambda: runs.train_run(dataclasses.replace(config, out=str(target))), target, pack)
 
 
-def train_seeds_run(argv: list[str], seeds: list[int], out: str, pack: bool = False) -> dict[str, Any]:
-    """The seeds of one setting trained together (`train_seeds`): what a `sweep --stack` job runs."""
-    target = Path(tempfile.mkdtemp(prefix="offline_rl_seeds_")) if pack else Path(out)
-    args = _train_namespace([*argv, "--out", str(target)])
-    args.seeds = ",".join(map(str, seeds))
-    return _run_captured(lambda: train_seeds(args), target, pack)
+def seeds_job(config: RunConfig, seeds: list[int], pack: bool = False) -> dict[str, Any]:
+    """The seeds of one setting trained together (`runs.train_seeds`): what a `sweep --stack` job runs."""
+    target = Path(tempfile.mkdtemp(prefix="offline_rl_seeds_")) if pack else Path(config.out)
+    return _run_captured(lambda: runs.train_seeds(dataclasses.replace(config, out=str(target)), seeds), target, pack)
 
 
 def _pack(folder: Path) -> dict[str, bytes]:
@@ -178,232 +175,20 @@ def _unpack(files: dict[str, bytes], folder: Path) -> None:
         atomic_write_bytes(folder / rel, data)
 
 
-def _train_namespace(argv: list[str]) -> argparse.Namespace:
-    """The namespace `offline-rl train` would see for `argv` (its parser, its defaults)."""
-    from offline_rl import cli
-
-    args = cli.build_parser().parse_args(["train", *argv])
-    if args.steps is None:
-        args.steps = 50_000
-    return args
-
-
-# ---------------------------------------------------------------------- train --seeds
-def train_seeds(args: argparse.Namespace) -> int:
-    """`offline-rl train ALGO ... --seeds 0,1,2,3` (args: the `train` namespace, `args.seeds` the seeds).
-
-    Trains the seeds stacked in one process where the algorithm allows (`offline_rl.stacked`), else one
-    `train` after another; writes `DIR/seed_N/` (ordinary run folders) and `DIR/summary.json`. Returns the
-    exit status: 0, or 1 when a seed diverged (its folder keeps its last good checkpoint).
-    """
-    from offline_rl import algos, cli
-    from offline_rl.data import DatasetSpec, OfflineDataset
-    from offline_rl.utils import configure_threads, get_device, write_json
-
-    seeds = parse_seeds(args.seeds)
-    out = Path(args.resume or args.out or (Path("runs") / f"{args.algo}_{args.dataset.replace('/', '_')}_seeds"
-                                                          f"{_seeds_label(seeds)}"))
-    args.run_dir = str(out)  # the folder a Ctrl-C message names (cli.interrupted_message)
-    algo = algos.get_algo(args.algo)
-    t_start = time.perf_counter()
-    load_start = os.getloadavg()
-    reason = None
-    if getattr(args, "compile", False):
-        reason = "--compile: compiled runs one after another (the eager stacked step is faster than a compiled vmap)"
-    agents = samplers = ds = spec = runs = device = None
-    if reason is None:
-        if args.resume:  # the seeds' own settings, as `train --resume` takes them (--steps may extend the run)
-            runs = [_read_run(out / f"seed_{s}") for s in seeds]
-            steps = args.steps
-            for k in ("dataset", "minari_path", "preset", "steps", "eval_every", "eval_episodes", "final_episodes",
-                      "checkpoint_every", "max_abs_q", "log_every", "batch"):
-                setattr(args, k, runs[0]["args"][k])
-            if steps is not None:
-                args.steps = steps
-        configure_threads()
-        device = get_device(args.device)
-        ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path, device=device,
-                                        clip_actions=args.clip_actions)
-        spec = DatasetSpec.from_dataset(ds)
-        agents, samplers = _build_seeds(algo, args, seeds, ds, spec, device, runs)
-        reason = _why_not_stacked(agents, samplers)
-    if reason is not None:
-        print(f"training seeds {seeds} one after another ({reason})")
-        results = []
-        for s in seeds:
-            ns = copy.copy(args)
-            ns.seed, ns.seeds = s, None
-            ns.out = str(out / f"seed_{s}")
-            ns.resume = str(out / f"seed_{s}") if args.resume else None
-            rc = cli.cmd_train(ns)
-            results.append(_seed_result(out / f"seed_{s}", s, rc))
-        mode = "sequential"
-    else:
-        print(f"training {len(seeds)} seeds of {args.algo} stacked in one process on {args.dataset} "
-              f"({len(ds)} transitions) for {args.steps} steps; writing to {out}/seed_N")
-        kept = cli.episode_filter_of(samplers[0])  # the seeds share one filtered dataset
-        if kept:
-            print(cli.episode_filter_text(kept))
-        results = _train_stacked_runs(args, seeds, agents, samplers, spec, device, out)
-        mode = "stacked"
-    wall = time.perf_counter() - t_start
-    summary = seeds_summary(args.algo, args.dataset, seeds, results, mode, args.steps)
-    summary.update({"wall_seconds": wall, "load_average_start": load_start, "load_average_end": os.getloadavg()})
-    from offline_rl.utils import versions
-
-    summary["versions"] = versions()
-    write_json(out / "summary.json", summary)
-    fr = summary["final_return"]
-    msg = f"{len(seeds)} seeds ({mode}): {summary['train_seed_steps_per_s'] or 0:.0f} seed-steps/s"
-    if fr:
-        msg += f"; final return {fr['mean']:.1f} +- {fr['std']:.1f} over seeds"
-    print(f"{msg}\nsummary: {out / 'summary.json'}")
-    return 0 if all(r["status"] == "ok" for r in results) else 1
-
-
-def _seeds_label(seeds: list[int]) -> str:
-    return f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else "_".join(map(str, seeds))
-
-
-def _read_run(folder: Path) -> dict:
-    from offline_rl.utils import read_json
-
-    if not (folder / "run.json").exists():
-        raise FileNotFoundError(f"--resume: {folder} holds no run.json")
-    return read_json(folder / "run.json")
-
-
-def _build_seeds(algo, args, seeds, ds, spec, device, runs):
-    """Each seed's agent and sampler, built as `offline-rl train --seed S` builds them."""
-    from offline_rl import algos
-    from offline_rl.cli import parse_overrides
-    from offline_rl.utils import seed_everything
-
-    agents, samplers = [], []
-    for i, s in enumerate(seeds):
-        seed_everything(s)
-        if runs is not None:
-            agent = algo.make_agent(spec, device=device, dataset=ds, **runs[i]["config"])
-        else:
-            overrides = {"batch_size": args.batch} if args.batch else {}
-            overrides.update(parse_overrides(args.set))
-            agent = algo.make_agent(spec, device=device, preset=args.preset, dataset=ds, **overrides)
-        agents.append(agent)
-        samplers.append(algos.sampler_for(algo, ds, agent, s))
-    return agents, samplers
-
-
-def _why_not_stacked(agents, samplers) -> str | None:
-    from offline_rl.stacked import why_not_stackable
-
-    reason = why_not_stackable(agents[0])
-    if reason is None and not hasattr(samplers[0], "sample_indices"):
-        reason = f"its sampler {type(samplers[0]).__name__} does not draw transitions"
-    if reason is None and len({dataclasses.astuple(a.config) for a in agents}) > 1:
-        reason = "the seeds' configs differ"
-    return None if reason is None else f"{type(agents[0]).__name__} does not stack: {reason}"
-
-
-def _train_stacked_runs(args, seeds, agents, samplers, spec, device, out: Path) -> list[dict]:
-    """The stacked training of `train_seeds`, writing each seed's run folder as `offline-rl train` does."""
-    from offline_rl import cli
-    from offline_rl.cli import _plot_run
-    from offline_rl.stacked import train_stacked
-    from offline_rl.utils import prepare_out_dir, write_json
-
-    dirs = [out / f"seed_{s}" for s in seeds]
-    for d, s, agent, sampler in zip(dirs, seeds, agents, samplers):
-        prepare_out_dir(d, overwrite=args.overwrite, resume=bool(args.resume))
-        ns = copy.copy(args)
-        ns.seed = s
-        write_json(d / "run.json", cli.run_record(ns, agent.config, spec, device,
-                                                  episode_filter=cli.episode_filter_of(sampler)))
-    # Ctrl-C (TrainingInterrupted) goes up to cli.main, which says what was saved and how to continue
-    res = train_stacked(agents, samplers, args.steps, seeds=seeds, out_dirs=dirs, eval_env=spec.make_env,
-                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                        final_episodes=args.final_episodes, log_every=args.log_every,
-                        checkpoint_every=args.checkpoint_every, resume=bool(args.resume),
-                        max_abs_q=args.max_abs_q, ref_min_score=spec.ref_min_score,
-                        ref_max_score=spec.ref_max_score, tensorboard=getattr(args, "tensorboard", False))
-    results = []
-    for d, s, agent, sampler, r in zip(dirs, seeds, agents, samplers, res):
-        if r["diverged"]:
-            print(f"seed {s}: training diverged: {r['diverged']}", file=sys.stderr)
-            results.append(_seed_result(d, s, 1, r["diverged"]))
-            continue
-        ns = copy.copy(args)
-        ns.seed = s
-        write_json(d / "summary.json", cli.summary_record(ns, agent.config, spec, device, r,
-                                                          episode_filter=cli.episode_filter_of(sampler)))
-        _plot_run(d, r["log"], args.algo)
-        results.append(_seed_result(d, s, 0))
-    return results
-
-
-def _seed_result(folder: Path, seed: int, rc: int, message: str | None = None) -> dict[str, Any]:
-    """One seed's line in DIR/summary.json (read from its run folder)."""
-    from offline_rl.utils import read_json
-
-    row: dict[str, Any] = {"seed": seed, "dir": folder.name, "status": "ok" if rc == 0 else "failed",
-                           "final_return_mean": None, "final_normalized_score": None, "train_steps_per_s": None,
-                           "train_seconds": None, "steps": None}
-    if rc == 0 and (folder / "summary.json").exists():
-        s = read_json(folder / "summary.json")
-        row.update({k: s.get(k) for k in ("final_return_mean", "final_normalized_score", "train_steps_per_s",
-                                          "train_seconds", "steps")})
-    else:
-        row["error"] = message or f"exit status {rc}"
-    return row
-
-
-def _agg(values: list) -> dict[str, Any] | None:
-    vals = [float(v) for v in values if v is not None]
-    if not vals:
-        return None
-    return {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "n": len(vals), "values": vals}
-
-
-def seeds_summary(algo: str, dataset: str, seeds: list[int], results: list[dict], mode: str,
-                  steps: int) -> dict[str, Any]:
-    """DIR/summary.json of `train --seeds`: per-seed rows, mean +- std over seeds, seed-steps per second."""
-    ok = [r for r in results if r["status"] == "ok"]
-    if mode == "stacked":  # the seeds trained at the same time: seeds x steps over one training time
-        secs = max((r["train_seconds"] or 0.0) for r in ok) if ok else 0.0
-    else:  # one after another: the sum of their training times
-        secs = sum((r["train_seconds"] or 0.0) for r in ok)
-    done = sum(r["steps"] or 0 for r in ok)
-    return {"algo": algo, "dataset": dataset, "seeds": seeds, "mode": mode, "steps": steps, "runs": results,
-            "final_return": _agg([r["final_return_mean"] for r in ok]),
-            "final_normalized": _agg([r["final_normalized_score"] for r in ok]),
-            "train_seed_steps_per_s": done / secs if secs > 0 else None, "train_seconds": secs}
-
-
 # ---------------------------------------------------------------------- offline-rl sweep
-def _train_argv(args: argparse.Namespace, setting: dict[str, str], seed: int | None) -> list[str]:
-    argv = [args.algo, "--dataset", args.dataset, "--steps", str(args.steps), "--eval-every", str(args.eval_every),
-            "--eval-episodes", str(args.eval_episodes), "--final-episodes", str(args.final_episodes),
-            "--log-every", str(args.log_every), "--checkpoint-every", str(args.checkpoint_every)]
-    for flag, value in (("--minari-path", args.minari_path), ("--preset", args.preset), ("--device", args.device),
-                        ("--batch", args.batch), ("--max-abs-q", args.max_abs_q)):
-        if value is not None:
-            argv += [flag, str(value)]
-    if seed is not None:
-        argv += ["--seed", str(seed)]
-    for k, raw in setting.items():
-        argv += ["--set", f"{k}={raw}"]
-    if args.overwrite:
-        argv.append("--overwrite")
-    if args.compile:
-        argv.append("--compile")
-    if getattr(args, "tensorboard", False):
-        argv.append("--tensorboard")
-    return argv
+def _run_config(args: argparse.Namespace, setting: dict[str, str], seed: int | None, out: Path) -> RunConfig:
+    """The run of one (setting, seed) of the sweep (`seed` None: a stacked job's seeds come apart)."""
+    return RunConfig(algo=args.algo, dataset=args.dataset, out=str(out), steps=args.steps, seed=seed or 0,
+                     preset=args.preset, overrides={k: _value(raw) for k, raw in setting.items()}, batch=args.batch,
+                     minari_path=args.minari_path, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                     final_episodes=args.final_episodes, log_every=args.log_every,
+                     checkpoint_every=args.checkpoint_every, max_abs_q=args.max_abs_q, device=args.device,
+                     compile=args.compile, tensorboard=getattr(args, "tensorboard", False), overwrite=args.overwrite)
 
 
 def _check_settings(args, settings: list[dict[str, str]]) -> None:
     """Build one agent per setting before any run starts: an unknown field or a bad value fails here."""
     from offline_rl import algos
-    from offline_rl.cli import parse_overrides
     from offline_rl.data import DatasetNotFoundError, DatasetSpec, OfflineDataset
 
     algo = algos.get_algo(args.algo)
@@ -419,7 +204,7 @@ def _check_settings(args, settings: list[dict[str, str]]) -> None:
     spec = DatasetSpec.from_dataset(ds)
     for setting in settings:
         overrides = {"batch_size": args.batch} if args.batch else {}
-        overrides.update(parse_overrides([f"{k}={v}" for k, v in setting.items()]))
+        overrides.update({k: _value(raw) for k, raw in setting.items()})
         try:
             algo.make_agent(spec, device="cpu", preset=args.preset, dataset=ds, **overrides)
         except (TypeError, ValueError) as e:
@@ -462,27 +247,27 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if not todo:
             continue
         if args.stack:
-            jobs.append({"argv": _train_argv(args, setting, None), "seeds": [s for s, _ in todo], "out": str(sdir),
+            jobs.append({"config": _run_config(args, setting, None, sdir), "seeds": [s for s, _ in todo],
                          "pack": pack})
             job_rows.append([r for _, r in todo])
         else:
             for s, row in todo:  # with --resume, a run stopped before its summary.json trains again from step 0
-                again = ["--overwrite"] if args.resume and not args.overwrite and (out / row["dir"]).exists() else []
-                jobs.append({"argv": _train_argv(args, setting, s) + again, "out": str(out / row["dir"]),
-                             "pack": pack})
+                config = _run_config(args, setting, s, out / row["dir"])
+                config.overwrite = config.overwrite or (args.resume and (out / row["dir"]).exists())
+                jobs.append({"config": config, "pack": pack})
                 job_rows.append([row])
     print(f"sweep: {len(settings)} setting(s) x {len(seeds)} seed(s) = {len(rows)} runs of {args.algo} on "
           f"{args.dataset} ({len(rows) - sum(map(len, job_rows))} already done); {len(jobs)} job(s) on "
           f"{'Ray' if pack else f'{min(workers, max(len(jobs), 1))} local worker(s)'}" +
           (", seeds stacked per setting" if args.stack else ""), flush=True)
     t0, load_start = time.perf_counter(), os.getloadavg()
-    fn = train_seeds_run if args.stack else train_run
+    fn = seeds_job if args.stack else run_job
     results = run_parallel(fn, jobs, workers=workers, executor=args.executor, ray_address=args.ray_address,
                            desc="sweep") if jobs else []
     wall = time.perf_counter() - t0
     for job, res, job_row in zip(jobs, results, job_rows):
         if pack:
-            _unpack(res.pop("files"), Path(job["out"]))
+            _unpack(res.pop("files"), Path(job["config"].out))
         for row in job_row:
             row["_job"] = res
     timing_runs = []
@@ -526,8 +311,8 @@ def sweep_record(args, seeds: list[int], grid: dict[str, list[str]], settings: l
         ok = [r for r in mine if r["status"] == "ok"]
         per_setting.append({"label": label or "default", "setting": {k: _value(v) for k, v in setting.items()},
                             "seeds": [r["seed"] for r in mine], "n_ok": len(ok),
-                            "final_return": _agg([r["final_return_mean"] for r in ok]),
-                            "final_normalized": _agg([r["final_normalized_score"] for r in ok])})
+                            "final_return": aggregate([r["final_return_mean"] for r in ok]),
+                            "final_normalized": aggregate([r["final_normalized_score"] for r in ok])})
     return {"algo": args.algo, "dataset": args.dataset, "seeds": seeds,
             "grid": {k: [_value(v) for v in vs] for k, vs in grid.items()}, "preset": args.preset,
             "train": {k: getattr(args, k) for k in ("steps", "eval_every", "eval_episodes", "final_episodes",
@@ -632,5 +417,4 @@ def add_parser(sub) -> None:
     s.set_defaults(fn=cmd_sweep)
 
 
-__all__ = ["add_parser", "cmd_sweep", "parse_grid", "parse_seeds", "train_run", "train_seeds", "train_seeds_run",
-           "seeds_summary"]
+__all__ = ["add_parser", "cmd_sweep", "parse_grid", "parse_seeds", "run_job", "seeds_job"]

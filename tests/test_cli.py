@@ -213,11 +213,11 @@ def test_evaluate_checks_the_video_before_evaluating(cartpole_run, monkeypatch, 
 
 
 def test_training_curves_of_a_cartpole_run_stay_within_0_and_500(cartpole_run):
-    from offline_rl.cli import _possible_returns
     from offline_rl.data import OfflineDataset
+    from offline_rl.runs import possible_returns
 
     ds = OfflineDataset.from_minari("test/cp3-v0")
-    assert _possible_returns(ds, 500) == (0.0, 500.0)
+    assert possible_returns(ds, 500) == (0.0, 500.0)
     assert (cartpole_run / "training_curves.png").stat().st_size > 10_000
 
 

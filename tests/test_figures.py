@@ -206,7 +206,7 @@ def test_figures_are_not_pyplots_and_show_inline_in_a_notebook(tmp_path, monkeyp
 
 def test_training_curves_are_readable_and_clip_the_band(tmp_path):
     """`train`'s figure: a panel per loss on a readable scale, the return band within [0, 500] on CartPole."""
-    from offline_rl.cli import _plot_run
+    from offline_rl.runs import plot_run
 
     steps = list(range(100, 2100, 100))
     log = {"steps": steps,
@@ -214,17 +214,17 @@ def test_training_curves_are_readable_and_clip_the_band(tmp_path):
                        "q_max": list(np.linspace(1, 50, 20))},
            "eval_steps": steps[4::5], "eval_return_mean": [420.0, 470.0, 480.0, 495.0],
            "eval_return_std": [150.0, 90.0, 60.0, 20.0], "eval_return_std_": None}
-    path = _plot_run(tmp_path, log, "cql", possible=(0.0, 500.0), final_returns=[500.0] * 9 + [310.0],
+    path = plot_run(tmp_path, log, "cql", possible=(0.0, 500.0), final_returns=[500.0] * 9 + [310.0],
                      final_step=2000)
     assert path.name == "training_curves.png" and path.stat().st_size > 10_000  # the check in save() passed
 
 
 def test_training_curves_of_a_run_without_evaluation(tmp_path):
-    from offline_rl.cli import _plot_run
+    from offline_rl.runs import plot_run
 
     log = {"steps": [10, 20, 30], "metrics": {"loss_ce": [0.7, 0.5, 0.4]}, "eval_steps": [],
            "eval_return_mean": [], "eval_return_std": []}
-    assert _plot_run(tmp_path, log, "bc").exists()
+    assert plot_run(tmp_path, log, "bc").exists()
 
 
 def test_plotting_stays_headless_in_a_script():

@@ -13,7 +13,8 @@ import torch
 from offline_rl.cli import main
 from offline_rl.collect import collect
 from offline_rl.data import write_minari
-from offline_rl.sweep import _train_namespace, parse_grid, parse_seeds, split_values, train_seeds
+from offline_rl.runs import RunConfig, train_seeds
+from offline_rl.sweep import parse_grid, parse_seeds, split_values
 from offline_rl.training import load_checkpoint
 
 TRAIN = ["--steps", "30", "--eval-every", "15", "--eval-episodes", "2", "--final-episodes", "2", "--batch", "16",
@@ -120,9 +121,9 @@ def test_stacked_sweep_and_train_seeds_give_the_single_runs(local_sweep, data, t
 
 def test_train_seeds_runs_what_does_not_stack_one_after_another(data, tmp_path):
     # BC with dropout does not stack (vmap would draw every seed's masks from one stream)
-    args = _train_namespace(["bc", *data, *TRAIN, "--set", "dropout=0.1", "--out", str(tmp_path / "bc")])
-    args.seeds = "0,1"
-    assert train_seeds(args) == 0
+    config = RunConfig("bc", data[1], minari_path=data[3], steps=30, eval_every=15, eval_episodes=2,
+                       final_episodes=2, batch=16, log_every=10, overrides={"dropout": 0.1}, out=str(tmp_path / "bc"))
+    assert train_seeds(config, [0, 1]).ok
     summary = json.loads((tmp_path / "bc" / "summary.json").read_text())
     assert summary["mode"] == "sequential" and [r["status"] for r in summary["runs"]] == ["ok", "ok"]
     assert summary["final_return"]["n"] == 2 and (tmp_path / "bc" / "seed_1" / "checkpoint.pt").exists()

@@ -168,7 +168,7 @@ def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False,
     p.add_argument("--overwrite", action="store_true", help="replace a --out folder that holds something else")
     if argv is None:
         argv = shlex.split(os.environ.get(LESSON_ARGS_ENV, "")) if in_notebook() else sys.argv[1:]
-    if in_notebook():  # no SystemExit in a kernel: an error the cell shows
+    if in_notebook():  # a kernel must not exit: an error the cell shows
         a, extra = p.parse_known_args(argv)
         if extra:
             raise ValueError(f"{LESSON_ARGS_ENV}: no option {extra[0]}{did_you_mean(extra[0], p.option_names())}")
@@ -181,8 +181,7 @@ def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False,
     except FileExistsError as e:
         if in_notebook():
             raise
-        sys.stderr.write(f"lesson {number}: error: {e}\n")
-        raise SystemExit(2) from None
+        p.error(str(e))  # "lesson N: error: ...", exit status 2
     configure_threads()
     seed_everything(a.seed)
     get_device(a.device)  # fail early with a clear message when cuda is asked for and absent

@@ -1,7 +1,8 @@
 """Lesson 5's experiment code (the Adroit pen), shared with `bench/bench_iql_pen.py`.
 
-A run here *is* the documented command `offline-rl train ALGO --dataset D ...` (`train_run` calls the CLI
-in this process, so a lesson, the benchmark and a user typing the command train exactly the same thing).
+A run here *is* the documented command `offline-rl train ALGO --dataset D ...` (`train_run` calls
+`offline_rl.runs.train_run`, which the command calls too, so a lesson, the benchmark and a user typing the
+command train exactly the same thing).
 `train_run` is a module-level job for `offline_rl.parallel.run_parallel`: seeds spread over the cores.
 
 What the lesson measures on mixed-quality data, each from a finished run folder:
@@ -24,9 +25,11 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from offline_rl import runs
 from offline_rl.course.claims import mean_std
 from offline_rl.data import OfflineDataset
 from offline_rl.evaluation import normalized_score
+from offline_rl.runs import RunConfig
 
 HUMAN_ID = "D4RL/pen/human-v2"        # the reference tutorial's data (downloadable when online)
 MIXED_ID = "dapg/pen/mixed-v0"        # 25 expert + 75 medium episodes, shuffled (a local stand-in set)
@@ -51,22 +54,20 @@ ROW_KEYS = ("algo", "preset", "overrides", "seed", "final_normalized_score", "fi
 
 
 # ---------------------------------------------------------------------- one run = one `offline-rl train`
-def train_argv(algo: str, dataset: str, out: str | os.PathLike, seed: int = 0, preset: str | None = None,
+def run_config(algo: str, dataset: str, out: str | os.PathLike, seed: int = 0, preset: str | None = None,
                minari_path: str | os.PathLike | None = None, steps: int = PROTOCOL["steps"],
                eval_every: int = PROTOCOL["eval_every"], eval_episodes: int = PROTOCOL["eval_episodes"],
                final_episodes: int = PROTOCOL["final_episodes"], overrides: dict[str, Any] | None = None,
-               device: str = "cpu", checkpoint_every: int = 5000) -> list[str]:
-    """The `offline-rl train` arguments of one run (what `train_run` executes and the record shows)."""
-    argv = ["train", algo, "--dataset", dataset, "--steps", str(steps), "--eval-every", str(eval_every),
-            "--eval-episodes", str(eval_episodes), "--final-episodes", str(final_episodes), "--seed", str(seed),
-            "--out", str(out), "--device", device, "--checkpoint-every", str(min(checkpoint_every, steps))]
-    if preset:
-        argv += ["--preset", preset]
-    if minari_path:
-        argv += ["--minari-path", str(minari_path)]
-    for k, v in (overrides or {}).items():
-        argv += ["--set", f"{k}={json.dumps(v)}"]
-    return argv
+               device: str = "cpu", checkpoint_every: int = 5000) -> RunConfig:
+    """One run of the lesson (what `train_run` trains; `.argv()` is the `offline-rl train` command of it)."""
+    return RunConfig(algo, dataset, out=str(out), steps=steps, seed=seed, preset=preset, overrides=overrides or {},
+                     minari_path=minari_path, eval_every=eval_every, eval_episodes=eval_episodes,
+                     final_episodes=final_episodes, device=device, checkpoint_every=min(checkpoint_every, steps))
+
+
+def train_argv(*args: Any, **kwargs: Any) -> list[str]:
+    """The `offline-rl train` arguments of one run (`run_config(...).argv()`: what the record shows)."""
+    return run_config(*args, **kwargs).argv()
 
 
 def _same_run(run_args: dict, argv_args: dict) -> bool:
@@ -78,18 +79,18 @@ def train_run(algo: str, dataset: str, out: str, seed: int = 0, preset: str | No
               minari_path: str | None = None, steps: int = PROTOCOL["steps"], eval_every: int = PROTOCOL["eval_every"],
               eval_episodes: int = PROTOCOL["eval_episodes"], final_episodes: int = PROTOCOL["final_episodes"],
               overrides: dict[str, Any] | None = None, device: str = "cpu", reuse: bool = True) -> dict[str, Any]:
-    """Train one run with `offline-rl train` into `out` (in this process) and return its `record_row`.
+    """Train one run (`offline_rl.runs.train_run`, what `offline-rl train` runs) into `out` and return its
+    `record_row`.
 
     With `reuse`, a folder that already holds this run's summary.json (same dataset, preset, steps, seed,
     evaluation protocol and config overrides) is not retrained, and one that holds a checkpoint of it is
-    resumed (`--resume`, which ends with the parameters of an uninterrupted run); anything else is
+    resumed (`runs.resume`, which ends with the parameters of an uninterrupted run); anything else is
     overwritten. A module-level function, so `run_parallel` can run it in a worker process.
     """
-    from offline_rl import cli
-
     out_path = Path(out)
-    argv = train_argv(algo, dataset, out, seed, preset, minari_path, steps, eval_every, eval_episodes,
-                      final_episodes, overrides, device)
+    config = run_config(algo, dataset, out, seed, preset, minari_path, steps, eval_every, eval_episodes,
+                        final_episodes, overrides, device)
+    config.overwrite = True
     wanted = {"dataset": dataset, "preset": preset, "steps": steps, "seed": seed, "eval_every": eval_every,
               "eval_episodes": eval_episodes, "final_episodes": final_episodes}
     summary, run_file = out_path / "summary.json", out_path / "run.json"
@@ -104,16 +105,16 @@ def train_run(algo: str, dataset: str, out: str, seed: int = 0, preset: str | No
             r = json.loads(run_file.read_text())
             resumable = _same_run(r.get("args", {}), wanted) and _overrides_hold(r.get("config", {}), overrides)
         try:
-            rc = cli.main(["train", algo, "--resume", str(out_path)] if resumable else [*argv, "--overwrite"])
+            result = runs.resume(out_path, device=device) if resumable else runs.train_run(config)
         except Exception as e:  # noqa: BLE001 - after summary.json only the curves' PNG is left to write
             s = json.loads(summary.read_text()) if summary.exists() else {}
             if not (s and _same_run(s.get("run_args", {}), wanted) and _overrides_hold(s.get("config", {}), overrides)):
                 raise
             print(f"warning: {out_path}: the run finished (summary.json written) but then raised "
                   f"{type(e).__name__}: {e}")
-            rc = 0
-        if rc != 0:
-            raise RuntimeError(f"offline-rl {' '.join(argv)} failed with exit status {rc}")
+        else:
+            if not result.ok:
+                raise RuntimeError(f"offline-rl {' '.join(config.argv())} diverged: {result.diverged}")
         (out_path / "wall.json").write_text(json.dumps({"wall_seconds": time.perf_counter() - t0,
                                                         "load_average": os.getloadavg()}))
     return record_row(out_path, algo, preset, overrides)
@@ -149,9 +150,7 @@ def record_row(run_dir: str | os.PathLike, algo: str, preset: str | None = None,
 
 def load_agent(run_dir: str | os.PathLike, device: str = "cpu"):
     """The trained agent of a run folder (and its DatasetSpec): what `offline-rl evaluate` loads."""
-    from offline_rl.cli import load_run
-
-    agent, spec, _ = load_run(run_dir, device)
+    agent, spec, _ = runs.load_run(run_dir, device)
     return agent, spec
 
 

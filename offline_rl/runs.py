@@ -1,0 +1,527 @@
+"""Training runs and their folders: what `offline-rl train` does, as functions a program calls.
+
+    from offline_rl.runs import RunConfig, train_run, resume, load_run
+
+    result = train_run(RunConfig("cql", "cartpole/mixed-v0", steps=3000, out="runs/cql"))
+    result.summary["final_return_mean"]           # the run folder's summary.json
+    resume("runs/cql", steps=6000)                 # go on from its checkpoint (identical to one longer run)
+    agent, spec, run = load_run("runs/cql")        # the trained agent, e.g. for `offline_rl.evaluation`
+
+`RunConfig` holds the options of one run (the fields `offline-rl train` takes, picklable: a sweep's jobs are
+lists of them). `train_seeds(config, seeds)` trains several seeds, stacked in one process where the algorithm
+allows (`offline_rl.stacked`), else one after another. The command line (`offline_rl.cli`) only parses into
+these calls; lessons, `course/` and `sweep` call them directly.
+
+A run folder holds:
+- `run.json` (`run_record`): the algorithm, the run's options (`RUN_ARGS`), the device, the agent's config
+  and the dataset's spec: what `resume`, `load_run` and `offline-rl evaluate` read;
+- `checkpoint.pt` (every `checkpoint_every` steps and at the end), `metrics.csv` (a row per log window, as
+  the run goes), `tb/` with `tensorboard`;
+- `summary.json` (`summary_record`) and `training_curves.png`, when the run has finished.
+A multi-seed run writes `DIR/seed_N/` run folders and `DIR/summary.json` (`seeds_summary`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+# The options of a run that run.json records under "args" (and `resume` restores).
+RUN_ARGS = ("dataset", "minari_path", "preset", "steps", "seed", "eval_every", "eval_episodes", "final_episodes",
+            "checkpoint_every", "max_abs_q", "log_every", "batch")
+
+
+class RunSetupError(ValueError):
+    """A run that cannot start as asked (unknown algorithm, an occupied folder, a resume that does not fit);
+    raised before anything is written. `offline-rl train` reports it as a usage error (exit status 2)."""
+
+
+@dataclass
+class RunConfig:
+    """One training run: `offline-rl train ALGO --dataset DATASET ...`, field for option.
+
+    `overrides` are config fields of the algorithm (`--set KEY=VALUE`, values already parsed), applied over
+    the defaults and the `preset`; `batch` sets `batch_size` (an override of the same field wins).
+    """
+
+    algo: str
+    dataset: str
+    out: str | None = None             # the run folder (default runs/<algo>_<dataset>_seed<seed>)
+    steps: int = 50_000
+    seed: int = 0
+    preset: str | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    batch: int | None = None
+    minari_path: str | None = None     # a folder of Minari datasets (default: MINARI_DATASETS_PATH)
+    eval_every: int = 1000             # 0: no evaluation during training
+    eval_episodes: int = 20
+    final_episodes: int = 100          # 0: no final evaluation
+    log_every: int = 100
+    checkpoint_every: int = 5000       # 0: a checkpoint at the end only
+    max_abs_q: float | None = None     # stop when |Q| on a batch passes this
+    device: str | None = None          # default: cuda when available
+    compile: bool = False              # torch.compile the training step's loss
+    clip_actions: bool = False         # clip dataset actions into the action space
+    tensorboard: bool = False          # also write metrics.csv's scalars as TensorBoard events in OUT/tb/
+    overwrite: bool = False            # replace an earlier run in `out`
+
+    def __post_init__(self):
+        for name in ("out", "minari_path"):  # paths are kept as text: run.json records them
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, str):
+                setattr(self, name, os.fspath(value))
+        self.overrides = dict(self.overrides or {})
+
+    def run_dir(self) -> Path:
+        """The run folder: `out`, else runs/<algo>_<dataset>_seed<seed>."""
+        return Path(self.out or Path("runs") / f"{self.algo}_{self.dataset.replace('/', '_')}_seed{self.seed}")
+
+    def argv(self) -> list[str]:
+        """The `offline-rl train` arguments of this run (what a user types to train the same thing)."""
+        import json
+
+        words = ["train", self.algo, "--dataset", self.dataset, "--steps", str(self.steps), "--seed", str(self.seed)]
+        defaults = RunConfig(self.algo, self.dataset)
+        for name in ("preset", "batch", "minari_path", "eval_every", "eval_episodes", "final_episodes", "log_every",
+                     "checkpoint_every", "max_abs_q", "device", "out"):
+            value = getattr(self, name)
+            if value is not None and value != getattr(defaults, name):
+                words += [f"--{name.replace('_', '-')}", str(value)]
+        for key, value in self.overrides.items():
+            words += ["--set", f"{key}={json.dumps(value)}"]
+        words += [f"--{name.replace('_', '-')}" for name in ("compile", "clip_actions", "tensorboard", "overwrite")
+                  if getattr(self, name)]
+        return words
+
+
+@dataclass
+class RunResult:
+    """A finished (or diverged) run: its folder, and its summary.json when it finished."""
+
+    out: Path
+    summary: dict[str, Any] | None
+    diverged: str | None = None  # why training stopped early (its folder keeps the last good checkpoint)
+
+    @property
+    def ok(self) -> bool:
+        return self.diverged is None and self.summary is not None
+
+
+@dataclass
+class SeedsResult:
+    """`train_seeds`: the folder of the seed_N/ runs and its summary.json (`seeds_summary`)."""
+
+    out: Path
+    summary: dict[str, Any]
+
+    @property
+    def ok(self) -> bool:
+        return all(r["status"] == "ok" for r in self.summary["runs"])
+
+
+# ---------------------------------------------------------------------- one run
+def read_run(run_dir: str | Path) -> dict[str, Any]:
+    """run.json of a run folder (RunSetupError when the folder is not one)."""
+    from offline_rl.utils import read_json
+
+    run_file = Path(run_dir) / "run.json"
+    if not run_file.exists():
+        raise RunSetupError(f"{run_dir}: no run.json there, so it is not a run folder of `offline-rl train`; start "
+                            "a new run instead")
+    return read_json(run_file)
+
+
+def config_from_run(run: dict[str, Any], out: str | Path, steps: int | None = None, **options: Any) -> RunConfig:
+    """The RunConfig that continues the run recorded in `run` (run.json) in `out`: its own options, `steps`
+    (None: as recorded) and the unrecorded `options` (device, compile, clip_actions, tensorboard)."""
+    recorded = {k: run["args"][k] for k in RUN_ARGS}
+    if steps is not None:
+        recorded["steps"] = steps
+    return RunConfig(algo=run["algo"], out=str(out), overrides=dict(run["config"]), **recorded, **options)
+
+
+def train_run(config: RunConfig) -> RunResult:
+    """Train one run into `config.run_dir()`: run.json, checkpoints, metrics.csv, then summary.json and
+    training_curves.png. Raises RunSetupError (nothing written) for a run that cannot start; a run that
+    diverges returns with `diverged` set. Ctrl-C (`training.TrainingInterrupted`) leaves a checkpoint and
+    propagates."""
+    return _train(config, recorded=None)
+
+
+def resume(run_dir: str | Path, steps: int | None = None, **options: Any) -> RunResult:
+    """Continue the run in `run_dir` from its checkpoint, with its recorded options; `steps` may extend it
+    (never below the steps done). The result equals one uninterrupted run of as many steps. `options`: the
+    RunConfig fields run.json does not record (device, compile, clip_actions, tensorboard)."""
+    run_dir = Path(run_dir)
+    run = read_run(run_dir)
+    if steps is not None:
+        from offline_rl.training import load_checkpoint
+
+        ckpt = run_dir / "checkpoint.pt"
+        done = int(load_checkpoint(ckpt)["step"]) if ckpt.exists() else 0
+        if steps < done:
+            raise RunSetupError(f"--steps {steps} is fewer than the {done} steps {run_dir} has already trained; give "
+                                f"--steps >= {done}")
+    return _train(config_from_run(run, run_dir, steps, **options), recorded=run)
+
+
+def check_tensorboard(wanted: bool) -> None:
+    """RunSetupError saying what to install, when `wanted` and TensorBoard is missing."""
+    if wanted:
+        from offline_rl.training import TENSORBOARD_MISSING, tensorboard_available
+
+        if not tensorboard_available():
+            raise RunSetupError(TENSORBOARD_MISSING)
+
+
+def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
+    from offline_rl import algos, training, utils
+    from offline_rl.data import DatasetSpec, OfflineDataset
+
+    resuming = recorded is not None
+    out = config.run_dir()
+    check_tensorboard(config.tensorboard)
+    try:  # every check that needs no data comes before anything is written
+        algo = algos.get_algo(config.algo)
+        device = utils.get_device(config.device)
+        utils.check_out_dir(out, overwrite=config.overwrite, resume=resuming)
+    except (ValueError, FileExistsError) as e:
+        raise RunSetupError(str(e)) from None
+    utils.configure_threads()
+    utils.seed_everything(config.seed)
+
+    ds = OfflineDataset.from_minari(config.dataset, minari_path=config.minari_path, device=device,
+                                    clip_actions=config.clip_actions)
+    spec = DatasetSpec.from_dataset(ds)
+    if resuming:  # rebuild exactly the agent that was checkpointed
+        agent = algo.make_agent(spec, device=device, dataset=ds, **recorded["config"])
+    else:
+        overrides = {"batch_size": config.batch, **config.overrides} if config.batch else config.overrides
+        agent = algo.make_agent(spec, device=device, preset=config.preset, dataset=ds, **overrides)
+    sampler = algos.sampler_for(algo, ds, agent, config.seed)
+    if config.compile:  # torch.compile the loss (forward and backward); eager stays the default
+        training.compile_agent(agent)
+    kept = episode_filter_of(sampler)
+    utils.prepare_out_dir(out, overwrite=config.overwrite, resume=resuming)
+    utils.write_json(out / "run.json", run_record(config, agent.config, spec, device, episode_filter=kept))
+    print(f"training {config.algo} on {config.dataset} ({len(ds)} transitions, {ds.n_episodes} episodes) for "
+          f"{config.steps} steps on {device}; writing to {out}")
+    if kept:
+        print(episode_filter_text(kept))
+    try:
+        res = training.train(agent, sampler, config.steps, out_dir=out, eval_env=spec.make_env,
+                             eval_every=config.eval_every, eval_episodes=config.eval_episodes,
+                             final_episodes=config.final_episodes, seed=config.seed, log_every=config.log_every,
+                             checkpoint_every=config.checkpoint_every,
+                             resume=resuming and (out / "checkpoint.pt").exists(),  # none: stopped before step 1
+                             max_abs_q=config.max_abs_q, ref_min_score=spec.ref_min_score,
+                             ref_max_score=spec.ref_max_score, tensorboard=config.tensorboard)
+    except training.TrainingDiverged as e:
+        print(f"\ntraining diverged: {e}", file=sys.stderr)
+        return RunResult(out, None, diverged=str(e))
+    final = res["final"] or {}
+    summary = summary_record(config, agent.config, spec, device, res, episode_filter=kept)
+    utils.write_json(out / "summary.json", summary)
+    plot_run(out, res["log"], config.algo, possible=possible_returns(ds, spec.max_episode_steps),
+             final_returns=final.get("returns"), final_step=config.steps)
+    print(f"done: {training.result_line(res)}\nsummary: {out / 'summary.json'}")
+    return RunResult(out, summary)
+
+
+def possible_returns(ds, max_steps: int | None) -> tuple[float, float] | None:
+    """What an episode's return can be, if the environment pays what the data's rewards span:
+    [T * min(r_min, 0), T * max(r_max, 0)] for episodes of at most T steps ([0, 500] on CartPole)."""
+    if not max_steps or len(ds) == 0:
+        return None
+    r_min, r_max = float(ds.rewards.min()), float(ds.rewards.max())
+    return max_steps * min(r_min, 0.0), max_steps * max(r_max, 0.0)
+
+
+def episode_filter_of(sampler: Any) -> dict[str, Any] | None:
+    """Which episodes a run trains on when its algorithm keeps only some (bc's `top_fraction`): the record of
+    `OfflineDataset.top_episodes` on the sampler's data; None when it trains on all of them."""
+    return getattr(getattr(sampler, "dataset", None), "metadata", {}).get("episode_filter")
+
+
+def episode_filter_text(kept: dict[str, Any]) -> str:
+    """One line for the console: what `episode_filter_of` kept."""
+    return (f"keeping the best {kept['top_fraction']:g} of the episodes by return: {kept['episodes_kept']} of "
+            f"{kept['episodes_total']} episodes, {kept['transitions_kept']} of {kept['transitions_total']} "
+            f"transitions, return >= {kept['return_threshold']:.6g} (mean {kept['kept_return_mean']:.6g}, the "
+            f"data's {kept['return_mean']:.6g})")
+
+
+def run_record(config: RunConfig, agent_config, spec, device,
+               episode_filter: dict[str, Any] | None = None) -> dict[str, Any]:
+    """run.json of a run folder (what `evaluate`, `resume` and `load_run` read); `episode_filter`
+    (`episode_filter_of`) when the run trained on some of the episodes only."""
+    run = {"algo": config.algo, "args": {k: getattr(config, k) for k in RUN_ARGS}, "device": str(device),
+           "config": dataclasses.asdict(agent_config), "spec": dataclasses.asdict(spec)}
+    if episode_filter is not None:
+        run["episode_filter"] = episode_filter
+    return run
+
+
+def summary_record(config: RunConfig, agent_config, spec, device, res: dict[str, Any],
+                   episode_filter: dict[str, Any] | None = None) -> dict[str, Any]:
+    """summary.json of a run folder.
+
+    Speed: `train_steps_per_s` is the steady state (the steps after the first log window, over their
+    seconds), `warmup_seconds` / `warmup_steps` the first log window (allocations, torch.compile's
+    compilation), `train_steps_per_s_overall` all steps over all training seconds (`train_seconds`);
+    evaluations and checkpoints are not training time. Returns: `final_*` is the final evaluation
+    (`final_episodes` episodes after the last step); `last_eval_*` is the last periodic evaluation
+    (`last_eval_episodes` episodes at step `last_eval_step`), where the curve of training_curves.png ends.
+    """
+    from offline_rl.utils import versions
+
+    final = res["final"] or {}
+    last = res.get("last_eval") or {}
+    speed_and_last_eval = {
+        "train_steps_per_s_overall": res.get("train_steps_per_s_overall"),
+        "warmup_seconds": res.get("warmup_seconds"), "warmup_steps": res.get("warmup_steps"),
+        "last_eval_step": last.get("step"), "last_eval_episodes": last.get("episodes"),
+        "last_eval_return_mean": last.get("return_mean"), "last_eval_return_std": last.get("return_std")}
+    run = run_record(config, agent_config, spec, device)
+    return {**({"episode_filter": episode_filter} if episode_filter is not None else {}),
+        "algo": config.algo, "dataset": config.dataset, "seed": config.seed, "device": run["device"],
+        "steps": config.steps, "config": run["config"], "run_args": run["args"],
+        "train_steps_per_s": res["train_steps_per_s"], "train_seconds": res["train_seconds"], **speed_and_last_eval,
+        "final_return_mean": final.get("return_mean"), "final_return_std": final.get("return_std"),
+        "final_normalized_score": final.get("normalized_mean"), "final_normalized_std": final.get("normalized_std"),
+        "final_returns": final.get("returns"), "final_episodes": final.get("episodes"),
+        "eval_episodes_per_s": final.get("episodes_per_s"), "eval_steps_per_s": final.get("steps_per_s"),
+        "max_episode_steps": spec.max_episode_steps, "curves": res["log"], "versions": versions(),
+    }
+
+
+def plot_run(out: Path, log: dict, title: str, possible: tuple[float, float] | None = None,
+             final_returns: Sequence[float] | None = None, final_step: int | None = None) -> Path:
+    """OUT/training_curves.png (`offline_rl.plotting.training_curves`)."""
+    from offline_rl import plotting
+
+    return plotting.training_curves(log, title, out / "training_curves.png", possible=possible,
+                                    final_returns=final_returns, final_step=final_step)
+
+
+def load_run(run_dir: str | Path, device=None):
+    """Rebuild a finished run's agent from its folder: (agent, spec, run dict)."""
+    from offline_rl import algos
+    from offline_rl.data import DatasetSpec
+    from offline_rl.training import load_checkpoint
+    from offline_rl.utils import get_device
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "run.json").exists():
+        raise RunSetupError(f"{run_dir} holds no run.json; is it the --out folder of `offline-rl train`?")
+    run = read_run(run_dir)
+    device = get_device(device)
+    spec = DatasetSpec(**run["spec"])
+    agent = algos.get_algo(run["algo"]).make_agent(spec, device=device, **run["config"])
+    agent.load_state_dict(load_checkpoint(run_dir / "checkpoint.pt", map_location=device)["agent"])
+    return agent, spec, run
+
+
+# ---------------------------------------------------------------------- several seeds
+def seeds_dir(config: RunConfig, seeds: Sequence[int]) -> Path:
+    """The folder of a multi-seed run: `out`, else runs/<algo>_<dataset>_seeds<first>-<last>."""
+    return Path(config.out or Path("runs") / f"{config.algo}_{config.dataset.replace('/', '_')}_seeds"
+                                             f"{_seeds_label(list(seeds))}")
+
+
+def train_seeds(config: RunConfig, seeds: Sequence[int]) -> SeedsResult:
+    """`offline-rl train ALGO ... --seeds 0,1,2,3`: the seeds of `config` (its `seed` is ignored) trained
+    stacked in one process where the algorithm allows (`offline_rl.stacked`), else one run after another.
+    Writes `DIR/seed_N/` (ordinary run folders) and `DIR/summary.json`; a seed that diverges keeps its
+    last good checkpoint and is marked failed."""
+    return _train_seeds(config, list(seeds), recorded=None)
+
+
+def resume_seeds(folder: str | Path, seeds: Sequence[int], steps: int | None = None, **options: Any) -> SeedsResult:
+    """Continue a multi-seed run in `folder` (its seed_N/ folders; `steps` may extend it). Stacked seeds all
+    need their run.json; one after another, a seed that never started trains from its first step."""
+    folder = Path(folder)
+    seeds = list(seeds)
+    recorded = {s: read_run(folder / f"seed_{s}") for s in seeds if (folder / f"seed_{s}" / "run.json").exists()}
+    if not recorded:
+        raise RunSetupError(f"{folder} holds no seed_N/run.json for seeds {seeds}: nothing to resume; train them "
+                            "without resuming")
+    config = config_from_run(next(iter(recorded.values())), folder, steps, **options)
+    return _train_seeds(config, seeds, recorded)
+
+
+def _train_seeds(config: RunConfig, seeds: list[int], recorded: dict[int, dict] | None) -> SeedsResult:
+    from offline_rl import algos
+    from offline_rl.data import DatasetSpec, OfflineDataset
+    from offline_rl.utils import configure_threads, get_device, versions, write_json
+
+    out = seeds_dir(config, seeds)
+    check_tensorboard(config.tensorboard)
+    try:
+        algo = algos.get_algo(config.algo)
+    except ValueError as e:
+        raise RunSetupError(str(e)) from None
+    t_start, load_start = time.perf_counter(), os.getloadavg()
+    reason = None
+    if config.compile:
+        reason = "--compile: compiled runs one after another (the eager stacked step is faster than a compiled vmap)"
+    if reason is None and recorded is not None and len(recorded) < len(seeds):
+        reason = f"seed(s) {[s for s in seeds if s not in recorded]} never started: they train from step 0"
+    agents = samplers = spec = device = None
+    if reason is None:
+        configure_threads()
+        device = get_device(config.device)
+        ds = OfflineDataset.from_minari(config.dataset, minari_path=config.minari_path, device=device,
+                                        clip_actions=config.clip_actions)
+        spec = DatasetSpec.from_dataset(ds)
+        agents, samplers = _build_seeds(algo, config, seeds, ds, spec, device, recorded)
+        reason = _why_not_stacked(agents, samplers)
+    if reason is not None:
+        print(f"training seeds {seeds} one after another ({reason})")
+        results = []
+        for s in seeds:
+            folder = out / f"seed_{s}"
+            if recorded is not None and s in recorded:
+                res = resume(folder, steps=config.steps, device=config.device, compile=config.compile,
+                             clip_actions=config.clip_actions, tensorboard=config.tensorboard)
+            else:
+                seed_config = dataclasses.replace(config, seed=s, out=str(folder))
+                if recorded is not None:  # resuming: a seed that never started may have left an empty folder
+                    seed_config.overwrite = True
+                res = train_run(seed_config)
+            results.append(_seed_result(folder, s, 0 if res.ok else 1, res.diverged))
+        mode = "sequential"
+    else:
+        print(f"training {len(seeds)} seeds of {config.algo} stacked in one process on {config.dataset} "
+              f"({len(ds)} transitions) for {config.steps} steps; writing to {out}/seed_N")
+        kept = episode_filter_of(samplers[0])  # the seeds share one filtered dataset
+        if kept:
+            print(episode_filter_text(kept))
+        results = _train_stacked_runs(config, seeds, agents, samplers, spec, device, out, resuming=recorded is not None)
+        mode = "stacked"
+    wall = time.perf_counter() - t_start
+    summary = seeds_summary(config.algo, config.dataset, seeds, results, mode, config.steps)
+    summary.update({"wall_seconds": wall, "load_average_start": load_start, "load_average_end": os.getloadavg()})
+    summary["versions"] = versions()
+    write_json(out / "summary.json", summary)
+    fr = summary["final_return"]
+    msg = f"{len(seeds)} seeds ({mode}): {summary['train_seed_steps_per_s'] or 0:.0f} seed-steps/s"
+    if fr:
+        msg += f"; final return {fr['mean']:.1f} +- {fr['std']:.1f} over seeds"
+    print(f"{msg}\nsummary: {out / 'summary.json'}")
+    return SeedsResult(out, summary)
+
+
+def _seeds_label(seeds: list[int]) -> str:
+    return f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else "_".join(map(str, seeds))
+
+
+def _build_seeds(algo, config: RunConfig, seeds, ds, spec, device, recorded):
+    """Each seed's agent and sampler, built as `train_run` builds them for that seed."""
+    from offline_rl import algos
+    from offline_rl.utils import seed_everything
+
+    agents, samplers = [], []
+    for s in seeds:
+        seed_everything(s)
+        if recorded is not None:
+            agent = algo.make_agent(spec, device=device, dataset=ds, **recorded[s]["config"])
+        else:
+            overrides = {"batch_size": config.batch, **config.overrides} if config.batch else config.overrides
+            agent = algo.make_agent(spec, device=device, preset=config.preset, dataset=ds, **overrides)
+        agents.append(agent)
+        samplers.append(algos.sampler_for(algo, ds, agent, s))
+    return agents, samplers
+
+
+def _why_not_stacked(agents, samplers) -> str | None:
+    from offline_rl.stacked import why_not_stackable
+
+    reason = why_not_stackable(agents[0])
+    if reason is None and not hasattr(samplers[0], "sample_indices"):
+        reason = f"its sampler {type(samplers[0]).__name__} does not draw transitions"
+    if reason is None and len({dataclasses.astuple(a.config) for a in agents}) > 1:
+        reason = "the seeds' configs differ"
+    return None if reason is None else f"{type(agents[0]).__name__} does not stack: {reason}"
+
+
+def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device, out: Path,
+                        resuming: bool) -> list[dict]:
+    """The stacked training of `train_seeds`, writing each seed's run folder as `train_run` does."""
+    from offline_rl.stacked import train_stacked
+    from offline_rl.utils import prepare_out_dir, write_json
+
+    dirs = [out / f"seed_{s}" for s in seeds]
+    seed_configs = [dataclasses.replace(config, seed=s, out=str(d)) for s, d in zip(seeds, dirs)]
+    for d, c, agent, sampler in zip(dirs, seed_configs, agents, samplers):
+        prepare_out_dir(d, overwrite=config.overwrite, resume=resuming)
+        write_json(d / "run.json", run_record(c, agent.config, spec, device, episode_filter=episode_filter_of(sampler)))
+    # Ctrl-C (TrainingInterrupted) propagates to the caller, which says what was saved and how to continue
+    res = train_stacked(agents, samplers, config.steps, seeds=seeds, out_dirs=dirs, eval_env=spec.make_env,
+                        eval_every=config.eval_every, eval_episodes=config.eval_episodes,
+                        final_episodes=config.final_episodes, log_every=config.log_every,
+                        checkpoint_every=config.checkpoint_every, resume=resuming,
+                        max_abs_q=config.max_abs_q, ref_min_score=spec.ref_min_score,
+                        ref_max_score=spec.ref_max_score, tensorboard=config.tensorboard)
+    results = []
+    for d, s, c, agent, sampler, r in zip(dirs, seeds, seed_configs, agents, samplers, res):
+        if r["diverged"]:
+            print(f"seed {s}: training diverged: {r['diverged']}", file=sys.stderr)
+            results.append(_seed_result(d, s, 1, r["diverged"]))
+            continue
+        write_json(d / "summary.json", summary_record(c, agent.config, spec, device, r,
+                                                      episode_filter=episode_filter_of(sampler)))
+        plot_run(d, r["log"], config.algo)
+        results.append(_seed_result(d, s, 0))
+    return results
+
+
+def _seed_result(folder: Path, seed: int, rc: int, message: str | None = None) -> dict[str, Any]:
+    """One seed's line in DIR/summary.json (read from its run folder)."""
+    from offline_rl.utils import read_json
+
+    row: dict[str, Any] = {"seed": seed, "dir": folder.name, "status": "ok" if rc == 0 else "failed",
+                           "final_return_mean": None, "final_normalized_score": None, "train_steps_per_s": None,
+                           "train_seconds": None, "steps": None}
+    if rc == 0 and (folder / "summary.json").exists():
+        s = read_json(folder / "summary.json")
+        row.update({k: s.get(k) for k in ("final_return_mean", "final_normalized_score", "train_steps_per_s",
+                                          "train_seconds", "steps")})
+    else:
+        row["error"] = message or f"exit status {rc}"
+    return row
+
+
+def aggregate(values: Sequence[float | None]) -> dict[str, Any] | None:
+    """{"mean", "std" (over seeds, ddof 0), "n", "values"} of the values that are not None; None if none are."""
+    vals = [float(v) for v in values if v is not None]
+    if not vals:
+        return None
+    return {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "n": len(vals), "values": vals}
+
+
+def seeds_summary(algo: str, dataset: str, seeds: list[int], results: list[dict], mode: str,
+                  steps: int) -> dict[str, Any]:
+    """DIR/summary.json of `train_seeds`: per-seed rows, mean +- std over seeds, seed-steps per second."""
+    ok = [r for r in results if r["status"] == "ok"]
+    if mode == "stacked":  # the seeds trained at the same time: seeds x steps over one training time
+        secs = max((r["train_seconds"] or 0.0) for r in ok) if ok else 0.0
+    else:  # one after another: the sum of their training times
+        secs = sum((r["train_seconds"] or 0.0) for r in ok)
+    done = sum(r["steps"] or 0 for r in ok)
+    return {"algo": algo, "dataset": dataset, "seeds": seeds, "mode": mode, "steps": steps, "runs": results,
+            "final_return": aggregate([r["final_return_mean"] for r in ok]),
+            "final_normalized": aggregate([r["final_normalized_score"] for r in ok]),
+            "train_seed_steps_per_s": done / secs if secs > 0 else None, "train_seconds": secs}
+
+
+__all__ = ["RUN_ARGS", "RunConfig", "RunResult", "RunSetupError", "SeedsResult", "config_from_run", "load_run",
+           "read_run", "resume", "resume_seeds", "run_record", "seeds_summary", "summary_record", "train_run",
+           "train_seeds"]
