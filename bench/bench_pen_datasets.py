@@ -1,0 +1,124 @@
+"""BC, filtered BC and IQL on three pen datasets, one question: when does offline RL beat (filtered) imitation?
+
+The datasets (../shared/data/README.md): expert episodes only (imitation is optimal), `dapg/pen/mixed-v0`
+(whole episodes expert or medium: filtering by return can find the good ones) and `dapg/pen/switch-v0`
+(every episode alternates expert and medium segments: the return cannot tell good steps from bad ones).
+The methods, one set of hyper-parameters each on all three datasets: BC (preset `tutorial`), %BC (the same BC
+on the best `--top-fraction` of the episodes by return, `--set top_fraction=F`, the Decision Transformer
+paper's filtered BC) and IQL (preset `tutorial`). Every run is `offline-rl train ...` through
+`offline_rl.course.pen.train_run` at the tutorial's protocol (50k iterations, 20 evaluation episodes every
+1,000, 100 final episodes); seed S evaluates on the same episodes whatever the method (`training.eval_seed`).
+Runs whose summary.json exists are reused, interrupted ones resume, so the script continues where it stopped.
+
+    python bench/bench_pen_datasets.py --minari-path ../shared/data/minari    # -> bench/results/pen_datasets.json
+    python bench/bench_pen_datasets.py --minari-path DIR --steps 2000 --seeds 0 --runs /tmp/pd --json /tmp/pd.json
+    python bench/bench_pen_datasets.py --markdown          # the table of the record, nothing trained
+
+The record holds every run's row (`pen.record_row`, read from its summary.json) and, per dataset and method,
+the final normalized score's mean +- std over seeds (ddof 0) with the per-seed values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+DATASETS = ("dapg/pen/expert-25ep-v0", "dapg/pen/mixed-v0", "dapg/pen/switch-v0")
+METHODS = {  # name -> (algo, preset, config overrides); top_fraction is filled in from --top-fraction
+    "BC": ("bc", "tutorial", {}),
+    "%BC": ("bc", "tutorial", {"top_fraction": None}),
+    "IQL": ("iql", "tutorial", {}),
+}
+
+
+def jobs(args) -> list[tuple[str, dict]]:
+    """(method, `pen.train_run` job) per (seed, dataset, method), seed by seed (a partial record is whole seeds)."""
+    out = []
+    for seed in args.seeds:
+        for dataset in args.datasets:
+            for method in args.methods:
+                algo, preset, overrides = METHODS[method]
+                overrides = {k: (args.top_fraction if v is None else v) for k, v in overrides.items()}
+                name = f"{dataset.split('/')[-1]}_{method.replace('%', 'pct')}_s{seed}"
+                out.append((method, {"algo": algo, "dataset": dataset, "out": str(Path(args.runs) / name), "seed": seed,
+                            "preset": preset, "minari_path": args.minari_path, "steps": args.steps,
+                            "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+                            "final_episodes": args.final_episodes, "overrides": overrides}))
+    return out
+
+
+def summarize(rows: list[dict]) -> dict[str, dict[str, dict]]:
+    """{dataset: {method: {"mean", "std", "n", "values"}}} of the final normalized scores."""
+    from offline_rl.runs import aggregate
+
+    table: dict[str, dict[str, dict]] = {}
+    for row in rows:
+        table.setdefault(row["dataset"], {}).setdefault(row["method"], []).append(row["final_normalized_score"])
+    return {d: {m: aggregate(v) for m, v in ms.items()} for d, ms in table.items()}
+
+
+def markdown(record: dict) -> str:
+    methods = [m for m in METHODS if any(m in ms for ms in record["summary"].values())]
+    lines = ["| data | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for dataset, ms in record["summary"].items():
+        cells = [f"{ms[m]['mean']:.1f} ± {ms[m]['std']:.1f} (n={ms[m]['n']})" if ms.get(m) else "-" for m in methods]
+        lines.append(f"| `{dataset}` | " + " | ".join(cells) + " |")
+    p = record["protocol"]
+    lines.append(f"\nFinal normalized score (D4RL scale), {p['final_episodes']} episodes after {p['steps']} steps, "
+                 f"mean ± std over seeds {record['seeds']}; %BC keeps the best {record['top_fraction']:g} of the "
+                 f"episodes by return.")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--minari-path", default=os.environ.get("MINARI_DATASETS_PATH"),
+                   help="a folder of Minari datasets holding the three (e.g. ../shared/data/minari)")
+    p.add_argument("--datasets", nargs="*", default=list(DATASETS))
+    p.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS))
+    p.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
+    p.add_argument("--steps", type=int, default=50_000)
+    p.add_argument("--eval-every", type=int, default=1000)
+    p.add_argument("--eval-episodes", type=int, default=20)
+    p.add_argument("--final-episodes", type=int, default=100)
+    p.add_argument("--top-fraction", type=float, default=0.25)
+    p.add_argument("--workers", type=int, default=1, help="runs trained at once (one process, one thread each)")
+    p.add_argument("--runs", default=str(HERE / "runs" / "pen_datasets"), help="the run folders")
+    p.add_argument("--json", default=str(HERE / "results" / "pen_datasets.json"))
+    p.add_argument("--markdown", action="store_true", help="print the record's table; train nothing")
+    args = p.parse_args(argv)
+    if args.markdown:
+        print(markdown(json.loads(Path(args.json).read_text())))
+        return 0
+    if not args.minari_path:
+        p.error("--minari-path DIR (a folder of Minari datasets holding the pen sets) is required")
+    from offline_rl.course import pen
+    from offline_rl.parallel import run_parallel
+    from offline_rl.utils import versions, write_json
+
+    todo = jobs(args)
+    t0, load_start = time.perf_counter(), os.getloadavg()
+    got = run_parallel(pen.train_run, [job for _, job in todo], workers=args.workers, desc="pen runs")
+    rows = [{**row, "dataset": job["dataset"], "method": method} for (method, job), row in zip(todo, got)]
+    record = {"datasets": args.datasets, "methods": args.methods, "seeds": args.seeds,
+              "top_fraction": args.top_fraction,
+              "protocol": {k: getattr(args, k) for k in ("steps", "eval_every", "eval_episodes", "final_episodes")},
+              "presets": {m: {"algo": a, "preset": pr, "overrides": o} for m, (a, pr, o) in METHODS.items()
+                          if m in args.methods},
+              "summary": summarize(rows), "runs": rows, "workers": args.workers,
+              "bench_seconds": time.perf_counter() - t0, "load_average_start": load_start,
+              "load_average_end": os.getloadavg(), "versions": versions(),
+              "command": "python bench/bench_pen_datasets.py " + " ".join(sys.argv[1:] if argv is None else argv)}
+    write_json(args.json, record)
+    print(markdown(record))
+    print(f"record: {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
