@@ -140,8 +140,11 @@ def speed_ab(args) -> dict:
 
     ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path)
     spec = DatasetSpec.from_dataset(ds)
-    variants = {"ours": {}, "ours_compiled": {"compile": True}} if args.compile_ab else {"ours": {}}
-    agents = {k: make_agent(spec, **kw) for k, kw in variants.items()}
+    from offline_rl.training import compile_agent
+
+    agents = {"ours": make_agent(spec)}
+    if args.compile_ab:  # what `offline-rl train --compile` applies
+        agents["ours_compiled"] = compile_agent(make_agent(spec))
     sampler = make_sampler(ds, agents["ours"], seed=0)  # what `offline-rl train iql` samples with
 
     def ours_block(agent, n: int, name: str = "") -> float:

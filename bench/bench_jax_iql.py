@@ -160,7 +160,7 @@ def iql_losses(params, q_target, batch: dict, hp: dict) -> tuple[Any, dict]:
     log_prob = (normal_lp - log_det).sum(-1) - actions.shape[-1] * math.log(hp["max_action"])
     loss_pi = -(weights * log_prob).mean()
     metrics = {"loss_v": loss_v, "loss_q": loss_q, "loss_pi": loss_pi, "q_mean": sg(q).mean(),
-               "q_max": sg(q).max(), "v_mean": sg(v).mean(), "adv_mean": adv.mean(), "weight_mean": weights.mean()}
+               "q_data_max": sg(q).max(), "v_mean": sg(v).mean(), "adv_mean": adv.mean(), "weight_mean": weights.mean()}
     return loss_v + loss_q + loss_pi, metrics
 
 

@@ -302,8 +302,10 @@ def compile_check(spec, ds, steps: int) -> dict:
     perm = torch.randperm(agents[0].config.batch_size, generator=torch.Generator().manual_seed(1))
     fields = ("observations", "actions", "rewards", "next_observations", "terminations")
 
+    from offline_rl.algos.protocol import trained_parameters
+
     def diff(a, b) -> float:
-        return max((p - q).abs().max().item() for p, q in zip(a.parameters(), b.parameters()))
+        return max((p - q).abs().max().item() for p, q in zip(trained_parameters(a), trained_parameters(b)))
 
     marks = sorted({m for m in (1, 10, 50, 100, 200) if m < steps} | {steps})
     compiled, reordered, done = {}, {}, 0
@@ -316,7 +318,7 @@ def compile_check(spec, ds, steps: int) -> dict:
         compiled[str(mark)], reordered[str(mark)] = diff(agents[0], agents[1]), diff(agents[0], agents[2])
     print(f"max |parameter difference| after N steps: compiled vs eager {compiled}; eager vs eager on reordered "
           f"rows {reordered}", flush=True)
-    scale = max(p.abs().max().item() for p in agents[0].parameters())
+    scale = max(p.abs().max().item() for p in trained_parameters(agents[0]))
     return {"max_abs_param_diff_after_steps": compiled, "eager_reordered_rows_diff_after_steps": reordered,
             "max_abs_param": scale}
 

@@ -21,14 +21,7 @@
 import numpy as np
 
 from offline_rl.algos.bc import BehavioralCloning
-from offline_rl.algos.irl import (
-    LinearIRL,
-    LinearIRLConfig,
-    MaxEntIRL,
-    MaxEntIRLConfig,
-    projection_step,
-    state_visitation,
-)
+from offline_rl.algos.irl import LinearIRL, LinearIRLConfig, MaxEntIRL, projection_step
 from offline_rl.course import LessonReport, claims, lesson_args, recap, recap_claims, show_source
 from offline_rl.gridworld import GridWorld
 from offline_rl.parallel import run_parallel
@@ -99,7 +92,6 @@ def solver(w: np.ndarray):
 
 
 optimal = recap.optimal_action_sets(expert_vi.q)
-non_goal = np.arange(grid.n_states) != grid.goal
 irl_runs = []
 for seed in SEEDS:
     irl = LinearIRL(LinearIRLConfig(gamma=GAMMA, n_iterations=IRL_ITERATIONS, seed=seed))
@@ -113,11 +105,10 @@ for seed in SEEDS:
 # minus the distance to the goal is positive).
 
 # %% tags=["harness"]
-recap_claims.report_tiny_irl(report, irl_runs, SEEDS, n_states=int(non_goal.sum()))
+recap_claims.report_tiny_irl(report, irl_runs, SEEDS, n_states=grid.n_states - 1)  # all but the goal
 
 # %%
-report.figure(recap.plot_tiny_irl(irl_runs[0]["w"], grid.reward, irl_runs[0]["policy"], irl_runs[0]["seed"],
-                                  args.out / "tiny_irl.png"),
+report.figure(recap_claims.plot_tiny_irl(irl_runs[0], grid, args.out / "tiny_irl.png"),
               "the right map is not the true reward on the left (negative cells where the first, random policy "
               "went), yet its red arrows lead to the goal (4, 4) from every cell, as the expert does")
 
@@ -140,9 +131,7 @@ report.figure(recap.plot_tiny_irl(irl_runs[0]["w"], grid.reward, irl_runs[0]["po
 # > `tests/test_irl.py::test_a_solver_that_reads_reward_fn_s_0_solves_the_wrong_reward`.
 
 # %%
-w0 = irl_runs[0]["w"]
-shifted = np.array([w0 @ feature_fn(s, 0) for s in range(grid.n_states)])  # the newsletter's reward_fn(s, 0)
-recap_claims.report_shifted_reward(report, w0, shifted, grid.size)
+recap_claims.report_shifted_reward(report, irl_runs[0]["w"], feature_fn, grid.size)  # w vs reward_fn(s, 0)
 
 # %% [markdown]
 # ## 2. The compounding-error cliff of behavioral cloning
@@ -174,7 +163,7 @@ recap_claims.report_shifted_reward(report, w0, shifted, grid.size)
 # The code that runs: BC's loss, and the jolt.
 
 # %%
-show_source(BehavioralCloning.loss, recap.JoltState.reset)
+show_source(BehavioralCloning.losses, recap.JoltState.reset)
 
 # %%
 DEMO_EPISODES = (1, 5, 25)
@@ -221,9 +210,9 @@ report.figure(recap.plot_bc_cliff(JOLTS, lengths, args.out / "bc_cliff.png",
 
 # %%
 show_source(recap.JoltFirstObservation.reset)
-state_drop, obs_drop = recap_claims.drops_at_largest_jolt(lengths, JOLTS)  # 1 - L(j)/L(0) per seed, j = JOLTS[-1]
 
 # %% tags=["harness"]
+state_drop, obs_drop = recap_claims.drops_at_largest_jolt(lengths, JOLTS)  # 1 - L(j)/L(0) per seed, j = JOLTS[-1]
 recap_claims.report_observation_jolt(report, state_drop, obs_drop, JOLTS[-1])
 
 # %% [markdown]
@@ -279,24 +268,9 @@ show_source(MaxEntIRL.update, recap.maxent_train)
 
 # %%
 ROUNDS, REPORT_EVERY, HORIZON, TOP_ROWS = 40, 8, 12, 2
-start = np.where(non_goal, 1.0 / non_goal.sum(), 0.0)
-d_expert = state_visitation(grid.next_state, recap.tie_uniform_expert(grid, GAMMA), start, HORIZON)
-everything = np.ones(grid.n_states, dtype=bool)
-top = np.arange(grid.n_states) < TOP_ROWS * grid.size
-
-
-def fresh_maxent(seed: int) -> MaxEntIRL:
-    return MaxEntIRL(MaxEntIRLConfig(feature_dim=grid.n_states, hidden=(64, 64), lr=0.005, seed=seed))
-
-
-full_runs, top_runs, continued = [], [], []
-for seed in SEEDS:
-    net = fresh_maxent(seed)
-    full_runs.append(recap.maxent_train(net, grid, d_expert, start, everything, ROUNDS, GAMMA, HORIZON, REPORT_EVERY))
-    top_runs.append(recap.maxent_train(fresh_maxent(seed), grid, d_expert, start, top, ROUNDS, GAMMA, HORIZON,
-                                       REPORT_EVERY))
-    # The newsletter's sabotage: keep training the *same* network (already fitted on the whole grid) on the top rows.
-    continued.append(recap.maxent_train(net, grid, d_expert, start, top, ROUNDS, GAMMA, HORIZON, REPORT_EVERY)[0])
+# per seed: a fresh network on the whole grid, a fresh one on the top rows, and the newsletter's sabotage (the
+# whole-grid network trained on, on the top rows); `top` is the mask of the observed cells
+full_runs, top_runs, continued, top = recap.maxent_runs(grid, SEEDS, ROUNDS, GAMMA, HORIZON, REPORT_EVERY, TOP_ROWS)
 corr_rounds, corr = recap_claims.maxent_correlations(full_runs, SEEDS)  # corr: (seeds, reports) Pearson, printed
 
 # %% [markdown]
@@ -312,15 +286,12 @@ corr_rounds, corr = recap_claims.maxent_correlations(full_runs, SEEDS)  # corr: 
 # > the goal's cell) and asks whether the reward still rises towards it. It is not run yet, and the claim
 # > stays as it is until it is.
 
-# %%
-spot = recap_claims.maxent_blind_spot(grid, full_runs, top_runs, continued, observed=top)  # shift, agree, correlate
-
 # %% tags=["harness"]
+spot = recap_claims.maxent_blind_spot(grid, full_runs, top_runs, continued, observed=top)  # shift, agree, correlate
 recap_claims.report_maxent(report, corr_rounds, corr, SEEDS, spot, TOP_ROWS)
 
 # %%
-report.figure(recap.plot_maxent(corr_rounds, corr, spot.full.mean(0), spot.top.mean(0), TOP_ROWS, spot.agree_seen,
-                                spot.agree_blind, args.out / "maxent_blind_spot.png"),
+report.figure(recap_claims.plot_maxent(corr_rounds, corr, spot, TOP_ROWS, args.out / "maxent_blind_spot.png"),
               "the left curves climbing towards a correlation of 1; then the right map below the red line, where "
               "the never-seen cells sit nearly uniformly higher than the seen ones and the goal (4, 4) no longer "
               "stands out, as it does in the middle map")

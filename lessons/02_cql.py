@@ -48,11 +48,11 @@ mc_max = [facts[s]["mc_return_max"] for s in SEEDS]
 
 # %% [markdown]
 # ## The code that runs
-# The penalty, CQL's loss (naive DQN's TD loss plus alpha times the penalty; `CQLAgent` is a `NaiveDQN`),
-# and the training step that moves the target network after every update.
+# The penalty, CQL's two loss terms and their sum (naive DQN's TD loss plus alpha times the penalty;
+# `CQLAgent` is a `NaiveDQN`), and the training step that moves the target network after every update.
 
 # %%
-show_source(cql_penalty, CQLAgent.loss, polyak_update)
+show_source(cql_penalty, CQLAgent.losses, CQLAgent.loss, polyak_update)
 
 # %% [markdown]
 # > **Where the newsletter's sketch went wrong: a target network that is never updated.** The newsletter's CQL

@@ -63,7 +63,7 @@ behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
 # > `test_iql_target_network_is_a_polyak_average_of_q`.
 
 # %%
-show_source(expectile_loss, advantage_weights, IQLAgent.losses, IQLAgent.policy)
+show_source(expectile_loss, advantage_weights, IQLAgent.losses, IQLAgent.act)
 
 # %% [markdown]
 # ## An expectile on real numbers first

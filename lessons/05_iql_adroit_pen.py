@@ -38,7 +38,6 @@
 # on the same data; `--from none` reads nothing), saying which numbers it read.
 
 # %%
-import os
 import sys
 
 from offline_rl.algos.bc import BehavioralCloning
@@ -46,7 +45,6 @@ from offline_rl.algos.iql_continuous import IQLContinuousAgent, make_agent, make
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
 from offline_rl.course import LessonReport, lesson_args, pen, pen_lesson, show_source
 from offline_rl.data import DatasetSpec, EpochSampler
-from offline_rl.evaluation import evaluate
 from offline_rl.networks import TanhNormalActor
 from offline_rl.parallel import run_parallel
 
@@ -56,7 +54,7 @@ MINARI_PATH = None  # a folder of local Minari datasets; `--minari-path DIR` set
 args = lesson_args(5, quick=QUICK, options=pen_lesson.lesson_options(DATASET, MINARI_PATH))  # + --preset, --steps...
 report = LessonReport(args)
 opts = args.options
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering
+pen_lesson.headless_rendering()  # MUJOCO_GL=egl: no display needed
 PROTOCOL, DT_PROTOCOL = pen_lesson.protocols(args.quick, opts.steps)  # full lesson: the bench's sweep protocol
 SEEDS = opts.seeds or [args.seed]
 
@@ -81,13 +79,8 @@ ds, dataset_id, minari_path, source = chosen
 NOISE = dataset_id.startswith("tiny/")
 spec = DatasetSpec.from_dataset(ds)
 facts = pen.dataset_facts(ds)
-print(f"dataset {dataset_id} ({source}): {facts['episodes']} episodes, {facts['steps']} transitions")
 env = ds.recover_environment()
-print(f"environment {env.spec.id}: observations {env.observation_space.shape}, actions {env.action_space}, "
-      f"episodes of {env.spec.max_episode_steps} steps")
-print(f"episode returns, normalized: mean {facts['normalized_mean']:.1f}; best quarter (return >= "
-      f"{facts['top_threshold_return']:.0f}) {facts['top_normalized_mean']:.1f}; the rest "
-      f"{facts['rest_normalized_mean']:.1f}")
+pen_lesson.print_data(dataset_id, source, facts, env)  # its size, its environment, its episodes' returns
 
 # %% tags=["harness"]
 pen_lesson.report_data(report, dataset_id, source, env, spec, ds, facts, PROTOCOL)
@@ -127,13 +120,11 @@ sampler = pen_lesson.report_sampler(report, ds, sampler.batch_size, args.seed)
 
 # %%
 show_source(IQLContinuousAgent.losses, expectile_loss, advantage_weights, TanhNormalActor.log_prob,
-            BehavioralCloning.loss)
-agent = make_agent(spec, device=args.torch_device, preset=opts.preset,
-                   **({"schedule_steps": PROTOCOL["steps"]} if opts.preset == "corl" else {}))
+            BehavioralCloning.losses)
+iql_over = pen_lesson.iql_overrides(opts.preset, PROTOCOL)  # corl: its schedule spans the run's steps
+agent = make_agent(spec, device=args.torch_device, preset=opts.preset, **iql_over)
 print(agent.config)
-m = agent.losses(sampler.sample())
-print(f"before training: L_V {m['loss_v'].item():.4g}, L_Q {m['loss_q'].item():.4g}, "
-      f"L_pi {m['loss_pi'].item():.4g}, mean weight {m['weight_mean'].item():.3g}")
+pen_lesson.print_losses(agent.losses(sampler.sample()))
 
 # %% [markdown]
 # ## 4. BC and IQL, trained side by side
@@ -147,11 +138,9 @@ print(f"before training: L_V {m['loss_v'].item():.4g}, L_Q {m['loss_q'].item():.
 
 # %%
 common = dict(dataset=dataset_id, minari_path=minari_path, device=args.device, reuse=not opts.fresh, **PROTOCOL)
-iql_over = {"schedule_steps": PROTOCOL["steps"]} if opts.preset == "corl" else {}
 jobs = pen_lesson.train_jobs(SEEDS, args.out / "runs", common, opts.preset, iql_over, opts.with_dt, DT_PROTOCOL)
 rows_here = run_parallel(pen.train_run, jobs, workers=1 if args.quick else opts.workers, desc="pen runs")
 iql_dir, iql_summary, bc_summaries = pen_lesson.report_runs(report, rows_here)
-log = iql_summary["curves"]
 
 # %% [markdown]
 # ### Why IQL's losses climb, from 10^2 towards 10^4 over the tutorial's 50,000 iterations (not divergence)
@@ -164,13 +153,13 @@ log = iql_summary["curves"]
 
 # %%
 refs = pen.value_references(ds, agent.config.gamma)
-curves_png = pen_lesson.plot_curves(args.out / "iql_pen_curves.png", log, refs, iql_summary, bc_summaries, facts, spec,
+curves_png = pen_lesson.plot_curves(args.out / "iql_pen_curves.png", refs, iql_summary, bc_summaries, facts, spec,
                                     PROTOCOL, agent.config.n_critics)
 report.figure(curves_png, "Q and V climbing to the dashed and dotted lines of the data's returns (top right) while "
                           "the relative TD error falls (bottom left): growing losses, a better critic")
 
 # %% tags=["harness"]
-q_end = pen_lesson.report_curves(report, log, refs, PROTOCOL, agent.config.n_critics, args.quick)
+q_end = pen_lesson.report_curves(report, iql_summary["curves"], refs, PROTOCOL, agent.config.n_critics, args.quick)
 
 # %% [markdown]
 # ## 5. The scores over seeds
@@ -207,8 +196,7 @@ if table:
     report.figure(scores_png, "each method's dots against the dotted line (the data's mean episode) and the dashed "
                               "one (its best quarter): the bars differ only where their dots do not overlap")
 QUICK_NOTE = pen_lesson.quick_note(NOISE, spec, PROTOCOL)
-if args.quick:
-    print(f"({QUICK_NOTE}: these scores mean nothing)")
+pen_lesson.warn_quick(args.quick, QUICK_NOTE)
 
 # %% [markdown]
 # ## 6. What the advantage weights do with good and bad episodes
@@ -230,20 +218,14 @@ if args.quick:
 # %%
 iql_agent, _ = pen.load_agent(iql_dir)
 aw = pen.advantage_weights_on_data(iql_agent, ds)
-ep_top, top, threshold = pen.top_episodes(ds)
-max_w, beta_run = iql_agent.config.max_weight, iql_agent.config.beta
-split = pen.weight_split(aw["weight"], top, max_w)
-by_beta = pen.weights_at_betas(aw["advantage"], top, pen.WEIGHT_BETAS, max_w)
-here = pen.weights_at_betas(aw["advantage"], top, (beta_run,), max_w)[beta_run]
-pen_lesson.record_weights(report, aw, split, here, by_beta, q_end, max_w)
-weights_png = pen_lesson.plot_weights(args.out / "advantage_weights.png", ds, ep_top, top, aw, split, by_beta, max_w,
-                                      beta_run, iql_agent.config.expectile)
+wts = pen_lesson.weights_on_data(report, ds, aw, iql_agent.config, q_end)  # best quarter vs the rest, every beta
+weights_png = pen_lesson.plot_weights(args.out / "advantage_weights.png", ds, wts)
 report.figure(weights_png, "the orange (best-quarter) weights sitting right of the blue ones in the middle panel, "
                            "and on the right how the best quarter's share of the weight grows with beta past its "
                            "dotted share of the data")
 
 # %% tags=["harness"]
-pen_lesson.report_weights(report, aw, split, here, by_beta, beta_run, args.quick, NOISE)
+pen_lesson.report_weights(report, wts, args.quick, NOISE)
 
 # %% [markdown]
 # ## 7. The two knobs: the inverse temperature beta and the expectile tau
@@ -256,7 +238,7 @@ pen_lesson.report_weights(report, aw, split, here, by_beta, beta_run, args.quick
 # %%
 grid, sp = pen_lesson.report_sweep(report, record, record_path)
 if grid:
-    report.figure(pen_lesson.plot_sweep(args.out / "beta_tau_sweep.png", grid, record, sp, lo, split),
+    report.figure(pen_lesson.plot_sweep(args.out / "beta_tau_sweep.png", grid, record, sp, lo, wts.split),
                   "which (beta, tau) points rise above the dotted data's-mean line and the dashed BC line on the "
                   "left, and on the right whether more weight on the best quarter goes with a higher score")
     pen_lesson.report_sweep_claims(report, grid, record, sp)  # the best cell; beta only moves the actor
@@ -280,23 +262,15 @@ if grid:
 # > (3) Read alone, its loss curve (L_Q rising for the whole run) looks like divergence; section 4 shows it
 # > is the value scale.
 
-# %%
-pen_lesson.print_final_score(iql_summary, spec, QUICK_NOTE if args.quick else None)
-
 # %% tags=["harness"]
+pen_lesson.print_final_score(iql_summary, spec, QUICK_NOTE if args.quick else None)
 pen_lesson.report_final(report, iql_summary, iql_agent.policy(), spec, PROTOCOL, table, dataset_id)
 
 # %%
 try:
-    from offline_rl.video import record_episode_with_return
-
-    video, ret, n = record_episode_with_return(iql_agent.policy(), spec, args.out / "iql_pen_episode.gif",
-                                               seed=args.seed, width=120 if args.quick else 320,
-                                               height=120 if args.quick else 320)
+    video, ret, n = pen_lesson.render_episode(iql_agent.policy(), spec, args.out, seed=args.seed, quick=args.quick)
     report.figure(video, "whether the hand turns the pen to the goal orientation and holds it there, or drops it")
-    one = evaluate(iql_agent.policy(), spec.make_env, episodes=1, num_envs=1, seed=args.seed)
-    report.claim("the rendered episode is the evaluated one", abs(one.mean - ret) < 1e-6 * max(1.0, abs(ret)),
-                 f"rendered return {ret:.2f} over {n} steps, evaluate() {one.mean:.2f}")
+    pen_lesson.report_rendered_episode(report, iql_agent.policy(), spec, ret, n, seed=args.seed)
 except (RuntimeError, ValueError) as e:  # no OpenGL (or no MP4 writer) here: say so, do not fail
     print(f"no video: {e}")
     report.add("video_error", str(e))

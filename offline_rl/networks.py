@@ -51,6 +51,15 @@ class ObsNormalizer(nn.Module):
     def identity(cls, dim: int) -> "ObsNormalizer":
         return cls(torch.zeros(dim), torch.ones(dim), enabled=False)
 
+    @classmethod
+    def for_data(cls, dim: int, mean: torch.Tensor | Sequence[float] | None, std: torch.Tensor | Sequence[float] | None,
+                 enabled: bool) -> "ObsNormalizer":
+        """An agent's normalizer: the data's statistics when given (else 0 and 1, which a checkpoint's state
+        then replaces), on when `enabled` (the agent's `config.normalize_obs`)."""
+        if mean is None:
+            mean, std = torch.zeros(dim), torch.ones(dim)
+        return cls(mean, std, enabled=enabled)
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.mean) / self.std if self.enabled else obs
 

@@ -455,7 +455,7 @@ def _why_not_stacked(agents, samplers) -> str | None:
 def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device, out: Path,
                         resuming: bool) -> list[dict]:
     """The stacked training of `train_seeds`, writing each seed's run folder as `train_run` does."""
-    from offline_rl.stacked import train_stacked
+    from offline_rl.training import train_agents
     from offline_rl.utils import prepare_out_dir, write_json
 
     dirs = [out / f"seed_{s}" for s in seeds]
@@ -464,7 +464,7 @@ def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device
         prepare_out_dir(d, overwrite=config.overwrite, resume=resuming)
         write_json(d / "run.json", run_record(c, agent.config, spec, device, episode_filter=episode_filter_of(sampler)))
     # Ctrl-C (TrainingInterrupted) propagates to the caller, which says what was saved and how to continue
-    res = train_stacked(agents, samplers, config.steps, seeds=seeds, out_dirs=dirs, eval_env=spec.make_env,
+    res = train_agents(agents, samplers, config.steps, seeds=seeds, out_dirs=dirs, eval_env=spec.make_env,
                         eval_every=config.eval_every, eval_episodes=config.eval_episodes,
                         final_episodes=config.final_episodes, log_every=config.log_every,
                         checkpoint_every=config.checkpoint_every, resume=resuming,

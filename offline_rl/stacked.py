@@ -16,13 +16,15 @@ Why the K stacked seeds are the K single runs (to float round-off; tests/test_st
 - each seed keeps its own sampler (same seed, same batches as its single run) and its own initial weights
   (the agent built after `seed_everything(seed)`, as `offline-rl train` builds it).
 
-What stacks: an agent following the training protocol (`offline_rl.training`) whose update is
-`loss(batch)` -> backward -> one elementwise optimizer step (Adam, AdamW or SGD) -> Polyak of `q_target`
-towards `q` at `config.target_tau` (when it has a `q_target`), with no dropout (vmap would draw the K seeds'
-masks from one random stream, so the seeds would not repeat their single runs). Two extras of the
-agents here are mirrored: continuous IQL's actor learning-rate schedule (`actor_lr()` and `step`) and
-behavioral cloning's `config.grad_clip` (clipped per seed). `why_not_stackable(agent)`
-says why an agent does not stack; `offline-rl train --seeds` then trains the seeds one after another.
+What stacks: an agent following the agent protocol (`offline_rl.algos.protocol`) whose update is
+`loss(batch)` -> backward -> one elementwise optimizer step (Adam, AdamW or SGD) -> Polyak of its
+`target_networks()` at `config.target_tau`, with no dropout (vmap would draw the K seeds' masks from one
+random stream, so the seeds would not repeat their single runs). The rest of an update comes from the agent's
+protocol hooks, not from special cases here: its `learning_rates()` schedule (continuous IQL's cosine actor
+learning rate) and its `max_grad_norm()` (behavioral cloning's `grad_clip`, clipped per seed).
+`why_not_stackable(agent)` says why an agent does not stack; `offline-rl train --seeds` then trains the seeds
+one after another.
+The training loop (`offline_rl.training.train_agents`) is the one of a single run, driving a StackedAgents.
 
     stacked = StackedAgents([make_agent(spec) for seed in seeds])     # each built after seed_everything(seed)
     sampler = StackedSampler([EpochSampler(ds, 256, seed=s) for s in seeds])
@@ -33,32 +35,14 @@ says why an agent does not stack; `offline-rl train --seeds` then trains the see
 from __future__ import annotations
 
 import dataclasses
-import math
-from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import torch
 import torch.nn as nn
 from torch.func import functional_call, vmap
 
+from offline_rl.algos import protocol
 from offline_rl.data import Batch
-from offline_rl.evaluation import evaluate
-from offline_rl.training import (
-    ProgressFiles,
-    StopOnSignal,
-    TrainClock,
-    TrainingDiverged,
-    TrainingInterrupted,
-    TrainLog,
-    check_window,
-    eval_label,
-    eval_seed,
-    read_checkpoint_into,
-    record_eval,
-    record_window,
-    window_values,
-    write_checkpoint,
-)
 
 ELEMENTWISE_OPTIMIZERS = (torch.optim.Adam, torch.optim.AdamW, torch.optim.SGD)
 
@@ -69,12 +53,9 @@ class _Nets(nn.Module):
 
     def __init__(self, agent: Any):
         super().__init__()
-        if isinstance(agent, nn.Module):
-            self.agent = agent
-        else:
-            for name, value in vars(agent).items():
-                if isinstance(value, nn.Module):
-                    self.add_module(name, value)
+        for name, value in vars(agent).items():  # an agent holds its networks as attributes (algos.protocol)
+            if isinstance(value, nn.Module):
+                self.add_module(name, value)
         object.__setattr__(self, "_loss", agent.loss)
 
     def forward(self, batch: Batch):
@@ -89,8 +70,8 @@ def why_not_stackable(agent: Any) -> str | None:
         return f"its optimizer {type(agent.optimizer).__name__} is not one that acts element by element"
     if hasattr(agent, "scheduler"):
         return "it has a learning-rate scheduler"
-    if getattr(agent.config, "compile", False):
-        return "config.compile is set (a compiled loss inside vmap)"
+    if getattr(agent, "loss_compiled", False):
+        return "its loss is compiled (`training.compile_agent`; a compiled loss inside vmap)"
     nets = _Nets(agent)
     if not any(True for _ in nets.parameters()):
         return f"{type(agent).__name__} holds no networks as attributes"
@@ -145,17 +126,14 @@ class StackedAgents:
                   for i, g in enumerate(optimizer.param_groups)]
         self.optimizer = type(optimizer)(groups, **optimizer.defaults)
         self._stack_optimizer_state()
-        # Polyak pairs by the protocol's naming: every tensor of `q_target` follows the same-named one of `q`.
+        # The agent's hooks (offline_rl.algos.protocol): its Polyak pairs, learning-rate schedule, gradient clip.
+        name_of = {id(t): n for n, t in named[0].items()}
         self.targets: list[tuple[torch.Tensor, torch.Tensor]] = []
-        if getattr(self.template, "q_target", None) is not None:
-            for n in fixed:
-                parts = n.split(".")
-                if "q_target" in parts:
-                    src = ".".join("q" if p == "q_target" else p for p in parts)
-                    if src in self.params:
-                        self.targets.append((self.fixed[n], self.params[src]))
+        for target, online in protocol.target_networks(self.template):
+            for t, o in zip(target.parameters(), online.parameters()):
+                self.targets.append((self.fixed[name_of[id(t)]], self.params[name_of[id(o)]]))
         self.tau = float(getattr(self.template.config, "target_tau", 0.0))
-        self.grad_clip = getattr(self.template.config, "grad_clip", None)
+        self.grad_clip = protocol.max_grad_norm(self.template)
         self.steps = int(getattr(self.template, "step", 0))
         self._loss = vmap(self._one_loss, in_dims=(0, 0, None, 0), randomness="error")
 
@@ -182,10 +160,12 @@ class StackedAgents:
                 for key, v in states[0].items()}
 
     def _set_learning_rates(self) -> None:
-        """Continuous IQL anneals its actor's learning rate with its step count: mirror its schedule."""
-        if hasattr(self.template, "actor_lr") and hasattr(self.template, "step"):
-            self.template.step = self.steps
-            self.optimizer.param_groups[1]["lr"] = self.template.actor_lr()  # as its train_step does
+        """An agent with a learning-rate schedule (`learning_rates()`, e.g. continuous IQL's cosine actor lr)
+        gets the rates of the current step, as its own train_step sets them."""
+        self.template.step = self.steps
+        rates = protocol.learning_rates(self.template)
+        for group, lr in zip(self.optimizer.param_groups, rates or []):
+            group["lr"] = lr
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One update of all K seeds; `batch` fields are (K, B, ...). Returns {metric: (K,) tensor}."""
@@ -196,7 +176,7 @@ class StackedAgents:
         self.optimizer.zero_grad(set_to_none=True)
         losses.sum().backward()  # slice k of each gradient: seed k's loss alone (the seeds share nothing)
         if self.grad_clip is not None:
-            self._clip_per_seed(float(self.grad_clip))
+            self._clip_per_seed(self.grad_clip)
         self.optimizer.step()
         if self.targets:
             with torch.no_grad():
@@ -253,148 +233,4 @@ class StackedSampler:
             s.load_state_dict(st)
 
 
-def train_stacked(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, seeds: Sequence[int],
-                  out_dirs: Sequence[str | Path] | None = None, eval_env: str | Callable | None = None,
-                  eval_every: int = 0, eval_episodes: int = 10, eval_num_envs: int = 8, final_episodes: int = 0,
-                  log_every: int = 100, checkpoint_every: int = 0, resume: bool = False,
-                  max_abs_q: float | None = None, ref_min_score: float | None = None,
-                  ref_max_score: float | None = None, progress: bool = True,
-                  tensorboard: bool = False) -> list[dict[str, Any]]:
-    """`offline_rl.training.train` for K seeds at once: the same logging, evaluation, checkpoints and
-    divergence stops, per seed, with one stacked update per step.
-
-    Seed k logs, evaluates (on `eval_seed(seeds[k], step)`, the episodes of its single run), checkpoints and
-    writes its `metrics.csv` (and `tb/` with `tensorboard`) into `out_dirs[k]` exactly as `train` would, so
-    each folder resumes and evaluates as a single run. A seed whose loss or parameters stop being finite (or
-    pass `max_abs_q`) stops there, keeping its last good checkpoint (its result holds `diverged`, the
-    message); the other seeds go on. Returns one result per seed, as `train` returns (the speed fields are
-    those of the stacked steps, which every seed took).
-    """
-    k_seeds = len(agents)
-    if not (len(samplers) == len(seeds) == k_seeds) or (out_dirs is not None and len(out_dirs) != k_seeds):
-        raise ValueError("train_stacked needs one sampler, seed (and out_dir) per agent")
-    ckpts = [Path(d) / "checkpoint.pt" for d in out_dirs] if out_dirs is not None else [None] * k_seeds
-    logs, start, train_seconds = [TrainLog() for _ in agents], 0, 0.0
-    if resume:
-        got = []
-        for ckpt, agent, sampler in zip(ckpts, agents, samplers):
-            if ckpt is None or not ckpt.exists():
-                raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
-            got.append(read_checkpoint_into(ckpt, agent, sampler))
-        if len({g[0] for g in got}) != 1:
-            raise ValueError(f"--resume: the seeds' checkpoints are at different steps ({[g[0] for g in got]}); "
-                             "resume each seed folder on its own with `offline-rl train ALGO --resume DIR/seed_N`")
-        start, train_seconds = got[0][0], got[0][2]
-        logs = [g[1] for g in got]
-    clock = TrainClock(train_seconds, start)
-    stacked = StackedAgents(agents)
-    sampler = StackedSampler(samplers)
-    diverged: list[str | None] = [None] * k_seeds
-    normalized = ref_min_score is not None and ref_max_score is not None
-
-    def active() -> list[int]:
-        return [k for k in range(k_seeds) if diverged[k] is None]
-
-    def checkpoint(step: int, k: int) -> None:
-        if ckpts[k] is not None:
-            try:
-                write_checkpoint(ckpts[k], agents[k], samplers[k], step, logs[k], clock.seconds)
-            except TrainingDiverged as e:
-                diverged[k] = str(e)
-
-    def run_eval(k: int, n_episodes: int, step: int):
-        return evaluate(agents[k].policy(), eval_env, episodes=n_episodes, num_envs=eval_num_envs,
-                        seed=eval_seed(seeds[k], step), ref_min_score=ref_min_score, ref_max_score=ref_max_score)
-
-    files = [ProgressFiles(d, log, normalized=normalized, tensorboard=tensorboard)
-             for d, log in zip(out_dirs, logs)] if out_dirs is not None else []
-    bar = None
-    if progress:
-        from offline_rl.utils import progress_bar
-
-        bar = progress_bar(total=steps, initial=start, desc=f"train {k_seeds} seeds stacked", dynamic_ncols=True,
-                   mininterval=1.0)
-    window: list[dict[str, torch.Tensor]] = []
-    window_start = start
-    finals: list = [None] * k_seeds
-    try:
-        with StopOnSignal() as stop:
-            clock.start()
-            for step in range(start + 1, steps + 1):
-                window.append(stacked.train_step(sampler.sample()))
-                at_log = step % log_every == 0 or step == steps
-                at_ckpt = checkpoint_every > 0 and step % checkpoint_every == 0
-                at_eval = eval_every > 0 and eval_env is not None and step % eval_every == 0
-                if not (at_log or at_ckpt or at_eval or stop.signal):
-                    continue
-                names, values = window_values(window)  # (steps, names, K)
-                logged = []
-                for k in active():
-                    try:
-                        record_window(logs[k], step, check_window(names, values[..., k], window_start, max_abs_q,
-                                                                  ckpts[k]))
-                        logged.append(k)
-                    except TrainingDiverged as e:
-                        diverged[k] = str(e)
-                window, window_start = [], step
-                clock.stop(step)
-                if not active():
-                    break
-                if at_eval or at_ckpt or stop.signal:
-                    stacked.sync_agents()
-                for k in active() if at_eval else []:
-                    record_eval(logs[k], step, run_eval(k, eval_episodes, step))
-                for k in logged if files else []:
-                    files[k].write_last(logs[k])
-                for k in active() if (at_ckpt or stop.signal) else []:
-                    checkpoint(step, k)
-                if bar is not None:
-                    bar.set_postfix({"seeds training": len(active()), **_bar_eval([logs[k] for k in active()])},
-                                    refresh=False)
-                    bar.update(step - bar.n)
-                if stop.signal:
-                    where = f"checkpoints saved to {', '.join(str(c.parent) for c in ckpts)}" if out_dirs else \
-                        "no output directories, nothing saved"
-                    raise TrainingInterrupted(f"{stop.signal} at step {step}: {where}")
-                clock.start()
-        stacked.sync_agents()
-        for k in active():
-            if final_episodes > 0 and eval_env is not None:
-                finals[k] = run_eval(k, final_episodes, steps + 1)
-                if files:
-                    files[k].write_final(finals[k], steps)
-            checkpoint(steps, k)
-    finally:
-        if bar is not None:
-            bar.close()
-        for f in files:
-            f.close()
-    rates = clock.rates(steps)
-    results = []
-    for k in range(k_seeds):
-        if diverged[k] is not None:
-            results.append({"diverged": diverged[k], "log": logs[k].as_dict(), "last_eval": logs[k].last_eval(),
-                            "final": None, "final_eval": None, "steps_done": None, **rates,
-                            "train_steps_per_s": None, "train_steps_per_s_overall": None})
-            continue
-        final = finals[k]
-        results.append({"log": logs[k].as_dict(), "steps_done": steps, **rates, "last_eval": logs[k].last_eval(),
-                        "final": final.summary() if final else None, "final_eval": final,
-                        "diverged": diverged[k]})
-    return results
-
-
-def _bar_eval(logs: Sequence[TrainLog]) -> dict[str, str]:
-    """The stacked progress bar's evaluation entry: the mean over the training seeds of their last periodic
-    evaluation, named as in `train`'s bar ("eval@3000 (10 ep, mean of 4 seeds)")."""
-    last = [log.last_eval() for log in logs]
-    if not last or any(x is None for x in last) or len({x["step"] for x in last}) != 1:
-        return {}
-    mean = sum(x["return_mean"] for x in last) / len(last)
-    if not math.isfinite(mean):
-        return {}
-    episodes = f"{last[0]['episodes']} ep, " if last[0]["episodes"] else ""
-    return {f"{eval_label(last[0]['step'], None)} ({episodes}mean of {len(last)} seeds)": f"{mean:.1f}"}
-
-
-__all__ = ["StackedAgents", "StackedSampler", "train_stacked", "why_not_stackable", "ELEMENTWISE_OPTIMIZERS"]
+__all__ = ["StackedAgents", "StackedSampler", "why_not_stackable", "ELEMENTWISE_OPTIMIZERS"]

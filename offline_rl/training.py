@@ -26,7 +26,7 @@ import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -34,7 +34,7 @@ import torch
 from offline_rl.evaluation import EvalResult, evaluate
 from offline_rl.utils import atomic_write_bytes, rng_state, set_rng_state
 
-CHECKPOINT_FORMAT = 2  # 2: RNG states as tensors, loaded with weights_only=True
+CHECKPOINT_FORMAT = 3  # 2: RNG states as tensors, loaded with weights_only=True; 3: the one agent state layout
 
 
 class TrainingDiverged(RuntimeError):
@@ -74,6 +74,10 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     except Exception as e:  # noqa: BLE001 - torch/zip errors all mean "unreadable file"
         raise ValueError(f"checkpoint {path} is corrupt or truncated and cannot be loaded "
                          f"({type(e).__name__}); delete it or resume from an earlier copy") from None
+    if isinstance(payload, dict) and payload.get("format") == 2:
+        raise ValueError(f"checkpoint {path} was written by an earlier offline-rl (checkpoint format 2, whose agent "
+                         "states have another layout): train the run again, or resume it with the version that "
+                         "wrote it")
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"checkpoint {path} is not an offline-rl checkpoint (format {CHECKPOINT_FORMAT})")
     return payload
@@ -300,7 +304,7 @@ def window_values(window: list[dict[str, torch.Tensor]]) -> tuple[list[str], tor
 def check_window(names: list[str], values: torch.Tensor, window_start: int, max_abs_q: float | None = None,
                  ckpt_path: Path | None = None) -> dict[str, float]:
     """The window's mean of each metric; raises TrainingDiverged, naming the metric and the step, when a
-    value is not finite or |q_max| / |q_min| passed `max_abs_q`. `values`: (steps, names)."""
+    value is not finite or |q_max|, |q_min| or |q_data_max| passed `max_abs_q`. `values`: (steps, names)."""
     kept = (f", the last good checkpoint ({ckpt_path}) was kept"
             if ckpt_path is not None and Path(ckpt_path).exists() else "")
     finite = torch.isfinite(values)
@@ -309,7 +313,7 @@ def check_window(names: list[str], values: torch.Tensor, window_start: int, max_
         raise TrainingDiverged(f"'{names[col]}' became {values[row, col].item()} at step {window_start + row + 1}; "
                                f"training stopped" + kept)
     if max_abs_q is not None:
-        for qname in ("q_max", "q_min"):
+        for qname in ("q_max", "q_min", "q_data_max"):
             if qname in names:
                 col = names.index(qname)
                 over = (values[:, col].abs() > max_abs_q).nonzero()
@@ -366,86 +370,187 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
           on_log: Callable[[int, dict[str, float]], None] | None = None) -> dict[str, Any]:
     """Train `agent` for `steps` updates on batches from `sampler`; return the run's results.
 
-    With `out_dir`, writes `checkpoint.pt`, `metrics.csv` as the run goes (and TensorBoard events in
-    `tb/` with `tensorboard`; see `ProgressFiles`). Returns a dict with `log` (TrainLog as a dict),
-    `last_eval` (the last periodic evaluation, `TrainLog.last_eval`), `final` (the final evaluation's
-    summary, on `final_episodes` other episodes, or None), `final_eval` (its EvalResult), `steps_done`, and
-    the speed fields of `TrainClock.rates` (`train_steps_per_s`: steady state; `train_steps_per_s_overall`,
+    `train_agents` with one agent (the loop is the same for one seed and for K stacked seeds). With
+    `out_dir`, writes `checkpoint.pt`, `metrics.csv` as the run goes (and TensorBoard events in `tb/` with
+    `tensorboard`; see `ProgressFiles`). Returns a dict with `log` (TrainLog as a dict), `last_eval` (the
+    last periodic evaluation, `TrainLog.last_eval`), `final` (the final evaluation's summary, on
+    `final_episodes` other episodes, or None), `final_eval` (its EvalResult), `steps_done`, and the speed
+    fields of `TrainClock.rates` (`train_steps_per_s`: steady state; `train_steps_per_s_overall`,
     `warmup_seconds`, `warmup_steps`, `train_seconds`). Raises TrainingDiverged (after keeping the last good
-    checkpoint) and TrainingInterrupted (after writing one).
+    checkpoint) and TrainingInterrupted (after writing one). `on_log(step, means)` is called after every
+    log window.
     """
-    ckpt_path = Path(out_dir) / "checkpoint.pt" if out_dir is not None else None
-    log, start = TrainLog(), 0
-    train_seconds = 0.0
+    res = train_agents([agent], [sampler], steps, seeds=[seed], out_dirs=None if out_dir is None else [out_dir],
+                       eval_env=eval_env, eval_every=eval_every, eval_episodes=eval_episodes,
+                       eval_num_envs=eval_num_envs, final_episodes=final_episodes, log_every=log_every,
+                       checkpoint_every=checkpoint_every, resume=resume, max_abs_q=max_abs_q,
+                       ref_min_score=ref_min_score, ref_max_score=ref_max_score, extra_checkpoint=extra_checkpoint,
+                       progress=progress, tensorboard=tensorboard, on_log=on_log)[0]
+    if res["diverged"]:
+        raise TrainingDiverged(res["diverged"])
+    del res["diverged"]
+    return res
+
+
+class _OneAgent:
+    """One agent as the loop drives K stacked ones (`stacked.StackedAgents`): its own `train_step`, metrics
+    given a seed dimension of 1, and nothing to write back."""
+
+    def __init__(self, agent: Any):
+        self.train_step_of = agent.train_step
+
+    def train_step(self, batch: Any) -> dict[str, torch.Tensor]:
+        return self.train_step_of(batch)
+
+    def sync_agents(self) -> None:
+        pass
+
+
+def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, seeds: Sequence[int],
+                 out_dirs: Sequence[str | Path] | None = None, eval_env: str | Callable | None = None,
+                 eval_every: int = 0, eval_episodes: int = 10, eval_num_envs: int = 8, final_episodes: int = 0,
+                 log_every: int = 100, checkpoint_every: int = 0, resume: bool = False,
+                 max_abs_q: float | None = None, ref_min_score: float | None = None,
+                 ref_max_score: float | None = None, extra_checkpoint: dict | None = None, progress: bool = True,
+                 tensorboard: bool = False,
+                 on_log: Callable[[int, dict[str, float]], None] | None = None) -> list[dict[str, Any]]:
+    """The training loop, for K agents of one kind (K seeds; K = 1 is `train`): K > 1 are trained stacked,
+    one vmapped update of all K per step (`offline_rl.stacked`), one agent by its own `train_step`.
+
+    Each seed logs, evaluates (on `eval_seed(seeds[k], step)`, the episodes of its single run), checkpoints
+    and writes its `metrics.csv` (and `tb/` with `tensorboard`) into `out_dirs[k]`, so each folder resumes
+    and evaluates as a single run. The metrics stay on the device between log windows: one host sync per
+    window. A seed whose loss or parameters stop being finite (or pass `max_abs_q`) stops there, keeping
+    its last good checkpoint (its result's `diverged` is the message, else None); the other seeds go on.
+    Returns one result per seed, as `train` returns (the speed fields are those of the steps every seed
+    took); `on_log(step, means of seed 0)` after each log window.
+    """
+    k_seeds = len(agents)
+    if not (len(samplers) == len(seeds) == k_seeds) or (out_dirs is not None and len(out_dirs) != k_seeds):
+        raise ValueError("train_agents needs one sampler, seed (and out_dir) per agent")
+    ckpts = [Path(d) / "checkpoint.pt" for d in out_dirs] if out_dirs is not None else [None] * k_seeds
+    logs, start, train_seconds = [TrainLog() for _ in agents], 0, 0.0
     if resume:
-        if ckpt_path is None or not ckpt_path.exists():
-            raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
-        start, log, train_seconds = read_checkpoint_into(ckpt_path, agent, sampler)
+        got = []
+        for ckpt, agent, sampler in zip(ckpts, agents, samplers):
+            if ckpt is None or not ckpt.exists():
+                raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
+            got.append(read_checkpoint_into(ckpt, agent, sampler))
+        if len({g[0] for g in got}) != 1:
+            raise ValueError(f"--resume: the seeds' checkpoints are at different steps ({[g[0] for g in got]}); "
+                             "resume each seed folder on its own with `offline-rl train ALGO --resume DIR/seed_N`")
+        start, train_seconds = got[0][0], got[0][2]
+        logs = [g[1] for g in got]
     clock = TrainClock(train_seconds, start)
+    if k_seeds == 1:
+        updater, sampler = _OneAgent(agents[0]), samplers[0]
+    else:
+        from offline_rl.stacked import StackedAgents, StackedSampler
 
-    def checkpoint(step: int) -> None:
-        if ckpt_path is not None:
-            write_checkpoint(ckpt_path, agent, sampler, step, log, clock.seconds, extra_checkpoint)
+        updater, sampler = StackedAgents(agents), StackedSampler(samplers)
+    diverged: list[str | None] = [None] * k_seeds
+    normalized = ref_min_score is not None and ref_max_score is not None
 
-    def run_eval(n_episodes: int, step: int) -> EvalResult:
-        return evaluate(agent.policy(), eval_env, episodes=n_episodes, num_envs=eval_num_envs,
-                        seed=eval_seed(seed, step), ref_min_score=ref_min_score, ref_max_score=ref_max_score)
+    def active() -> list[int]:
+        return [k for k in range(k_seeds) if diverged[k] is None]
 
-    files = (ProgressFiles(out_dir, log, normalized=ref_min_score is not None and ref_max_score is not None,
-                           tensorboard=tensorboard) if out_dir is not None else None)
+    def checkpoint(step: int, k: int) -> None:
+        if ckpts[k] is not None:
+            try:
+                write_checkpoint(ckpts[k], agents[k], samplers[k], step, logs[k], clock.seconds, extra_checkpoint)
+            except TrainingDiverged as e:
+                diverged[k] = str(e)
+
+    def run_eval(k: int, n_episodes: int, step: int) -> EvalResult:
+        return evaluate(agents[k].policy(), eval_env, episodes=n_episodes, num_envs=eval_num_envs,
+                        seed=eval_seed(seeds[k], step), ref_min_score=ref_min_score, ref_max_score=ref_max_score)
+
+    files = [ProgressFiles(d, log, normalized=normalized, tensorboard=tensorboard)
+             for d, log in zip(out_dirs, logs)] if out_dirs is not None else []
     bar = None
     if progress:
         from offline_rl.utils import progress_bar
 
-        bar = progress_bar(total=steps, initial=start, desc="train", dynamic_ncols=True, mininterval=1.0)
+        bar = progress_bar(total=steps, initial=start, desc="train" if k_seeds == 1 else f"train {k_seeds} seeds "
+                           "stacked", dynamic_ncols=True, mininterval=1.0)
     window: list[dict[str, torch.Tensor]] = []
     window_start = start
+    finals: list[EvalResult | None] = [None] * k_seeds
     try:
         with StopOnSignal() as stop:
             clock.start()
             for step in range(start + 1, steps + 1):
-                window.append(agent.train_step(sampler.sample()))  # metrics stay on the device: no sync here
+                window.append(updater.train_step(sampler.sample()))  # metrics stay on the device: no sync here
                 at_log = step % log_every == 0 or step == steps
                 at_ckpt = checkpoint_every > 0 and step % checkpoint_every == 0
                 at_eval = eval_every > 0 and eval_env is not None and step % eval_every == 0
                 if not (at_log or at_ckpt or at_eval or stop.signal):
                     continue
-                names, values = window_values(window)
-                means = check_window(names, values, window_start, max_abs_q, ckpt_path)
-                record_window(log, step, means)
+                names, values = window_values(window)  # (steps, names, K); one agent's metrics have no K
+                values = values.unsqueeze(-1) if k_seeds == 1 else values
+                logged = []
+                for k in active():
+                    try:
+                        record_window(logs[k], step, check_window(names, values[..., k], window_start, max_abs_q,
+                                                                  ckpts[k]))
+                        logged.append(k)
+                    except TrainingDiverged as e:
+                        diverged[k] = str(e)
                 window, window_start = [], step
                 clock.stop(step)
-                if at_eval:
-                    record_eval(log, step, run_eval(eval_episodes, step))
-                if files is not None:
-                    files.write_last(log)
-                if on_log is not None:
-                    on_log(step, means)
+                if not active():
+                    break
+                if at_eval or at_ckpt or stop.signal:
+                    updater.sync_agents()
+                for k in active() if at_eval else []:
+                    record_eval(logs[k], step, run_eval(k, eval_episodes, step))
+                for k in logged if files else []:
+                    files[k].write_last(logs[k])
+                if on_log is not None and 0 in logged:
+                    on_log(step, {n: v[-1] for n, v in logs[0].metrics.items()})
+                for k in active() if (at_ckpt or stop.signal) else []:
+                    checkpoint(step, k)
                 if bar is not None:
-                    loss_key = next((k for k in means if k.startswith("loss")), names[0])
-                    bar.set_postfix({loss_key: f"{means[loss_key]:.4g}", **_bar_eval(log)}, refresh=False)
+                    bar.set_postfix(_bar_postfix(names, [logs[k] for k in active()], k_seeds), refresh=False)
                     bar.update(step - bar.n)
-                if at_ckpt or stop.signal:
-                    checkpoint(step)
+                if not active():
+                    break
                 if stop.signal:
-                    raise TrainingInterrupted(
-                        f"{stop.signal} at step {step}: " + (f"checkpoint saved to {ckpt_path}; continue with "
-                                                             f"--resume {ckpt_path.parent}" if ckpt_path
-                                                             else "no output directory, nothing saved"))
+                    raise TrainingInterrupted(f"{stop.signal} at step {step}: " + _saved_where(ckpts))
                 clock.start()
-        final = None
-        if final_episodes > 0 and eval_env is not None:
-            final = run_eval(final_episodes, steps + 1)
-            if files is not None:
-                files.write_final(final, steps)
-        checkpoint(steps)
+        updater.sync_agents()
+        for k in active():
+            if final_episodes > 0 and eval_env is not None:
+                finals[k] = run_eval(k, final_episodes, steps + 1)
+                if files:
+                    files[k].write_final(finals[k], steps)
+            checkpoint(steps, k)
     finally:
         if bar is not None:
             bar.close()
-        if files is not None:
-            files.close()
-    return {"log": log.as_dict(), "steps_done": steps, **clock.rates(steps), "last_eval": log.last_eval(),
-            "final": final.summary() if final else None, "final_eval": final}
+        for f in files:
+            f.close()
+    rates = clock.rates(steps)
+    results = []
+    for k in range(k_seeds):
+        if diverged[k] is not None:
+            results.append({"diverged": diverged[k], "log": logs[k].as_dict(),
+                            "last_eval": logs[k].last_eval(), "final": None, "final_eval": None, "steps_done": None,
+                            **rates, "train_steps_per_s": None, "train_steps_per_s_overall": None})
+            continue
+        final = finals[k]
+        results.append({"log": logs[k].as_dict(), "steps_done": steps, **rates, "last_eval": logs[k].last_eval(),
+                        "final": final.summary() if final else None, "final_eval": final, "diverged": None})
+    return results
+
+
+def _saved_where(ckpts: Sequence[Path | None]) -> str:
+    """What a stop signal leaves, for TrainingInterrupted's message."""
+    if ckpts[0] is None:
+        return "no output directory, nothing saved" if len(ckpts) == 1 else "no output directories, nothing saved"
+    if len(ckpts) == 1:
+        return f"checkpoint saved to {ckpts[0]}; continue with --resume {ckpts[0].parent}"
+    return f"checkpoints saved to {', '.join(str(c.parent) for c in ckpts)}"
 
 
 def _bar_eval(log: TrainLog) -> dict[str, str]:
@@ -455,6 +560,25 @@ def _bar_eval(log: TrainLog) -> dict[str, str]:
     if last is None or not math.isfinite(last["return_mean"]):
         return {"return": "no eval yet"}
     return {eval_label(last["step"], last["episodes"]): f"{last['return_mean']:.1f}"}
+
+
+def _bar_postfix(names: list[str], logs: Sequence[TrainLog], k_seeds: int) -> dict[str, str]:
+    """The progress bar's entries: one seed's first loss and last evaluation, named so that it is not taken
+    for the final evaluation ("eval@3000 (10 ep)"); K seeds: how many still train and their mean evaluation."""
+    if k_seeds == 1:
+        means = {n: v[-1] for n, v in logs[0].metrics.items()} if logs else {}
+        loss_key = next((k for k in means if k.startswith("loss")), names[0])
+        entry = {loss_key: f"{means[loss_key]:.4g}"} if loss_key in means else {}
+        return {**entry, **_bar_eval(logs[0])} if logs else entry
+    last = [log.last_eval() for log in logs]
+    out = {"seeds training": str(len(logs))}
+    if not last or any(x is None for x in last) or len({x["step"] for x in last}) != 1:
+        return out
+    mean = sum(x["return_mean"] for x in last) / len(last)
+    if math.isfinite(mean):
+        episodes = f"{last[0]['episodes']} ep, " if last[0]["episodes"] else ""
+        out[f"{eval_label(last[0]['step'], None)} ({episodes}mean of {len(last)} seeds)"] = f"{mean:.1f}"
+    return out
 
 
 def compile_agent(agent: Any, **compile_kwargs: Any) -> Any:
@@ -472,6 +596,7 @@ def compile_agent(agent: Any, **compile_kwargs: Any) -> Any:
         raise ValueError(f"{type(agent).__name__} has no loss(batch) method; compile_agent compiles that")
     kwargs = {"dynamic": False, **compile_kwargs}
     agent.loss = torch.compile(agent.loss, **kwargs)  # an instance attribute: train_step's self.loss finds it
+    agent.loss_compiled = True  # (`stacked.why_not_stackable` reads it)
     return agent
 
 

@@ -32,13 +32,13 @@ def test_discrete_bc_reaches_high_accuracy_on_separable_data():
     obs, actions = _separable()
     ds = _dataset(obs, actions, gym.spaces.Discrete(2))
     agent = bc.make_agent(DatasetSpec.from_dataset(ds), "cpu", dataset=ds, hidden=(32,), lr=3e-3, batch_size=128)
-    before = agent.accuracy(ds.observations, ds.actions)
+    before = agent.action_accuracy(ds.observations, ds.actions)
     res = train(agent, EpochSampler(ds, 128, seed=0), 300, progress=False, log_every=50)
     test_obs, test_actions = _separable(500, seed=1)
-    acc = agent.accuracy(torch.as_tensor(test_obs), torch.as_tensor(test_actions))
+    acc = agent.action_accuracy(torch.as_tensor(test_obs), torch.as_tensor(test_actions))
     assert acc >= 0.95 and acc > before + 0.2, (before, acc)
     assert res["log"]["metrics"]["loss_bc"][-1] < res["log"]["metrics"]["loss_bc"][0]
-    assert set(res["log"]["metrics"]) == {"loss_bc", "accuracy"}
+    assert set(res["log"]["metrics"]) == {"loss_bc", "action_accuracy"}
     # the evaluation policy is the argmax, batched
     assert np.array_equal(agent.policy().act(test_obs[:5]), (test_obs[:5, 0] + test_obs[:5, 1] > 0).astype(int)) or \
         acc < 1.0
@@ -83,8 +83,8 @@ def test_presets_normalization_state_dict_and_evaluate_round_trip():
     assert (t.config.hidden, t.config.scale_lb, t.config.lr, t.config.batch_size, t.config.normalize_obs) == \
         ((128, 128), 0.1, 3e-4, 256, False)
     c = bc.make_agent(spec, "cpu", preset="corl", dataset=ds)
-    assert (c.config.hidden, c.config.dropout, c.config.normalize_obs) == ((256, 256), 0.1, True)
-    torch.testing.assert_close(c.state_dict()["normalizer"]["mean"], ds.observations.mean(0))
+    assert (c.config.hidden, c.config.actor_dropout, c.config.normalize_obs) == ((256, 256), 0.1, True)
+    torch.testing.assert_close(c.state_dict()["nets"]["normalizer"]["mean"], ds.observations.mean(0))
     train(c, EpochSampler(ds, 256, seed=0), 50, progress=False)
     # `offline-rl evaluate` rebuilds from the saved config (every field an override) and the state_dict.
     saved = dataclasses.asdict(c.config)

@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from offline_rl.algos.protocol import trained_parameters
+
 INSTALL = "needs jax and optax: pip install 'jax[cpu]' optax (or pip install -e '.[bench]')"
 pytest.importorskip("jax", reason=INSTALL)
 pytest.importorskip("optax", reason=INSTALL)
@@ -38,11 +40,11 @@ def _agent_and_batch(normalized: bool, n: int = 32, obs_dim: int = 7, action_dim
 @pytest.mark.parametrize("normalized", [False, True], ids=["tutorial", "normalized-obs-scaled-actions"])
 def test_jax_update_equals_train_step_to_roundoff(normalized):
     agent, batch = _agent_and_batch(normalized)
-    before = [p.detach().clone() for p in agent.parameters()]
+    before = [p.detach().clone() for p in trained_parameters(agent)]
     check = bench_jax_iql.equality_check(agent, batch, bench_jax_iql.roundoff_tolerance_one_step())
     assert check["ok"], check["worst"]
     # the parameters did move (by about the learning rate), so equal parameters are not just the initial ones
-    moved = max(float((p.detach() - b).abs().max()) for p, b in zip(agent.parameters(), before))
+    moved = max(float((p.detach() - b).abs().max()) for p, b in zip(trained_parameters(agent), before))
     assert moved > 100 * check["bounds"]["params"]
     assert len(check["max_param_diff"]) == 2 * (3 + 3 + 3 + 3)  # W and b of 3 layers of V, Q, Q_target, actor
 

@@ -137,18 +137,18 @@ def test_continuous_iql_value_twin_q_and_policy_losses_by_hand():
     assert out["loss_v"].item() == pytest.approx(loss_v, rel=1e-6)
     assert out["loss_q"].item() == pytest.approx(loss_q, rel=1e-6)
     assert out["loss_pi"].item() == pytest.approx(loss_pi, rel=1e-5)
-    assert out["q_max"].item() == pytest.approx(max(q1 + q2))
+    assert out["q_data_max"].item() == pytest.approx(max(q1 + q2))
 
 
 def test_bc_losses_by_hand():
-    disc = BehavioralCloning(BCConfig(obs_dim=2, discrete=True, n_actions=2, hidden=()))
+    disc = BehavioralCloning(2, n_actions=2, config=BCConfig(hidden=()))
     _set_linear(disc.actor.net[0], [[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0])  # logits = s
     loss, m = disc.loss(_discrete_batch())
     ce = [-(S[i][A[i]] - _lse(S[i])) for i in range(2)]
     assert loss.item() == pytest.approx(sum(ce) / 2, rel=1e-6)
-    assert m["accuracy"].item() == 1.0  # argmax(1, 2) = 1 = a_0 and argmax(0.5, -1) = 0 = a_1
+    assert m["action_accuracy"].item() == 1.0  # argmax(1, 2) = 1 = a_0 and argmax(0.5, -1) = 0 = a_1
 
-    cont = BehavioralCloning(BCConfig(obs_dim=1, discrete=False, action_dim=1, hidden=()))
+    cont = BehavioralCloning(1, action_dim=1, config=BCConfig(hidden=()))
     _set_linear(cont.actor.net[0], [[0.2], [0.0]], [0.0, 0.0])
     s, a = [0.5, -1.0], [0.3, -0.6]
     batch = Batch(torch.tensor(s)[:, None], torch.tensor(a)[:, None], torch.zeros(2), torch.zeros(2, 1), torch.zeros(2))

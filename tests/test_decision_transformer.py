@@ -358,12 +358,14 @@ def test_plain_constructor_trains_and_acts_like_from_spec():
     torch.testing.assert_close(pol.states[:, -1], plain.normalizer(torch.ones(2, 3)))
     # Without data: identity normalizer, rtg_scale from the target, and a clear error without a target.
     bare = dt.DecisionTransformerAgent(obs_dim=4, n_actions=2, embed_dim=32, n_layers=1, n_heads=2)
-    assert not bare.normalizer.enabled and bare.config.rtg_scale == 1.0 and bare.config.max_timestep == 1000
+    x = torch.randn(2, 4)
+    assert torch.equal(bare.normalizer(x), x) and bare.config.rtg_scale == 1.0 and bare.config.max_timestep == 1000
     assert dt.DecisionTransformerAgent(obs_dim=4, n_actions=2, target_return=500).config.rtg_scale == 100.0
     with pytest.raises(ValueError, match="target_return"):
         bare.policy()
     bare.policy(target_return=100.0).act(np.zeros((1, 4), np.float32))
-    cont = dt.DecisionTransformerAgent(obs_dim=5, action_dim=2, max_action=2.0, embed_dim=32, n_layers=1, n_heads=2)
+    cont = dt.DecisionTransformerAgent(obs_dim=5, action_dim=2, action_low=[-2.0, -2.0],
+                                       action_high=[2.0, 2.0], embed_dim=32, n_layers=1, n_heads=2)
     pol = cont.policy(target_return=10.0)
     pol.reset(3)
     a = pol.act(np.zeros((3, 5), np.float32))

@@ -101,9 +101,9 @@ def test_top_fraction_one_is_plain_bc_and_a_smaller_one_is_not(discrete):
     plain = _trained(ds, preset="corl").state_dict()
     same = _trained(ds, preset="corl", top_fraction=1.0).state_dict()
     other = _trained(ds, preset="corl", top_fraction=0.5).state_dict()
-    for name, value in plain["actor"].items():
-        assert torch.equal(value, same["actor"][name]), name
-    assert any(not torch.equal(v, other["actor"][k]) for k, v in plain["actor"].items())
+    for name, value in plain["nets"]["actor"].items():
+        assert torch.equal(value, same["nets"]["actor"][name]), name
+    assert any(not torch.equal(v, other["nets"]["actor"][k]) for k, v in plain["nets"]["actor"].items())
 
 
 def test_the_normalizer_is_fitted_on_the_kept_episodes():
@@ -137,7 +137,7 @@ def test_filtered_bc_copies_the_good_policy_better_than_bc_on_mixed_cartpole():
         agent = bc.make_agent(DatasetSpec.from_dataset(ds), "cpu", dataset=ds, hidden=(64,), lr=3e-3,
                               batch_size=128, normalize_obs=True, top_fraction=fraction)
         train(agent, bc.make_sampler(ds, agent, seed=0), 200, progress=False)
-        agreement[fraction] = agent.accuracy(obs, actions)
+        agreement[fraction] = agent.action_accuracy(obs, actions)
     assert agreement[0.1] > agreement[1.0] + 0.05, agreement
 
 

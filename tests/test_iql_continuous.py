@@ -11,6 +11,7 @@ import torch
 
 from offline_rl.algos.iql_continuous import make_agent
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
+from offline_rl.algos.protocol import trained_parameters
 from offline_rl.collect import make_tiny_pen_dataset
 from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset
 from offline_rl.networks import TanhNormalActor
@@ -147,7 +148,7 @@ def test_fused_adam_matches_plain_torch_adam(pen):
         s = EpochSampler(ds, 32, seed=0)
         for _ in range(12):
             agent.train_step(s.sample())
-        flats.append(torch.cat([p.detach().reshape(-1) for p in agent.parameters()]))
+        flats.append(torch.cat([p.detach().reshape(-1) for p in trained_parameters(agent)]))
         assert agent.optimizer.param_groups[-1]["lr"] == pytest.approx(0.0, abs=1e-12)  # cosine reached 0
     assert torch.allclose(flats[0], flats[1], atol=1e-6)
 
@@ -200,7 +201,7 @@ def test_short_run_writes_summary_and_checkpoint_and_evaluate_replays_it(pen, tm
     assert s["final_normalized_score"] == pytest.approx(
         100 * (s["final_return_mean"] - 96.262799) / (3076.8331017826877 - 96.262799))
     assert s["curves"]["eval_steps"] == [60, 120]
-    assert set(s["curves"]["metrics"]) >= {"loss_v", "loss_q", "loss_pi", "q_mean", "q_max", "v_mean", "adv_mean",
+    assert set(s["curves"]["metrics"]) >= {"loss_v", "loss_q", "loss_pi", "q_mean", "q_data_max", "v_mean", "adv_mean",
                                           "weight_mean"}
     assert all(math.isfinite(x) for x in s["curves"]["metrics"]["loss_q"])
     assert (out / "checkpoint.pt").stat().st_size > 10_000 and (out / "training_curves.png").exists()

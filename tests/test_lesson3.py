@@ -20,7 +20,7 @@ def _calls(tree: ast.AST, name: str) -> list[ast.Call]:
 def test_lesson3_shows_the_losses_and_the_policy_extraction_it_runs():
     tree = ast.parse(LESSON.read_text())
     shown = {ast.unparse(a) for call in _calls(tree, "show_source") for a in call.args}
-    assert {"expectile_loss", "advantage_weights", "IQLAgent.losses", "IQLAgent.policy"} <= shown
+    assert {"expectile_loss", "advantage_weights", "IQLAgent.losses", "IQLAgent.act"} <= shown
     # ... and those are the functions the lesson's IQL runs (iql_discrete imports the shared losses).
     import offline_rl.algos.iql_discrete as iql_discrete
 

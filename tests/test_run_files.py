@@ -77,7 +77,7 @@ def test_stacked_seeds_write_each_folder_s_metrics_csv_as_their_single_runs(tmp_
     from offline_rl.algos.cql import make_agent
     from offline_rl.course.cartpole import dataset
     from offline_rl.data import DatasetSpec, EpochSampler
-    from offline_rl.stacked import train_stacked
+    from offline_rl.training import train_agents
     from offline_rl.utils import seed_everything
 
     ds = dataset(seed=0, episodes=5)
@@ -90,7 +90,7 @@ def test_stacked_seeds_write_each_folder_s_metrics_csv_as_their_single_runs(tmp_
 
     opts = dict(log_every=10, eval_env=spec.make_env, eval_every=20, eval_episodes=1, progress=False)
     built = [build(s) for s in (0, 1)]
-    train_stacked([a for a, _ in built], [s for _, s in built], 40, seeds=[0, 1],
+    train_agents([a for a, _ in built], [s for _, s in built], 40, seeds=[0, 1],
                   out_dirs=[tmp_path / "s0", tmp_path / "s1"], **{**opts, "progress": True})
     assert "eval@40 (1 ep, mean of 2 seeds)=" in capsys.readouterr().err  # the bar names what it shows
     agent, sampler = build(1)

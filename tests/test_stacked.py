@@ -10,7 +10,8 @@ from roundoff import assert_close_after_steps, roundoff_tolerance
 
 from offline_rl import algos
 from offline_rl.data import DatasetSpec, OfflineDataset
-from offline_rl.stacked import StackedAgents, StackedSampler, train_stacked, why_not_stackable
+from offline_rl.stacked import StackedAgents, StackedSampler, why_not_stackable
+from offline_rl.training import train_agents
 from offline_rl.utils import seed_everything
 
 
@@ -118,7 +119,7 @@ def test_a_diverging_seed_stops_alone_and_the_others_stay_on_their_single_run(ca
     built = [_build("cql", ds, spec, s) for s in (0, 1)]
     with torch.no_grad():
         built[0][0].q.net[0].weight[0, 0] = float("nan")  # seed 0 is broken from the start
-    res = train_stacked([a for a, _ in built], [s for _, s in built], 30, seeds=[0, 1],
+    res = train_agents([a for a, _ in built], [s for _, s in built], 30, seeds=[0, 1],
                         out_dirs=[tmp_path / "s0", tmp_path / "s1"], log_every=10, checkpoint_every=10,
                         progress=False)
     assert res[0]["diverged"] and "step 1" in res[0]["diverged"] and res[0]["final"] is None
@@ -128,9 +129,9 @@ def test_a_diverging_seed_stops_alone_and_the_others_stay_on_their_single_run(ca
     # NaN in seed 0's slice reaches no other seed: seed 1 is finite and is its own single run. The stacked step
     # runs batched matmuls and the single run plain ones, so they agree to round-off, not bit for bit (on an
     # AVX2 CPU they differ by about 1e-8 after 30 steps): see tests/roundoff.py.
-    for k in a["q"]:
-        assert torch.isfinite(b["q"][k]).all(), k
-        assert_close_after_steps(b["q"][k], a["q"][k], steps=30, what=f"seed 1 {k}")
+    for k in a["nets"]["q"]:
+        assert torch.isfinite(b["nets"]["q"][k]).all(), k
+        assert_close_after_steps(b["nets"]["q"][k], a["nets"]["q"][k], steps=30, what=f"seed 1 {k}")
     assert json.dumps(res[1]["log"])  # curves as plain numbers
 
 
@@ -143,7 +144,7 @@ def test_stacked_run_resumes_to_the_uninterrupted_result(cartpole, tmp_path):
         built = [_build("iql", ds, spec, s) for s in (0, 1)]
         if resume:
             torch.manual_seed(123)  # other global RNG states: the checkpoints restore them
-        train_stacked([a for a, _ in built], [s for _, s in built], steps, seeds=[0, 1],
+        train_agents([a for a, _ in built], [s for _, s in built], steps, seeds=[0, 1],
                       out_dirs=[out / "s0", out / "s1"], log_every=5, checkpoint_every=10, resume=resume,
                       progress=False)
 

@@ -122,7 +122,8 @@ def test_stacked_sweep_and_train_seeds_give_the_single_runs(local_sweep, data, t
 def test_train_seeds_runs_what_does_not_stack_one_after_another(data, tmp_path):
     # BC with dropout does not stack (vmap would draw every seed's masks from one stream)
     config = RunConfig("bc", data[1], minari_path=data[3], steps=30, eval_every=15, eval_episodes=2,
-                       final_episodes=2, batch=16, log_every=10, overrides={"dropout": 0.1}, out=str(tmp_path / "bc"))
+                       final_episodes=2, batch=16, log_every=10, overrides={"actor_dropout": 0.1},
+                       out=str(tmp_path / "bc"))
     assert train_seeds(config, [0, 1]).ok
     summary = json.loads((tmp_path / "bc" / "summary.json").read_text())
     assert summary["mode"] == "sequential" and [r["status"] for r in summary["runs"]] == ["ok", "ok"]

@@ -29,13 +29,15 @@ return cannot tell them apart (Kumar et al. 2022).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import torch
 import torch.nn.functional as F
 
 from offline_rl.algos import make_config
+from offline_rl.algos.protocol import action_bound, agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset, check_top_fraction
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import CategoricalActor, ObsNormalizer, TanhNormalActor, make_adam
@@ -44,15 +46,10 @@ from offline_rl.utils import get_device
 
 @dataclass
 class BCConfig:
-    """Every hyper-parameter of behavioral cloning (and the data shapes it was built for)."""
+    """Every hyper-parameter of behavioral cloning."""
 
-    obs_dim: int
-    discrete: bool
-    n_actions: int | None = None  # discrete
-    action_dim: int = 1  # continuous
-    max_action: float = 1.0  # continuous actions lie in [-max_action, max_action]
     hidden: tuple[int, ...] = (256, 256)
-    dropout: float = 0.0
+    actor_dropout: float = 0.0  # dropout in the actor's hidden layers (CORL: 0.1)
     lr: float = 3e-4
     weight_decay: float = 0.0
     batch_size: int = 256
@@ -68,8 +65,6 @@ class BCConfig:
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
         self.top_fraction = check_top_fraction(self.top_fraction)
-        if self.discrete and not self.n_actions:
-            raise ValueError("a discrete BCConfig needs n_actions")
         if self.continuous_loss not in ("nll", "mse"):
             raise ValueError(f"continuous_loss must be 'nll' or 'mse', got {self.continuous_loss!r}")
 
@@ -77,48 +72,83 @@ class BCConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     # The reference tutorial's BC baseline for IQL on the Adroit pen: no normalization, no dropout.
     "tutorial": {"hidden": (128, 128), "scale_lb": 0.1, "lr": 3e-4, "batch_size": 256, "normalize_obs": False,
-                 "dropout": 0.0},
+                 "actor_dropout": 0.0},
     # CORL's BC: larger actor, observations normalized by the dataset, dropout 0.1.
-    "corl": {"hidden": (256, 256), "lr": 3e-4, "batch_size": 256, "normalize_obs": True, "dropout": 0.1},
+    "corl": {"hidden": (256, 256), "lr": 3e-4, "batch_size": 256, "normalize_obs": True, "actor_dropout": 0.1},
 }
 
 
 class BehavioralCloning:
-    """A BC agent following the training-loop protocol (`offline_rl.training`)."""
+    """A BC agent following the agent protocol (`offline_rl.algos.protocol`).
 
-    def __init__(self, config: BCConfig, device: str | torch.device | None = None,
-                 obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None):
-        self.config = config
+        agent = BehavioralCloning(obs_dim=4, n_actions=2)                    # discrete actions
+        agent = BehavioralCloning(obs_dim=45, action_dim=24)                 # continuous, in [-1, 1]
+        agent = BehavioralCloning.from_spec(spec, BCConfig(hidden=(128, 128)))
+    """
+
+    def __init__(self, obs_dim: int, n_actions: int | None = None, action_dim: int | None = None,
+                 config: BCConfig | None = None, device: str | torch.device | None = "cpu",
+                 obs_mean: Sequence[float] | torch.Tensor | None = None,
+                 obs_std: Sequence[float] | torch.Tensor | None = None, action_low: Sequence[float] | None = None,
+                 action_high: Sequence[float] | None = None, **hyperparameters: Any):
+        if (n_actions is None) == (action_dim is None):
+            raise ValueError("BehavioralCloning needs exactly one of n_actions (discrete actions) or action_dim "
+                             "(continuous actions in the box [action_low, action_high], default [-1, 1])")
+        config = config or BCConfig()
+        self.config = c = dataclasses.replace(config, **hyperparameters) if hyperparameters else config
         self.device = get_device(device)
-        c = config
-        if c.discrete:
-            self.actor = CategoricalActor(c.obs_dim, c.n_actions, c.hidden, dropout=c.dropout)
+        self.discrete = n_actions is not None
+        if self.discrete:
+            self.actor = CategoricalActor(obs_dim, n_actions, c.hidden, dropout=c.actor_dropout)
         else:
-            self.actor = TanhNormalActor(c.obs_dim, c.action_dim, c.hidden, dropout=c.dropout, scale_lb=c.scale_lb,
-                                         max_action=c.max_action)
+            self.actor = TanhNormalActor(obs_dim, action_dim, c.hidden, dropout=c.actor_dropout, scale_lb=c.scale_lb,
+                                         max_action=action_bound(action_low, action_high))
         self.actor.to(self.device)
         self.optimizer = make_adam(self.actor.parameters(), lr=c.lr, weight_decay=c.weight_decay)
         # Observation statistics are learned from the dataset, so they live in the state_dict.
-        if obs_mean is None:
-            obs_mean, obs_std = torch.zeros(c.obs_dim), torch.ones(c.obs_dim)
-        self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs).to(self.device)
+        self.normalizer = ObsNormalizer.for_data(obs_dim, obs_mean, obs_std, c.normalize_obs).to(self.device)
+        self.step = 0
 
-    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The BC loss on a batch, and side metrics (0-d tensors)."""
+    @classmethod
+    def from_spec(cls, spec: DatasetSpec, config: BCConfig | None = None, device: str | torch.device = "cpu",
+                  dataset: OfflineDataset | None = None, **hyperparameters: Any) -> "BehavioralCloning":
+        """The agent for a dataset: its sizes and action range, and the observation statistics of what BC trains
+        on (`training_data(dataset)`, the kept episodes under %BC, when `dataset` is given; else the spec's)."""
+        c = config or BCConfig()
+        c = dataclasses.replace(c, **hyperparameters) if hyperparameters else c
+        if dataset is not None:
+            mean, std = training_data(dataset, c).obs_stats()
+        else:
+            mean, std = spec.obs_stats(get_device(device))
+        if spec.discrete:
+            return cls(spec.obs_dim, n_actions=spec.n_actions, config=c, device=device, obs_mean=mean, obs_std=std)
+        return cls(spec.obs_dim, action_dim=spec.action_dim, config=c, device=device, obs_mean=mean, obs_std=std,
+                   action_low=spec.action_low, action_high=spec.action_high)
+
+    def losses(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """The BC loss on a batch (with its graph), and side metrics (detached 0-d tensors)."""
         c = self.config
         obs, actions = self.normalizer(batch.observations), batch.actions
-        if c.discrete:
+        if self.discrete:
             logits = self.actor(obs)
             loss = F.cross_entropy(logits, actions.long().view(-1))
             acc = (logits.argmax(-1) == actions.long().view(-1)).float().mean()
-            return loss, {"loss_bc": loss.detach(), "accuracy": acc.detach()}
+            return {"loss_bc": loss, "action_accuracy": acc.detach()}
         if c.continuous_loss == "mse":
             mse = (self.actor.act(obs, deterministic=True) - actions).pow(2).sum(-1).mean()
-            return mse, {"loss_bc": mse.detach(), "action_mse": mse.detach()}
+            return {"loss_bc": mse, "action_mse": mse.detach()}
         loss = -self.actor.log_prob(obs, actions).mean()
         with torch.no_grad():  # a side metric: how far the evaluation action max_action * tanh(mu) is
             mse = (self.actor.act(obs, deterministic=True) - actions).pow(2).sum(-1).mean()
-        return loss, {"loss_bc": loss.detach(), "action_mse": mse}
+        return {"loss_bc": loss, "action_mse": mse}
+
+    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The BC loss and the metrics."""
+        return total_loss(self.losses(batch))
+
+    def max_grad_norm(self) -> float | None:
+        """The gradient-norm clip of an update (`config.grad_clip`), or None."""
+        return self.config.grad_clip
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         self.actor.train()
@@ -128,32 +158,32 @@ class BehavioralCloning:
         if self.config.grad_clip is not None:
             torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.config.grad_clip)
         self.optimizer.step()
+        self.step += 1
         return metrics
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         """Deterministic actions for a batch of raw observations: argmax (discrete) or tanh(mu)."""
         self.actor.eval()
-        return self.actor.act(self.normalizer(obs), deterministic=True)
+        return self.actor.act(self.normalizer(obs.to(self.device)), deterministic=True)
 
     def policy(self) -> TorchPolicy:
         """The evaluation policy; normalization (if any) happens inside `act`."""
         return TorchPolicy(self.act, device=self.device)
 
     @torch.no_grad()
-    def accuracy(self, observations: torch.Tensor, actions: torch.Tensor) -> float:
+    def action_accuracy(self, observations: torch.Tensor, actions: torch.Tensor) -> float:
         """Fraction of the given (discrete) actions the greedy policy reproduces."""
         return float((self.act(observations.to(self.device)) == actions.to(self.device).long().view(-1))
                      .float().mean())
 
+    _NETS = ("actor", "normalizer")
+
     def state_dict(self) -> dict[str, Any]:
-        return {"actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "normalizer": self.normalizer.state_dict()}
+        return agent_state(self, self._NETS)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.normalizer.load_state_dict(state["normalizer"])
+        load_agent_state(self, state, self._NETS)
 
 
 def training_data(dataset: OfflineDataset, config: BCConfig) -> OfflineDataset:
@@ -177,15 +207,6 @@ def make_agent(spec: DatasetSpec, device: str | torch.device | None = "cpu", pre
     when `dataset` is given, else from the spec (the whole data's); `offline-rl evaluate` then overwrites
     them from the checkpoint's state_dict.
     """
-    max_action = 1.0
-    if not spec.discrete and spec.action_high is not None:
-        max_action = float(max(max(abs(x) for x in spec.action_high), max(abs(x) for x in spec.action_low)))
-    kw: dict[str, Any] = {"obs_dim": spec.obs_dim, "discrete": spec.discrete, "n_actions": spec.n_actions,
-                          "action_dim": spec.action_dim, "max_action": max_action}
-    config = make_config(BCConfig, preset, PRESETS, overrides, "bc", base=kw)
-    device = get_device(device)
-    if dataset is not None:
-        mean, std = training_data(dataset, config).obs_stats()
-    else:
-        mean, std = spec.obs_stats(device)
-    return BehavioralCloning(config, device, obs_mean=mean, obs_std=std)
+    config = make_config(BCConfig, preset, PRESETS, overrides, "bc")
+    return BehavioralCloning.from_spec(spec, config, device=device, dataset=dataset)
+

@@ -277,15 +277,15 @@ METRIC_MEANINGS: dict[str, str] = {
     "loss_bc": "behavioral cloning: cross-entropy (discrete), Gaussian negative log-likelihood or MSE (continuous)",
     "loss_action": "the Decision Transformer's action loss over the context (cross-entropy or MSE)",
     "q_mean": "mean of Q(s, a) at the data's actions",
-    "q_max": "largest Q in the batch: over every action (DQN, CQL, discrete IQL) or at the data's actions "
-             "(continuous IQL); what `--max-abs-q` watches",
-    "q_min": "smallest Q in the batch, over every action (what `--max-abs-q` watches too)",
+    "q_data_max": "largest Q(s, a) at the data's actions in the batch (what `--max-abs-q` watches)",
+    "q_max": "largest Q(s, a) over every action of the batch's states (discrete actions: DQN, CQL, discrete "
+             "IQL); what `--max-abs-q` watches too",
+    "q_min": "smallest Q(s, a) over every action of the batch's states (what `--max-abs-q` watches too)",
     "v_mean": "mean of V(s): max_a Q(s, a) in DQN and CQL, the learned expectile network in IQL",
     "adv_mean": "mean of the data's advantage A = Q(s, a_data) - V(s)",
     "weight_mean": "mean of IQL's advantage weights min(exp(beta * A), max_weight)",
-    "accuracy": "BC (discrete): how often argmax pi(. | s) is the data's action",
     "action_mse": "BC (continuous): mean squared error of the policy's mean action against the data's",
-    "action_accuracy": "DT (discrete): how often the predicted action is the data's action",
+    "action_accuracy": "BC and DT (discrete): how often the predicted (argmax) action is the data's action",
     "grad_norm": "DT: the global gradient norm before clipping at `grad_clip`",
 }
 

@@ -55,13 +55,16 @@ class CQLAgent(NaiveDQN):
 
     Config = CQLConfig
 
+    def losses(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """L_td and the penalty (with their graphs), and the metrics."""
+        loss_td, q_all, q_data = self.td_loss(batch)
+        return {"loss_td": loss_td, "loss_cql": cql_penalty(q_all, q_data), **q_metrics(q_all, q_data)}
+
     def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """L_td + alpha * penalty, and the metrics (loss terms detached)."""
-        loss_td, q_all, q_data = self.td_loss(batch)
-        loss_cql = cql_penalty(q_all, q_data)
-        loss = loss_td + self.config.cql_alpha * loss_cql
-        return loss, {"loss": loss.detach(), "loss_td": loss_td.detach(), "loss_cql": loss_cql.detach(),
-                      **q_metrics(q_all, q_data)}
+        out = self.losses(batch)
+        loss = out["loss_td"] + self.config.cql_alpha * out["loss_cql"]
+        return loss, {"loss": loss.detach(), **{k: v.detach() for k, v in out.items()}}
 
 
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,

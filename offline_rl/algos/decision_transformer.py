@@ -48,6 +48,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from offline_rl.algos import make_config
+from offline_rl.algos.protocol import action_bound, agent_state, load_agent_state, total_loss
 from offline_rl.data import DatasetSpec, OfflineDataset
 from offline_rl.networks import ObsNormalizer
 from offline_rl.utils import get_device
@@ -321,7 +322,7 @@ class DecisionTransformerAgent:
 
     Plain sizes and hyper-parameters (keyword arguments replace single fields of `config`):
         agent = DecisionTransformerAgent(obs_dim=4, n_actions=2, target_return=500, context=10)
-        agent = DecisionTransformerAgent(obs_dim=45, action_dim=24, max_action=1.0)   # continuous actions
+        agent = DecisionTransformerAgent(obs_dim=45, action_dim=24)   # continuous actions in [-1, 1]
     or everything a dataset knows (sizes, observation statistics, RTG scale, target, episode length):
         agent = DecisionTransformerAgent.from_spec(spec)
     `obs_mean` / `obs_std` are the data's observation statistics; without them states go in as they are.
@@ -334,12 +335,12 @@ class DecisionTransformerAgent:
     def __init__(self, obs_dim: int, n_actions: int | None = None, action_dim: int | None = None,
                  config: DTConfig | None = None, device: str | torch.device = "cpu",
                  obs_mean: Sequence[float] | torch.Tensor | None = None,
-                 obs_std: Sequence[float] | torch.Tensor | None = None, max_action: float = 1.0,
-                 **hyperparameters: Any):
+                 obs_std: Sequence[float] | torch.Tensor | None = None, action_low: Sequence[float] | None = None,
+                 action_high: Sequence[float] | None = None, **hyperparameters: Any):
         if (n_actions is None) == (action_dim is None):
             raise ValueError("DecisionTransformerAgent needs exactly one of n_actions (discrete actions, e.g. "
-                             "n_actions=2 for CartPole) or action_dim (continuous actions in [-max_action, "
-                             "max_action])")
+                             "n_actions=2 for CartPole) or action_dim (continuous actions in the box [action_low, "
+                             "action_high], default [-1, 1])")
         config = config or self.Config()
         c = dataclasses.replace(config, **hyperparameters) if hyperparameters else dataclasses.replace(config)
         if c.rtg_scale is None:
@@ -352,12 +353,8 @@ class DecisionTransformerAgent:
         self.discrete = n_actions is not None
         self.obs_dim, self.n_actions = int(obs_dim), (int(n_actions) if self.discrete else None)
         self.action_dim = 1 if self.discrete else int(action_dim)
-        self.max_action = float(max_action)
-        if obs_mean is None:
-            self.normalizer = ObsNormalizer.identity(self.obs_dim)
-        else:
-            self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs)
-        self.normalizer.to(self.device)
+        self.max_action = action_bound(action_low, action_high)  # the model outputs max_action * tanh(.)
+        self.normalizer = ObsNormalizer.for_data(self.obs_dim, obs_mean, obs_std, c.normalize_obs).to(self.device)
         self.model = DecisionTransformer(
             self.obs_dim, self.action_dim, self.discrete, self.n_actions, embed_dim=c.embed_dim,
             n_layers=c.n_layers, n_heads=c.n_heads, context=c.context, dropout=c.dropout,
@@ -373,6 +370,7 @@ class DecisionTransformerAgent:
         self.precision = resolve_precision(c.precision, self.device)
         warmup = max(1, c.warmup_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: min(1.0, (s + 1) / warmup))
+        self.step = 0
 
     @classmethod
     def from_spec(cls, spec: DatasetSpec, config: DTConfig | None = None, device: str | torch.device = "cpu",
@@ -391,9 +389,8 @@ class DecisionTransformerAgent:
         if spec.discrete:
             return cls(spec.obs_dim, n_actions=spec.n_actions, config=c, device=device, obs_mean=spec.obs_mean,
                        obs_std=spec.obs_std)
-        max_action = float(np.max(np.abs(spec.action_high))) if spec.action_high else 1.0
         return cls(spec.obs_dim, action_dim=spec.action_dim, config=c, device=device, obs_mean=spec.obs_mean,
-                   obs_std=spec.obs_std, max_action=max_action)
+                   obs_std=spec.obs_std, action_low=spec.action_low, action_high=spec.action_high)
 
     def predict(self, batch: TrajectoryBatch, all_tokens: bool = False) -> torch.Tensor:
         """The model's output on a batch of windows (states normalized here, with the policy's normalizer)."""
@@ -402,15 +399,18 @@ class DecisionTransformerAgent:
                               batch.mask, all_tokens=all_tokens)
         return pred.float()
 
-    def loss(self, batch: TrajectoryBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The action loss (prediction at s_t against a_t, padding masked) and detached metrics."""
+    def losses(self, batch: TrajectoryBatch) -> dict[str, torch.Tensor]:
+        """The action loss (prediction at s_t against a_t, padding masked; with its graph) and metrics."""
         pred = self.predict(batch)
-        loss = action_loss(pred, batch, self.discrete)
-        metrics = {"loss_action": loss.detach()}
+        out = {"loss_action": action_loss(pred, batch, self.discrete)}
         if self.discrete:
             w = batch.mask.float()
-            metrics["action_accuracy"] = ((pred.argmax(-1) == batch.actions).float() * w).sum() / w.sum()
-        return loss, metrics
+            out["action_accuracy"] = ((pred.detach().argmax(-1) == batch.actions).float() * w).sum() / w.sum()
+        return out
+
+    def loss(self, batch: TrajectoryBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The action loss and the detached metrics."""
+        return total_loss(self.losses(batch))
 
     def train_step(self, batch: TrajectoryBatch) -> dict[str, torch.Tensor]:
         self.model.train()
@@ -420,6 +420,7 @@ class DecisionTransformerAgent:
         grad_norm = nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
+        self.step += 1
         return {**metrics, "grad_norm": grad_norm.detach()}
 
     def policy(self, target_return: float | None = None) -> "DTPolicy":
@@ -430,16 +431,14 @@ class DecisionTransformerAgent:
                              "target_return=... (from_spec uses the best return in the data)")
         return DTPolicy(self, target)
 
+    _NETS = ("model", "normalizer")
+
     def state_dict(self) -> dict[str, Any]:
-        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "scheduler": self.scheduler.state_dict(), "normalizer": self.normalizer.state_dict()}
+        return agent_state(self, self._NETS, scheduler=self.scheduler.state_dict())
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.model.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        load_agent_state(self, state, self._NETS)
         self.scheduler.load_state_dict(state["scheduler"])
-        if "normalizer" in state:
-            self.normalizer.load_state_dict(state["normalizer"])
 
 
 # ---------------------------------------------------------------------- acting

@@ -39,9 +39,11 @@ import torch.nn as nn
 
 from offline_rl.algos import make_config
 from offline_rl.algos.iql_losses import EXP_ADV_MAX, advantage_weights, expectile_loss
+from offline_rl.algos.protocol import agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import EnsembleQ, ObsNormalizer, TanhNormalActor, make_adam, mlp, polyak_update
+from offline_rl.utils import get_device
 
 
 @dataclass
@@ -63,7 +65,6 @@ class IQLContinuousConfig:
     normalize_obs: bool = False           # train and act on (s - mean) / std of the dataset
     actor_schedule: str = "constant"      # "constant" or "cosine" (actor lr decays to 0 over schedule_steps)
     schedule_steps: int = 50_000          # horizon of the cosine schedule (set it to the number of steps)
-    compile: bool = False                 # torch.compile the losses (measured in bench/bench_iql_pen.py)
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)  # JSON gives a list back
@@ -81,7 +82,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 # CORL anneals the actor lr over its whole run (1e6 steps); here over the 50k steps of the tutorial protocol.
 
 
-class IQLContinuousAgent(nn.Module):
+class IQLContinuousAgent:
     """V, twin Q (+ target) and a tanh-Normal actor, trained by `train_step` (see the module docstring).
 
     `action_low` / `action_high` give the env's action range (default [-1, 1]): dataset actions are
@@ -93,27 +94,22 @@ class IQLContinuousAgent(nn.Module):
                  device: str | torch.device = "cpu", obs_mean: Sequence[float] | torch.Tensor | None = None,
                  obs_std: Sequence[float] | torch.Tensor | None = None, action_low: Sequence[float] | None = None,
                  action_high: Sequence[float] | None = None, **hyperparameters: Any):
-        super().__init__()
         config = config or IQLContinuousConfig()
         self.config = c = dataclasses.replace(config, **hyperparameters) if hyperparameters else config
-        self.v = mlp(obs_dim, 1, c.hidden)
-        self.q = EnsembleQ(obs_dim, action_dim, c.hidden, n=c.n_critics)
+        self.device = get_device(str(device))
+        self.v = mlp(obs_dim, 1, c.hidden).to(self.device)
+        self.q = EnsembleQ(obs_dim, action_dim, c.hidden, n=c.n_critics).to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.actor = TanhNormalActor(obs_dim, action_dim, c.hidden, dropout=c.actor_dropout, scale_lb=c.scale_lb)
-        if obs_mean is None:
-            self.normalizer = ObsNormalizer.identity(obs_dim)
-        else:
-            self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs)
+        self.actor = TanhNormalActor(obs_dim, action_dim, c.hidden, dropout=c.actor_dropout,
+                                     scale_lb=c.scale_lb).to(self.device)
+        self.normalizer = ObsNormalizer.for_data(obs_dim, obs_mean, obs_std, c.normalize_obs).to(self.device)
         low = torch.tensor(action_low if action_low is not None else [-1.0] * action_dim, dtype=torch.float32)
         high = torch.tensor(action_high if action_high is not None else [1.0] * action_dim, dtype=torch.float32)
-        self.register_buffer("action_loc", (high + low) / 2)
-        self.register_buffer("action_scale", (high - low) / 2)
-        self.to(device)
-        self.device = torch.device(device)
+        # The env's action range (fixed by the spec, not learned): a = loc + scale * (actor's action in (-1, 1)).
+        self.action_loc, self.action_scale = ((high + low) / 2).to(self.device), ((high - low) / 2).to(self.device)
         self.step = 0
         self.optimizer = make_adam([{"params": [*self.q.parameters(), *self.v.parameters()], "lr": c.lr},
                                     {"params": list(self.actor.parameters()), "lr": c.actor_lr}], lr=c.lr)
-        self._losses = torch.compile(self.losses, dynamic=False) if c.compile else self.losses
 
     @classmethod
     def from_spec(cls, spec: DatasetSpec, config: IQLContinuousConfig | None = None,
@@ -145,13 +141,12 @@ class IQLContinuousAgent(nn.Module):
         weights = advantage_weights(adv, c.beta, c.max_weight)
         loss_pi = -(weights * self.actor.log_prob(obs, actions)).mean()
         return {"loss_v": loss_v, "loss_q": loss_q, "loss_pi": loss_pi,
-                "q_mean": q.detach().mean(), "q_max": q.detach().max(), "v_mean": v.detach().mean(),
+                "q_mean": q.detach().mean(), "q_data_max": q.detach().max(), "v_mean": v.detach().mean(),
                 "adv_mean": adv.mean(), "weight_mean": weights.mean()}
 
     def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """L_V + L_Q + L_pi (one backward gives each network its own gradient) and the detached metrics."""
-        out = self._losses(batch)
-        return out["loss_v"] + out["loss_q"] + out["loss_pi"], {k: t.detach() for k, t in out.items()}
+        return total_loss(self.losses(batch))
 
     def actor_lr(self) -> float:
         """The actor's learning rate at the current step: constant, or cosine-annealed to 0."""
@@ -160,6 +155,14 @@ class IQLContinuousAgent(nn.Module):
             return c.actor_lr
         t = min(self.step, c.schedule_steps) / max(c.schedule_steps, 1)
         return c.actor_lr * 0.5 * (1.0 + math.cos(math.pi * t))
+
+    def learning_rates(self) -> list[float]:
+        """The optimizer groups' learning rates at the current step: (V and Q, the actor)."""
+        return [self.config.lr, self.actor_lr()]
+
+    def target_networks(self) -> list[tuple[nn.Module, nn.Module]]:
+        """(Q_target, Q), which Polyak moves after each update."""
+        return [(self.q_target, self.q)]
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One Adam step on V, Q and the actor, then Polyak of Q_target."""
@@ -174,27 +177,26 @@ class IQLContinuousAgent(nn.Module):
 
     # ------------------------------------------------------------------ acting and saving
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        """Deterministic actions tanh(mu(s)) in the env's action range, for normalized observations."""
+        """Deterministic actions tanh(mu(s)) in the env's action range, for raw observations (the training
+        transform is applied here)."""
         was_training = self.actor.training
         self.actor.eval()  # no dropout when acting
-        a = self.actor.act(obs, deterministic=True)
+        with torch.no_grad():
+            a = self.actor.act(self.normalizer(obs.to(self.device)), deterministic=True)
         self.actor.train(was_training)
         return a * self.action_scale + self.action_loc
 
     def policy(self) -> TorchPolicy:
-        """The evaluation policy: the same observation transform as in training, then the mode."""
-        return TorchPolicy(self.act, self.device, self.normalizer)
+        """The evaluation policy: the mode of the actor, in the env's action range."""
+        return TorchPolicy(self.act, self.device)
 
-    def state_dict(self, *args, **kwargs) -> dict[str, Any]:  # type: ignore[override]
-        nets = super().state_dict()
-        return {"nets": {k: v.detach().clone() for k, v in nets.items()},
-                "optimizer": self.optimizer.state_dict(), "step": self.step}
+    _NETS = ("v", "q", "q_target", "actor", "normalizer")
 
-    def load_state_dict(self, state: dict[str, Any], strict: bool = True):  # type: ignore[override]
-        super().load_state_dict(state["nets"], strict=strict)
-        if "optimizer" in state:
-            self.optimizer.load_state_dict(state["optimizer"])
-        self.step = int(state.get("step", 0))
+    def state_dict(self) -> dict[str, Any]:
+        return agent_state(self, self._NETS)
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        load_agent_state(self, state, self._NETS)
 
 
 def make_sampler(dataset: OfflineDataset, agent: IQLContinuousAgent, seed: int = 0) -> EpochSampler:

@@ -30,6 +30,7 @@ import torch
 
 from offline_rl.algos import make_config
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
+from offline_rl.algos.protocol import agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import CategoricalActor, DiscreteQ, ObsNormalizer, make_adam, mlp, polyak_update
@@ -77,17 +78,14 @@ class IQLAgent:
         if not 0.0 < c.expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {c.expectile}")
         self.device = get_device(str(device))
-        if obs_mean is None:
-            self.normalizer = ObsNormalizer.identity(obs_dim)
-        else:
-            self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs)
-        self.normalizer.to(self.device)
+        self.normalizer = ObsNormalizer.for_data(obs_dim, obs_mean, obs_std, c.normalize_obs).to(self.device)
         self.q = DiscreteQ(obs_dim, n_actions, c.hidden).to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.v = mlp(obs_dim, 1, c.hidden).to(self.device)
         self.actor = CategoricalActor(obs_dim, n_actions, c.hidden).to(self.device)
         params = itertools.chain(self.q.parameters(), self.v.parameters(), self.actor.parameters())
         self.optimizer = make_adam(params, c.lr)
+        self.step = 0
 
     @classmethod
     def from_spec(cls, spec: DatasetSpec, config: IQLDiscreteConfig | None = None,
@@ -118,13 +116,13 @@ class IQLAgent:
         loss_pi = -(weights * self.actor.log_prob(obs, batch.actions)).mean()
         q_det = q_all.detach()
         return {"loss_v": loss_v, "loss_q": loss_q, "loss_pi": loss_pi,
-                "q_mean": q_data.detach().mean(), "q_max": q_det.max(), "q_min": q_det.min(),
+                "q_mean": q_data.detach().mean(), "q_data_max": q_data.detach().max(), "q_max": q_det.max(),
+                "q_min": q_det.min(),
                 "v_mean": v.detach().mean(), "adv_mean": adv.mean(), "weight_mean": weights.mean()}
 
     def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """L_V + L_Q + L_pi (one backward gives each network its own gradient) and the detached metrics."""
-        out = self.losses(batch)
-        return out["loss_v"] + out["loss_q"] + out["loss_pi"], {k: t.detach() for k, t in out.items()}
+        return total_loss(self.losses(batch))
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         loss, metrics = self.loss(batch)
@@ -132,7 +130,12 @@ class IQLAgent:
         loss.backward()
         self.optimizer.step()
         polyak_update(self.q_target, self.q, self.config.target_tau)
+        self.step += 1
         return metrics
+
+    def target_networks(self) -> list[tuple[torch.nn.Module, torch.nn.Module]]:
+        """(Q_target, Q), which Polyak moves after each update."""
+        return [(self.q_target, self.q)]
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """Q(s, .) for raw (unnormalized) observations, no gradient."""
@@ -144,23 +147,32 @@ class IQLAgent:
         with torch.no_grad():
             return self.v(self.normalizer(obs.to(self.device))).squeeze(-1)
 
+    def act(self, obs: torch.Tensor, extraction: str | None = None) -> torch.Tensor:
+        """Deterministic actions for a batch of raw observations: argmax pi(a|s) (AWR) or argmax Q(s, a)
+        ("greedy"); default `config.policy_extraction`."""
+        extraction = self._extraction(extraction)
+        with torch.no_grad():
+            x = self.normalizer(obs.to(self.device))
+            return (self.actor(x) if extraction == "awr" else self.q(x)).argmax(-1)
+
     def policy(self, extraction: str | None = None) -> TorchPolicy:
-        """The deterministic policy: argmax pi(a|s) (AWR) or argmax Q(s, a) ("greedy")."""
-        extraction = extraction or self.config.policy_extraction
-        if extraction not in EXTRACTIONS:
-            raise ValueError(f"extraction must be one of {EXTRACTIONS}, got '{extraction}'")
-        fn = (lambda x: self.actor(x).argmax(-1)) if extraction == "awr" else (lambda x: self.q(x).argmax(-1))
-        return TorchPolicy(fn, self.device, self.normalizer)
+        """The deterministic evaluation policy (`act`)."""
+        extraction = self._extraction(extraction)
+        return TorchPolicy(lambda x: self.act(x, extraction), self.device)
+
+    def _extraction(self, name: str | None) -> str:
+        name = name or self.config.policy_extraction
+        if name not in EXTRACTIONS:
+            raise ValueError(f"extraction must be one of {EXTRACTIONS}, got '{name}'")
+        return name
+
+    _NETS = ("q", "q_target", "v", "actor", "normalizer")
 
     def state_dict(self) -> dict[str, Any]:
-        return {name: getattr(self, name).state_dict() for name in self._STATE}
+        return agent_state(self, self._NETS)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        for name in self._STATE:
-            if name in state:
-                getattr(self, name).load_state_dict(state[name])
-
-    _STATE = ("q", "q_target", "v", "actor", "optimizer", "normalizer")
+        load_agent_state(self, state, self._NETS)
 
 
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,

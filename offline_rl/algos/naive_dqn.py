@@ -28,6 +28,7 @@ from typing import Any, Sequence
 import torch
 
 from offline_rl.algos import make_config
+from offline_rl.algos.protocol import agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import DiscreteQ, ObsNormalizer, make_adam, polyak_update
@@ -62,12 +63,12 @@ def td_target(q_next: torch.Tensor, rewards: torch.Tensor, terminations: torch.T
 
 
 def q_metrics(q_all: torch.Tensor, q_data: torch.Tensor) -> dict[str, torch.Tensor]:
-    """What a learner watches, as 0-d tensors: Q at the data's actions, the extremes over every action,
-    V(s) = max_a Q(s, a) (what the greedy policy believes it gets) and the advantage of the data's action."""
+    """What a learner watches, as 0-d tensors: Q at the data's actions (mean, max), the extremes over every
+    action, V(s) = max_a Q(s, a) (what the greedy policy believes it gets) and the data action's advantage."""
     q_all, q_data = q_all.detach(), q_data.detach()
     v = q_all.max(-1).values
-    return {"q_mean": q_data.mean(), "q_max": q_all.max(), "q_min": q_all.min(), "v_mean": v.mean(),
-            "adv_mean": (q_data - v).mean()}
+    return {"q_mean": q_data.mean(), "q_data_max": q_data.max(), "q_max": q_all.max(), "q_min": q_all.min(),
+            "v_mean": v.mean(), "adv_mean": (q_data - v).mean()}
 
 
 class NaiveDQN:
@@ -87,14 +88,11 @@ class NaiveDQN:
         self.config = c = dataclasses.replace(config, **hyperparameters) if hyperparameters else config
         self.device = get_device(str(device))
         self.obs_dim, self.n_actions = int(obs_dim), int(n_actions)
-        if obs_mean is None:
-            self.normalizer = ObsNormalizer.identity(self.obs_dim)
-        else:
-            self.normalizer = ObsNormalizer(obs_mean, obs_std, enabled=c.normalize_obs)
-        self.normalizer.to(self.device)
+        self.normalizer = ObsNormalizer.for_data(self.obs_dim, obs_mean, obs_std, c.normalize_obs).to(self.device)
         self.q = DiscreteQ(self.obs_dim, self.n_actions, c.hidden).to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False) if c.target_network else None
         self.optimizer = make_adam(self.q.parameters(), c.lr)
+        self.step = 0
 
     @classmethod
     def from_spec(cls, spec: DatasetSpec, config: NaiveDQNConfig | None = None, device: str | torch.device = "cpu",
@@ -124,10 +122,14 @@ class NaiveDQN:
         q_data = q_all.gather(1, batch.actions.view(-1, 1)).squeeze(1)
         return (q_data - y).pow(2).mean(), q_all, q_data
 
-    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The loss to minimise (here L_td alone) and the metrics (detached 0-d tensors)."""
+    def losses(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """L_td (with its graph) and the metrics (detached 0-d tensors)."""
         loss_td, q_all, q_data = self.td_loss(batch)
-        return loss_td, {"loss_td": loss_td.detach(), **q_metrics(q_all, q_data)}
+        return {"loss_td": loss_td, **q_metrics(q_all, q_data)}
+
+    def loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The loss to minimise (here L_td alone) and the metrics."""
+        return total_loss(self.losses(batch))
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         loss, metrics = self.loss(batch)
@@ -136,7 +138,12 @@ class NaiveDQN:
         self.optimizer.step()
         if self.q_target is not None:
             polyak_update(self.q_target, self.q, self.config.target_tau)
+        self.step += 1
         return metrics
+
+    def target_networks(self) -> list[tuple[torch.nn.Module, torch.nn.Module]]:
+        """(Q_target, Q), which Polyak moves after each update; none without a target network."""
+        return [(self.q_target, self.q)] if self.q_target is not None else []
 
     # ------------------------------------------------------------------ acting and saving
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
@@ -144,21 +151,20 @@ class NaiveDQN:
         with torch.no_grad():
             return self.q(self.normalizer(obs.to(self.device)))
 
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """The greedy actions argmax_a Q(s, a) for a batch of raw observations."""
+        return self.q_values(obs).argmax(-1)
+
     def policy(self) -> TorchPolicy:
-        return TorchPolicy(lambda x: self.q(x).argmax(-1), self.device, self.normalizer)
+        return TorchPolicy(self.act, self.device)
+
+    _NETS = ("q", "q_target", "normalizer")
 
     def state_dict(self) -> dict[str, Any]:
-        return {"q": self.q.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "q_target": self.q_target.state_dict() if self.q_target is not None else None,
-                "normalizer": self.normalizer.state_dict()}
+        return agent_state(self, self._NETS)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.q.load_state_dict(state["q"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        if self.q_target is not None:
-            self.q_target.load_state_dict(state["q_target"])
-        if "normalizer" in state:
-            self.normalizer.load_state_dict(state["normalizer"])
+        load_agent_state(self, state, self._NETS)
 
 
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,

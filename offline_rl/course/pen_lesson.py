@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -44,6 +46,12 @@ def lesson_options(dataset: str | None = None, minari_path: str | None = None) -
     return extra
 
 
+def headless_rendering() -> None:
+    """Render MuJoCo without a display (MUJOCO_GL=egl) unless the environment already says how; call it before
+    the first environment is made."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
 def protocols(quick: bool, steps: int | None) -> tuple[dict[str, int], dict[str, int]]:
     """(the protocol of this lesson's IQL and BC runs, the DT's).
 
@@ -62,6 +70,17 @@ def protocols(quick: bool, steps: int | None) -> tuple[dict[str, int], dict[str,
 
 
 # ---------------------------------------------------------------------- sections 1 and 2: the data, the buffer
+def print_data(dataset_id: str, source: str, facts: dict[str, Any], env: Any) -> None:
+    """Print the data's size, the environment it recorded (spaces, episode length) and its episode returns,
+    normalized: their mean, the best quarter's and the rest's (`facts`: `pen.dataset_facts` of the data)."""
+    print(f"dataset {dataset_id} ({source}): {facts['episodes']} episodes, {facts['steps']} transitions")
+    print(f"environment {env.spec.id}: observations {env.observation_space.shape}, actions {env.action_space}, "
+          f"episodes of {env.spec.max_episode_steps} steps")
+    print(f"episode returns, normalized: mean {facts['normalized_mean']:.1f}; best quarter (return >= "
+          f"{facts['top_threshold_return']:.0f}) {facts['top_normalized_mean']:.1f}; the rest "
+          f"{facts['rest_normalized_mean']:.1f}")
+
+
 def report_data(report: LessonReport, dataset_id: str, source: str, env: Any, spec: Any, ds: OfflineDataset,
                 facts: dict[str, Any], protocol: dict[str, int]) -> None:
     """Record the data, its facts and the protocol; claim the evaluation env has the data's episode length."""
@@ -88,6 +107,17 @@ def report_sampler(report: LessonReport, ds: OfflineDataset, batch_size: int, se
                  f"observations {ds.observations.dtype}, actions {ds.actions.dtype}")
     report.add("batches_per_epoch", n_batches)
     return sampler
+
+
+def iql_overrides(preset: str, protocol: dict[str, int]) -> dict[str, Any]:
+    """IQL's config overrides for `preset`: the "corl" preset's learning-rate schedule spans the run's steps."""
+    return {"schedule_steps": protocol["steps"]} if preset == "corl" else {}
+
+
+def print_losses(m: dict[str, torch.Tensor]) -> None:
+    """One line: the agent's three losses and its mean advantage weight on a batch (`agent.losses(batch)`)."""
+    print(f"before training: L_V {m['loss_v'].item():.4g}, L_Q {m['loss_q'].item():.4g}, "
+          f"L_pi {m['loss_pi'].item():.4g}, mean weight {m['weight_mean'].item():.3g}")
 
 
 # ---------------------------------------------------------------------- section 4: the runs
@@ -131,10 +161,12 @@ def curve_arrays(log: dict[str, Any], n_critics: int) -> tuple[np.ndarray, dict[
     return steps_x, mt, np.sqrt(mt["loss_q"] / n_critics) / np.maximum(np.abs(mt["q_mean"]), 1e-8)
 
 
-def plot_curves(path: Path, log: dict[str, Any], refs: dict[str, float], iql_summary: dict, bc_summaries: list[dict],
+def plot_curves(path: Path, refs: dict[str, float], iql_summary: dict, bc_summaries: list[dict],
                 facts: dict[str, Any], spec: Any, protocol: dict[str, int], n_critics: int) -> Path:
-    """The IQL run's losses, Q and V against the data's returns, the relative TD error, the mean weight, and
-    its evaluations (or, with none during training, its final episodes) beside BC's; saved to `path`."""
+    """The IQL run's losses, Q and V against the data's returns, the relative TD error, the mean weight (its
+    summary's logged `curves`), and its evaluations (or, with none during training, its final episodes) beside
+    BC's; saved to `path`."""
+    log = iql_summary["curves"]
     steps_x, mt, rel_td = curve_arrays(log, n_critics)
     fig, axes = plotting.new_figure(ncols=3, nrows=2, width=4.6, height=3.4)
     for k in ("loss_v", "loss_q"):
@@ -380,6 +412,36 @@ def plot_scores(path: Path, table: dict[str, dict], dataset_id: str, steps: int,
 
 
 # ---------------------------------------------------------------------- section 6: the advantage weights
+@dataclass
+class Weights:
+    """IQL's advantage weights on every transition of the data, and what they do with the best quarter."""
+
+    aw: dict[str, np.ndarray]  # `pen.advantage_weights_on_data`: "advantage" and "weight" per transition
+    ep_top: np.ndarray  # bool per episode: in the best quarter by return
+    top: np.ndarray  # bool per transition: from a best-quarter episode
+    split: dict[str, float]  # `pen.weight_split` of the run's weights
+    by_beta: dict[float, dict[str, float]]  # `pen.weights_at_betas` at each of `pen.WEIGHT_BETAS`, one critic
+    here: dict[str, float]  # the same at the run's beta
+    max_w: float  # the clip of the weights
+    beta_run: float  # the run's beta
+    expectile: float  # the run's tau
+
+
+def weights_on_data(report: LessonReport, ds: OfflineDataset, aw: dict[str, np.ndarray], config: Any,
+                    q_end: float) -> Weights:
+    """Split the weights `aw` of an IQL agent (its `config`: beta, tau, the clip) by the best quarter of the
+    episodes and the rest, at the run's beta and at each of `pen.WEIGHT_BETAS` (beta only enters the actor's
+    loss, so one critic shows every beta); records and prints them (`record_weights`)."""
+    ep_top, top, _threshold = pen.top_episodes(ds)
+    max_w, beta_run = config.max_weight, config.beta
+    split = pen.weight_split(aw["weight"], top, max_w)
+    by_beta = pen.weights_at_betas(aw["advantage"], top, pen.WEIGHT_BETAS, max_w)
+    here = pen.weights_at_betas(aw["advantage"], top, (beta_run,), max_w)[beta_run]
+    record_weights(report, aw, split, here, by_beta, q_end, max_w)
+    return Weights(aw=aw, ep_top=ep_top, top=top, split=split, by_beta=by_beta, here=here, max_w=max_w,
+                   beta_run=beta_run, expectile=config.expectile)
+
+
 def record_weights(report: LessonReport, aw: dict[str, np.ndarray], split: dict[str, float],
                    here: dict[str, float], by_beta: dict[float, dict[str, float]], q_end: float, max_w: float) -> None:
     """Record and print the advantages' spread and what the weights do with the best quarter, at the run's
@@ -399,11 +461,11 @@ def record_weights(report: LessonReport, aw: dict[str, np.ndarray], split: dict[
               f"{100 * v['effective_sample_fraction']:5.1f}% of the data")
 
 
-def plot_weights(path: Path, ds: OfflineDataset, ep_top: np.ndarray, top: np.ndarray, aw: dict[str, np.ndarray],
-                 split: dict[str, float], by_beta: dict[float, dict[str, float]], max_w: float, beta_run: float,
-                 expectile: float) -> Path:
+def plot_weights(path: Path, ds: OfflineDataset, wts: Weights) -> Path:
     """The data's episodes by return, IQL's weights on the best quarter and the rest, and what every beta
-    does with one critic."""
+    does with one critic (`wts`: `weights_on_data`)."""
+    ep_top, top, aw, split, by_beta = wts.ep_top, wts.top, wts.aw, wts.split, wts.by_beta
+    max_w, beta_run, expectile = wts.max_w, wts.beta_run, wts.expectile
     fig, axes = plotting.new_figure(ncols=3, width=4.6)
     ret_norm = pen.normalized(ds.episode_returns().double().cpu().numpy(), ds)
     bins = np.linspace(ret_norm.min(), ret_norm.max(), 21)
@@ -433,10 +495,10 @@ def plot_weights(path: Path, ds: OfflineDataset, ep_top: np.ndarray, top: np.nda
     return plotting.save(fig, path)
 
 
-def report_weights(report: LessonReport, aw: dict[str, np.ndarray], split: dict[str, float], here: dict[str, float],
-                   by_beta: dict[float, dict[str, float]], beta_run: float, quick: bool, noise: bool) -> None:
-    """The weights' claims: the best quarter gets more than its share (not on `noise` data); and (not `quick`)
-    beta 1, 3 and 10 weigh the data alike, and at the run's beta the weights are a switch."""
+def report_weights(report: LessonReport, wts: Weights, quick: bool, noise: bool) -> None:
+    """The weights' claims (`wts`: `weights_on_data`): the best quarter gets more than its share (not on `noise`
+    data); and (not `quick`) beta 1, 3 and 10 weigh the data alike, and at the run's beta the weights are a switch."""
+    aw, split, here, by_beta, beta_run = wts.aw, wts.split, wts.here, wts.by_beta, wts.beta_run
     if not noise:
         report.claim("the best quarter of the episodes gets more than its share of the actor's weight",
                      split["top_weight_share"] > split["top_fraction_of_data"],
@@ -531,6 +593,12 @@ def quick_note(noise: bool, spec: Any, protocol: dict[str, int]) -> str:
             f"quick run ({protocol['steps']} iterations, {protocol['final_episodes']} final episodes)")
 
 
+def warn_quick(quick: bool, note: str) -> None:
+    """With `quick`, say that the scores above mean nothing, and why (`note`: `quick_note`)."""
+    if quick:
+        print(f"({note}: these scores mean nothing)")
+
+
 def print_final_score(iql_summary: dict, spec: Any, quick_note: str | None) -> None:
     """The IQL run's final return and normalized score beside the tutorial's 1872.69 (a raw return over
     200-step episodes), and what that number would read through the 100-step normalization. `quick_note`:
@@ -564,3 +632,21 @@ def report_final(report: LessonReport, iql_summary: dict, policy: Any, spec: Any
         report.claim("IQL reaches a normalized score of at least 70 (the tutorial's protocol, mean over seeds)",
                      table["iql"]["mean"] >= 70, f"{table['iql']['mean']:.1f} over {len(table['iql']['scores'])} "
                      f"seed(s) on {dataset_id}")
+
+
+def render_episode(policy: Any, spec: Any, out: Path, seed: int, quick: bool) -> tuple[Path, float, int]:
+    """Record one episode of `policy` as `out`/iql_pen_episode.gif (120 x 120 pixels with `quick`, else 320 x 320),
+    reset with `seed`; returns (the file, the episode's return, its length). Raises RuntimeError or ValueError
+    where there is no OpenGL (or no writer)."""
+    from offline_rl.video import record_episode_with_return
+
+    return record_episode_with_return(policy, spec, out / "iql_pen_episode.gif", seed=seed,
+                                      width=120 if quick else 320, height=120 if quick else 320)
+
+
+def report_rendered_episode(report: LessonReport, policy: Any, spec: Any, ret: float, n: int, seed: int) -> None:
+    """Claim the rendered episode (return `ret` over `n` steps, recorded with `seed`) is the one `evaluate`
+    plays with the same seed: one episode, one environment."""
+    one = evaluate(policy, spec.make_env, episodes=1, num_envs=1, seed=seed)
+    report.claim("the rendered episode is the evaluated one", abs(one.mean - ret) < 1e-6 * max(1.0, abs(ret)),
+                 f"rendered return {ret:.2f} over {n} steps, evaluate() {one.mean:.2f}")

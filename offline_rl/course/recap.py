@@ -5,7 +5,7 @@ The experiments themselves (which policies, which jolts, which seeds, which stat
 What lives here is what the lesson, its tests and its worker processes share:
 
 - grid helpers: `optimal_action_sets`, `pearson`, `spearman`, `mean_pairwise_corr`, `tie_uniform_expert`,
-  `maxent_train` (rounds of MaxEnt IRL on the grid);
+  `maxent_train` (rounds of MaxEnt IRL on the grid), `maxent_runs` (section 3's three runs of each seed);
 - the CartPole expert (`cartpole_expert`, a cached REINFORCE run), its demonstrations (`expert_episodes`,
   `episodes_dataset`), a behavioral clone (`clone`);
 - the two jolts: `JoltState` moves the simulator's start *state*; `JoltFirstObservation` is the newsletter's
@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from offline_rl.algos.bc import BCConfig, BehavioralCloning
-from offline_rl.algos.irl import MaxEntIRL, soft_value_iteration, state_visitation
+from offline_rl.algos.irl import MaxEntIRL, MaxEntIRLConfig, soft_value_iteration, state_visitation
 from offline_rl.algos.reinforce import ReinforceResult, cached_expert
 from offline_rl.collect import collect
 from offline_rl.course.claims import spearman  # noqa: F401 - part of the grid helpers lesson 0 calls
@@ -110,6 +110,38 @@ def maxent_train(irl: MaxEntIRL, grid: GridWorld, d_expert: np.ndarray, start: n
         d_policy = state_visitation(grid.next_state, pi, start, horizon) * observed
         irl.update(feats, feats, d_e, torch.as_tensor(d_policy, dtype=torch.float32))
     return r, corr_rounds, corrs
+
+
+def maxent_runs(grid: GridWorld, seeds: Sequence[int], rounds: int, gamma: float = 0.9, horizon: int = 12,
+                report_every: int = 8,
+                top_rows: int = 2) -> tuple[list[tuple], list[tuple], list[np.ndarray], np.ndarray]:
+    """Lesson 0's three MaxEnt runs per seed, each `rounds` rounds of `maxent_train`.
+
+    The expert picks uniformly among the optimal actions (`tie_uniform_expert`) from every non-goal cell;
+    its visitation over `horizon` steps is the data. Per seed: a fresh network (MLP 25 -> 64 -> 64 -> 1,
+    Adam at lr 0.005) fitted on the whole grid; a fresh network fitted on the data of the top `top_rows` rows
+    only; and the newsletter's sabotage: the *same* network, already fitted on the whole grid, trained
+    further on the top rows. Returns (whole-grid results, top-rows results, the continued networks' rewards, the
+    mask of the observed top-rows cells)."""
+    non_goal = np.arange(grid.n_states) != grid.goal
+    start = np.where(non_goal, 1.0 / non_goal.sum(), 0.0)
+    d_expert = state_visitation(grid.next_state, tie_uniform_expert(grid, gamma), start, horizon)
+    everything = np.ones(grid.n_states, dtype=bool)
+    top = np.arange(grid.n_states) < top_rows * grid.size
+
+    def fresh_maxent(seed: int) -> MaxEntIRL:
+        return MaxEntIRL(MaxEntIRLConfig(feature_dim=grid.n_states, hidden=(64, 64), lr=0.005, seed=seed))
+
+    full_runs, top_runs, continued = [], [], []
+    for seed in seeds:
+        net = fresh_maxent(seed)
+        full_runs.append(maxent_train(net, grid, d_expert, start, everything, rounds, gamma, horizon, report_every))
+        top_runs.append(maxent_train(fresh_maxent(seed), grid, d_expert, start, top, rounds, gamma, horizon,
+                                     report_every))
+        # The newsletter's sabotage: keep training the *same* network (already fitted on the whole grid) on the
+        # top rows.
+        continued.append(maxent_train(net, grid, d_expert, start, top, rounds, gamma, horizon, report_every)[0])
+    return full_runs, top_runs, continued, top
 
 
 def correlation_climbs(corr: np.ndarray) -> bool:
@@ -208,8 +240,8 @@ def clone(dataset: OfflineDataset, steps: int = 2000, seed: int = 0, hidden: tup
     """Behavioral cloning (cross-entropy on the expert's actions) with the shared training loop."""
     torch.manual_seed(seed)
     dataset = dataset.to(device)
-    agent = BehavioralCloning(BCConfig(obs_dim=dataset.obs_dim, discrete=True, n_actions=dataset.n_actions,
-                                       hidden=hidden, lr=lr, batch_size=batch_size), device=device)
+    agent = BehavioralCloning(dataset.obs_dim, n_actions=dataset.n_actions,
+                              config=BCConfig(hidden=hidden, lr=lr, batch_size=batch_size), device=device)
     res = train(agent, EpochSampler(dataset, batch_size, seed=seed), steps, seed=seed, log_every=max(steps // 10, 1),
                 progress=False)
     return agent, res
@@ -245,7 +277,7 @@ def bc_cliff_seed(seed: int, demo_episodes: Sequence[int], jolts: Sequence[float
         ds = episodes_dataset(episodes[:n])
         agent, res = clone(ds, bc_steps, seed=seed, device=device)
         policies[f"clone {n} ep"] = agent.policy()
-        clones[n] = {"transitions": len(ds), "train_accuracy": agent.accuracy(ds.observations, ds.actions),
+        clones[n] = {"transitions": len(ds), "train_accuracy": agent.action_accuracy(ds.observations, ds.actions),
                      "final_loss": float(res["log"]["metrics"]["loss_bc"][-1]),
                      "pole_angle_std": float(ds.observations[:, 2].std()),
                      "pole_angle_absmax": float(ds.observations[:, 2].abs().max())}

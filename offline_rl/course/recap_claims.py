@@ -4,13 +4,15 @@ The lesson's harness cells call these with what the lesson measured, so its page
 and the claims' wording lives here, beside the statistic that decides each one. The `report_*` functions
 record claims and numbers on the lesson's `LessonReport` (names as in `summary.json`); the others turn what
 an experiment returned into the records the claims read (`tiny_irl_run`, `cliff_lengths`, `maxent_blind_spot`,
-...) and print the lesson's per-seed lines and small tables.
+...) and print the lesson's per-seed lines and small tables; `plot_tiny_irl` and `plot_maxent` hand those
+records to `recap`'s figures.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from pathlib import Path
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -70,10 +72,18 @@ def report_tiny_irl(report: LessonReport, irl_runs: Sequence[dict[str, Any]], se
     report.add("tiny_irl_recovered_reward_first_seed", irl_runs[0]["w"].tolist())
 
 
-def report_shifted_reward(report: LessonReport, w: np.ndarray, shifted: np.ndarray, size: int) -> None:
-    """Print the recovered reward per cell `w` and the newsletter's `shifted = reward_fn(s, 0)` on the
-    `size` x `size` grid, both scaled by max |w|, and record `reward_fn_s0_is_cell_above`: whether every
-    row of `shifted` is the row of `w` above it (row 0 its own)."""
+def plot_tiny_irl(run: dict[str, Any], grid: GridWorld, path: str | Path) -> Path:
+    """`recap.plot_tiny_irl` of one seed's record (`tiny_irl_run`): the true reward beside the recovered one,
+    with its greedy policy as arrows."""
+    return recap.plot_tiny_irl(run["w"], grid.reward, run["policy"], run["seed"], path)
+
+
+def report_shifted_reward(report: LessonReport, w: np.ndarray, feature_fn: Callable[[int, int], np.ndarray],
+                          size: int) -> None:
+    """Print the recovered reward per cell `w` and the newsletter's `shifted = reward_fn(s, 0)`, which is
+    `w @ feature_fn(s, 0)`, on the `size` x `size` grid, both scaled by max |w|, and record
+    `reward_fn_s0_is_cell_above`: whether every row of `shifted` is the row of `w` above it (row 0 its own)."""
+    shifted = np.array([w @ feature_fn(s, 0) for s in range(size * size)])  # the newsletter's reward_fn(s, 0)
     print("w per cell (scaled to max |w| = 1):\n", (w / np.abs(w).max()).reshape(size, size).round(2))
     print("the newsletter's reward_fn(s, 0), same scale:\n", (shifted / np.abs(w).max()).reshape(size, size).round(2))
     report.add("reward_fn_s0_is_cell_above",
@@ -230,6 +240,14 @@ def maxent_blind_spot(grid: GridWorld, full_runs: Sequence[tuple], top_runs: Seq
                            agree_seen=recap.mean_pairwise_corr(R_top[:, observed]),
                            agree_blind=recap.mean_pairwise_corr(R_top[:, blind]), corr_blind=corr_blind,
                            goal_best=[recap.unique_argmax_is(r, grid.goal) for r in R_full])
+
+
+def plot_maxent(corr_rounds: Sequence[int], corr: np.ndarray, spot: MaxEntBlindSpot, top_rows: int,
+                path: str | Path) -> Path:
+    """`recap.plot_maxent`: the correlation over rounds (`corr`, (seeds, reports)), then the seeds' mean
+    rewards of the whole-grid and the top-rows runs, with how well the seeds agree above and below the line."""
+    return recap.plot_maxent(corr_rounds, corr, spot.full.mean(0), spot.top.mean(0), top_rows, spot.agree_seen,
+                             spot.agree_blind, path)
 
 
 def report_maxent(report: LessonReport, corr_rounds: Sequence[int], corr: np.ndarray, seeds: Sequence[int],
