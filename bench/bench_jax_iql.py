@@ -505,6 +505,32 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------------- the README
+ROOT_README = ROOT / "README.md"
+ROOT_START = "<!-- jax-iql-readme:start (bench/bench_jax_iql.py --update-readme writes this) -->"
+ROOT_END = "<!-- jax-iql-readme:end -->"
+
+
+def readme_rows(r: dict[str, Any]) -> str:
+    """The README's JAX comparison (its own table, after the speed table), every number from the record `r`."""
+    med, ratio, floor = r["median_steps_per_cpu_s"], r["ratio_to_jax_jit_cpu"], r["fraction_of_matmul_floor_cpu"]
+    load = [x[0] for x in r["load_average_per_round"]]
+    cpu = r["cpu"]
+    machine = (f"{cpu['model']}, {cpu['logical_cpus']} logical CPUs, "
+               f"{'AVX-512' if cpu.get('avx512f') else 'AVX2, no AVX-512'}")
+    rows = ["| pen IQL update per CPU-second on one pinned core | ours | JAX + optax, jitted | ratio | target |",
+            "|---|---|---|---|---|"]
+    variants = (("eager", "eager `train_step`", 0.8), ("compiled", "`compile_agent` (`--compile`)", 1.0))
+    for key, label, target in variants:
+        met = "met" if ratio[key] >= target else "not met"
+        rows.append(f"| {label} | {med[key]:.0f} | {med['jax_jit']:.0f} | {ratio[key]:.2f}x | {target:.1f}x ({met}) |")
+    return "\n".join(rows + [
+        "", f"From `bench/results/jax_iql.json` (`{r['command']}`, {r['started'][:10]}, {machine}, 1-minute load "
+        f"{min(load):.1f}-{max(load):.1f}, {len(load)} interleaved rounds; the two updates are checked equal to "
+        f"round-off on shared weights first). JAX's update runs at {floor['jax_jit']:.0%} of our step's matmul "
+        f"floor, ours at {floor['eager']:.0%} (eager) and {floor['compiled']:.0%} (compiled): the gap is small "
+        "element-wise kernels, autograd and Adam overhead, not the matmuls (bench/README.md has the profile)."])
+
+
 def table(r: dict[str, Any]) -> str:
     """The README section: how it was measured, the table, the targets met or not, and the profile."""
     cpu, ratios = r["steps_per_cpu_s"], r["ratio_to_jax_jit_cpu_rounds"]
@@ -606,7 +632,8 @@ def main(argv=None) -> int:
     print("\n" + text)
     if args.update_readme:
         update_readme(text, start=START, end=END)
-        print(f"\nbench/README.md updated from {args.json}")
+        update_readme(readme_rows(r), path=ROOT_README, start=ROOT_START, end=ROOT_END)
+        print(f"\nbench/README.md and README.md updated from {args.json}")
     return 0
 
 

@@ -53,7 +53,7 @@ class BCConfig:
     lr: float = 3e-4
     weight_decay: float = 0.0
     batch_size: int = 256
-    normalize_obs: bool = False  # (s - mean) / std with the dataset's statistics, kept in the state_dict
+    normalize_obs: bool = True  # (s - mean) / std with the data's statistics (kept in the state_dict), as every agent
     scale_lb: float = 0.1  # continuous: sigma >= scale_lb (TanhNormalActor)
     continuous_loss: str = "nll"  # "nll" (Gaussian log-likelihood) or "mse" (on tanh(mu))
     grad_clip: float | None = None

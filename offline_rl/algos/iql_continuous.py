@@ -17,7 +17,7 @@ that are vectors.
 The three losses touch disjoint parameters (V's target is the detached Q_target, Q's target a detached
 V(s'), the weights are detached), so one backward of their sum gives the same gradients as three.
 
-    agent = IQLContinuousAgent(obs_dim=45, action_dim=24)             # the tutorial's hyper-parameters
+    agent = IQLContinuousAgent(obs_dim=45, action_dim=24)             # the tutorial's networks and losses
     agent = IQLContinuousAgent.from_spec(spec, expectile=0.9, beta=10.0)
 
 Presets: `tutorial` (the default; Minari's TorchRL IQL tutorial: [128, 128], expectile 0.7, beta 3) and
@@ -48,7 +48,8 @@ from offline_rl.utils import get_device
 
 @dataclass
 class IQLContinuousConfig:
-    """Every hyper-parameter of continuous IQL (defaults: the reference TorchRL/Minari tutorial)."""
+    """Every hyper-parameter of continuous IQL (defaults: the reference TorchRL/Minari tutorial's, except
+    `normalize_obs`, on as in every agent; the `tutorial` preset, `make_agent`'s default, turns it off)."""
 
     hidden: tuple[int, ...] = (128, 128)  # MLP widths of V, both Qs and the actor (ReLU)
     expectile: float = 0.7                # tau of the expectile loss; > 0.5 makes V an upper expectile of Q
@@ -62,7 +63,7 @@ class IQLContinuousConfig:
     n_critics: int = 2                    # twin Q; V's target and the weights use their minimum
     actor_dropout: float = 0.0            # dropout in the actor's hidden layers (CORL: 0.1)
     scale_lb: float = 0.1                 # lower bound of the actor's scale sigma(s)
-    normalize_obs: bool = False           # train and act on (s - mean) / std of the dataset
+    normalize_obs: bool = True            # train and act on (s - mean) / std of the dataset (tutorial: off)
     actor_schedule: str = "constant"      # "constant" or "cosine" (actor lr decays to 0 over schedule_steps)
     schedule_steps: int = 50_000          # horizon of the cosine schedule (set it to the number of steps)
 
@@ -75,7 +76,7 @@ class IQLContinuousConfig:
 
 
 PRESETS: dict[str, dict[str, Any]] = {
-    "tutorial": {},
+    "tutorial": {"normalize_obs": False},  # the TorchRL tutorial feeds the pen's observations as they are
     "corl": {"hidden": (256, 256), "expectile": 0.8, "beta": 3.0, "actor_dropout": 0.1,
              "normalize_obs": True, "actor_schedule": "cosine", "schedule_steps": 50_000},
 }
