@@ -262,14 +262,16 @@ def cmd_dataset_collect(args) -> int:
 
     t0 = time.perf_counter()
     c = collect(args.env, episodes=args.episodes, policy=args.policy, random_fraction=args.random_fraction,
-                seed=args.seed)
+                seed=args.seed, wrong_fraction=args.wrong_fraction)
     save_collection(c, args.id, minari_path=args.minari_path,
                     description=f"{args.env}, behaviour policy '{args.policy}' "
-                                f"(random fraction {args.random_fraction}), seed {args.seed}")
+                                + (f"(wrong fraction {args.wrong_fraction})" if args.policy == "misleading"
+                                   else f"(random fraction {args.random_fraction})") + f", seed {args.seed}")
     r = c.returns
     print(f"collected {len(c.episodes)} episodes ({sum(len(e['rewards']) for e in c.episodes)} steps) of {args.env} "
           f"in {time.perf_counter() - t0:.1f}s; return {r.mean():.1f} +- {r.std():.1f} (min {r.min():.0f}, "
-          f"max {r.max():.0f}); random actions {c.random_mask.mean():.1%}; stored as Minari dataset '{args.id}'")
+          f"max {r.max():.0f}); {'wrong' if args.policy == 'misleading' else 'random'} actions "
+          f"{c.random_mask.mean():.1%}; stored as Minari dataset '{args.id}'")
     return 0
 
 
@@ -531,8 +533,12 @@ def build_parser() -> argparse.ArgumentParser:
     dsub.required = True
     c = dsub.add_parser("collect", help="collect a dataset with a behaviour policy")
     c.add_argument("env", help="CartPole-v1 or offline_rl/GridWorld-v0")
-    c.add_argument("--policy", default="mixed", choices=["mixed", "random", "heuristic"])
+    c.add_argument("--policy", default="mixed", choices=["mixed", "random", "heuristic", "misleading"],
+                   help="mixed: random actions with probability --random-fraction, else the heuristic; misleading "
+                        "(CartPole): the heuristic's opposite with probability --wrong-fraction, else the heuristic, "
+                        "so imitating the most frequent action is wrong")
     c.add_argument("--random-fraction", type=float_in(0, 1), default=0.7)
+    c.add_argument("--wrong-fraction", type=float_in(0, 1), default=0.6, help="--policy misleading: see --policy")
     c.add_argument("--episodes", type=int_at_least(1), default=100)
     c.add_argument("--id", required=True, help="Minari dataset id to create, e.g. cartpole/mixed-v0")
     c.add_argument("--seed", type=int_at_least(0), default=0)

@@ -5,6 +5,11 @@ The behaviour policy mixes uniformly random actions with a half-decent heuristic
 offline RL is for: broad coverage, mediocre returns.
 - CartPole heuristic: push the cart towards where the pole is falling, `a = 1 if theta + 0.5*theta_dot > 0`.
 - Gridworld heuristic: step right or down (towards the goal in the bottom-right corner).
+
+`policy="misleading"` (CartPole) is a log where imitation is wrong: with probability `wrong_fraction` (default
+0.6) the heuristic's *opposite* action, otherwise the heuristic's. In every state the data's most frequent action
+is then the bad one, which is what behavioural cloning copies, while the good action is still taken in 40% of
+the steps, often enough for a value-based method to learn that it is worth more.
 """
 
 from __future__ import annotations
@@ -35,7 +40,8 @@ HEURISTICS: dict[str, Callable[[np.ndarray, np.random.Generator], int]] = {
     "CartPole-v1": cartpole_heuristic,
     "offline_rl/GridWorld-v0": gridworld_heuristic,
 }
-POLICIES = ("mixed", "random", "heuristic")
+POLICIES = ("mixed", "random", "heuristic", "misleading")
+OPPOSITE_ACTIONS: dict[str, Callable[[int], int]] = {"CartPole-v1": lambda a: 1 - a}  # push the other way
 
 
 @dataclass
@@ -51,20 +57,30 @@ class Collection:
 
 def collect(env_id: str = "CartPole-v1", episodes: int = 100, policy: str = "mixed",
             random_fraction: float = 0.7, seed: int = 0, env_kwargs: dict | None = None,
-            act_fn: Callable[[np.ndarray, np.random.Generator], int] | None = None) -> Collection:
+            act_fn: Callable[[np.ndarray, np.random.Generator], int] | None = None,
+            wrong_fraction: float = 0.6) -> Collection:
     """Roll out the behaviour policy for `episodes` episodes; reproducible by `seed`.
 
-    `policy`: "mixed" (random with probability `random_fraction`, else the heuristic), "random" or
-    "heuristic"; `act_fn(obs, rng)` replaces the heuristic (any other policy, e.g. a trained agent's).
+    `policy`: "mixed" (random with probability `random_fraction`, else the heuristic), "random",
+    "heuristic", or "misleading" (the heuristic's opposite with probability `wrong_fraction`, else the
+    heuristic; `random_mask` then marks the wrong steps); `act_fn(obs, rng)` replaces the heuristic (any
+    other policy, e.g. a trained agent's).
     """
     if policy not in POLICIES:
         raise ValueError(f"unknown behaviour policy '{policy}'; choose from {', '.join(POLICIES)}")
     if not 0.0 <= random_fraction <= 1.0:
         raise ValueError(f"random_fraction must be in [0, 1], got {random_fraction}")
+    if not 0.0 <= wrong_fraction <= 1.0:
+        raise ValueError(f"wrong_fraction must be in [0, 1], got {wrong_fraction}")
+    if policy == "misleading" and env_id not in OPPOSITE_ACTIONS:
+        raise ValueError(f"--policy misleading needs an environment whose heuristic has an opposite action "
+                         f"({', '.join(OPPOSITE_ACTIONS)}), not {env_id}")
     heuristic = act_fn or HEURISTICS.get(env_id)
     if heuristic is None and policy != "random":
         raise ValueError(f"no heuristic for {env_id}; known: {', '.join(HEURISTICS)} (or use --policy random)")
-    p_random = {"mixed": random_fraction, "random": 1.0, "heuristic": 0.0}[policy]
+    p_random = {"mixed": random_fraction, "random": 1.0, "heuristic": 0.0, "misleading": 0.0}[policy]
+    p_wrong = wrong_fraction if policy == "misleading" else 0.0
+    opposite = OPPOSITE_ACTIONS.get(env_id)
     env = gym.make(env_id, **(env_kwargs or {}))
     rng = np.random.default_rng(seed)
     env.action_space.seed(seed)
@@ -74,8 +90,12 @@ def collect(env_id: str = "CartPole-v1", episodes: int = 100, policy: str = "mix
             obs, _ = env.reset(seed=seed * 100_003 + i)
             ep = {"observations": [obs], "actions": [], "rewards": [], "terminations": [], "truncations": []}
             while True:
-                rand = rng.random() < p_random
-                a = int(rng.integers(env.action_space.n)) if rand else heuristic(obs, rng)
+                if p_wrong:  # misleading: the opposite of the heuristic, else the heuristic (`mask`: the wrong steps)
+                    rand = rng.random() < p_wrong
+                    a = opposite(heuristic(obs, rng)) if rand else heuristic(obs, rng)
+                else:
+                    rand = rng.random() < p_random
+                    a = int(rng.integers(env.action_space.n)) if rand else heuristic(obs, rng)
                 obs, r, term, trunc, _ = env.step(a)
                 mask.append(rand)
                 for k, v in (("observations", obs), ("actions", a), ("rewards", r), ("terminations", term),
@@ -95,12 +115,14 @@ def collect(env_id: str = "CartPole-v1", episodes: int = 100, policy: str = "mix
 
 def collect_dataset(env_id: str = "CartPole-v1", episodes: int = 100, policy: str = "mixed",
                     random_fraction: float = 0.7, seed: int = 0, device: str = "cpu",
-                    env_kwargs: dict | None = None) -> OfflineDataset:
+                    env_kwargs: dict | None = None, wrong_fraction: float = 0.6) -> OfflineDataset:
     """`collect(...)` as an OfflineDataset (in memory; see `save_collection` to store it in Minari)."""
-    c = collect(env_id, episodes, policy, random_fraction, seed, env_kwargs)
+    c = collect(env_id, episodes, policy, random_fraction, seed, env_kwargs, wrong_fraction=wrong_fraction)
     env = gym.make(env_id, **(env_kwargs or {}))
     meta = {"env_id": env_id, "max_episode_steps": env.spec.max_episode_steps if env.spec else None,
             "behaviour_policy": policy, "random_fraction": random_fraction, "seed": seed}
+    if policy == "misleading":
+        meta["wrong_fraction"] = wrong_fraction
     ds = OfflineDataset.from_episodes(c.episodes, env.observation_space, env.action_space, device=device,
                                       metadata=meta)
     env.close()

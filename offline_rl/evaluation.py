@@ -76,7 +76,9 @@ class EvalResult:
 
 
 def normalized_score(returns: np.ndarray | float, ref_min: float, ref_max: float) -> np.ndarray:
-    """D4RL-normalized score x100: 100 * (R - ref_min) / (ref_max - ref_min)."""
+    """D4RL-normalized score x100: 100 * (R - ref_min) / (ref_max - ref_min); `minari.get_normalized_score`
+    without the x100, from the reference scores the run recorded (DatasetSpec) rather than a loaded dataset
+    (tests/test_evaluation.py checks the two agree)."""
     return 100.0 * (np.asarray(returns, dtype=np.float64) - ref_min) / (ref_max - ref_min)
 
 

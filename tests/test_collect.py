@@ -39,3 +39,22 @@ def test_gridworld_dataset_has_terminal_goal_transitions():
 def test_bad_policy_name_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown behaviour policy"):
         collect("CartPole-v1", episodes=1, policy="expert")
+
+
+def test_misleading_policy_makes_the_wrong_action_the_most_frequent_one():
+    """--policy misleading: the heuristic's opposite in `wrong_fraction` of the steps, the heuristic otherwise,
+    so argmax imitation (what BC copies) is the opposite of the heuristic while the good action stays common."""
+    from offline_rl.collect import cartpole_heuristic
+
+    c = collect("CartPole-v1", episodes=60, policy="misleading", wrong_fraction=0.6, seed=2)
+    n = len(c.random_mask)
+    assert abs(c.random_mask.mean() - 0.6) < 4 * np.sqrt(0.6 * 0.4 / n), (c.random_mask.mean(), n)
+    obs = np.concatenate([e["observations"][:-1] for e in c.episodes])
+    actions = np.concatenate([e["actions"] for e in c.episodes])
+    good = np.array([cartpole_heuristic(o, None) for o in obs])
+    np.testing.assert_array_equal(actions == good, ~c.random_mask)  # a step is wrong exactly where it is marked
+    assert c.returns.mean() < collect("CartPole-v1", episodes=60, policy="random", seed=2).returns.mean()
+    ds = collect_dataset("CartPole-v1", episodes=3, policy="misleading", wrong_fraction=0.7, seed=0)
+    assert ds.metadata["behaviour_policy"] == "misleading" and ds.metadata["wrong_fraction"] == 0.7
+    with pytest.raises(ValueError, match="opposite action"):
+        collect("offline_rl/GridWorld-v0", episodes=1, policy="misleading")

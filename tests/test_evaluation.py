@@ -67,3 +67,23 @@ def test_normalized_score():
     assert normalized_score(96.262799, 96.262799, 3076.8331017826877) == pytest.approx(0)
     res = evaluate(Always(3), lambda: GridWorldEnv(start=20), episodes=2, ref_min_score=0.0, ref_max_score=2.0)
     np.testing.assert_allclose(res.normalized, [50.0, 50.0])
+
+
+def test_normalized_score_agrees_with_minari_on_a_pen_dataset(monkeypatch):
+    """The one-line formula against Minari's own `get_normalized_score`, on a dataset that carries D4RL's
+    reference scores in its metadata (the shared pen stand-in; skipped where ../shared is absent)."""
+    import os
+
+    minari = pytest.importorskip("minari")
+    from offline_rl.data import DatasetSpec, OfflineDataset
+    from tests.conftest import SHARED
+
+    root = os.path.join(SHARED, "minari")
+    if not os.path.isdir(os.path.join(root, "dapg", "pen", "expert-25ep-v0")):
+        pytest.skip("the shared pen datasets are not here")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", root)
+    theirs = minari.load_dataset("dapg/pen/expert-25ep-v0")
+    spec = DatasetSpec.from_dataset(OfflineDataset.from_minari("dapg/pen/expert-25ep-v0", minari_path=root))
+    returns = np.array([-50.0, 96.262799, 1500.0, 3076.8331017826877, 4000.0])
+    expected = np.asarray(minari.get_normalized_score(theirs, returns)) * 100  # Minari's is on the 0-1 scale
+    np.testing.assert_allclose(normalized_score(returns, spec.ref_min_score, spec.ref_max_score), expected, rtol=1e-9)

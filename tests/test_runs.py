@@ -178,3 +178,19 @@ def test_no_import_circle_and_nothing_below_the_cli_calls_it():
     for path in [PACKAGE / "sweep.py", PACKAGE / "runs.py", *sorted((PACKAGE / "course").rglob("*.py"))]:
         text = path.read_text()
         assert not re.search(r"cli\.main|SystemExit", text), f"{path} re-enters the command line"
+
+
+def test_resume_seeds_trains_a_seed_that_never_started(minari_root, tmp_path):
+    """One after another (BC with dropout does not stack), resuming a multi-seed run finishes the seeds that
+    have a run.json and trains from step 0 the one that never started; the result equals uninterrupted runs."""
+    config = dataclasses.replace(_config(minari_root, tmp_path / "seeds"), algo="bc", overrides={"actor_dropout": 0.1})
+    assert runs.train_seeds(config, [0, 1]).ok
+    import shutil
+
+    shutil.copytree(tmp_path / "seeds", tmp_path / "cut")
+    shutil.rmtree(tmp_path / "cut" / "seed_1")
+    resumed = runs.resume_seeds(tmp_path / "cut", [0, 1])
+    assert resumed.ok and resumed.summary["mode"] == "sequential"
+    assert _same_weights(_weights(tmp_path / "cut" / "seed_1"), _weights(tmp_path / "seeds" / "seed_1"))
+    with pytest.raises(RunSetupError, match="nothing to resume"):
+        runs.resume_seeds(tmp_path / "nothing", [0, 1])

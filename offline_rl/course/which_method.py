@@ -54,6 +54,11 @@ FEW_EXPERT_EPISODES, FEW_EXPERT_POOR_EPISODES = 4, 200
 # Per-method settings: each algorithm's own defaults, plus, for the DT, the CartPole-sized model of
 # lesson 4 with a context of 10 steps (CartPole's state is Markov; 10 halves the cost of 20).
 DT_SETTINGS = {"preset": "small", "context": 10}
+# BC is the baseline every claim is against, so it gets its stronger setting here: without observation
+# normalization (every agent's default is with it). Measured on these datasets, seeds 0-2, 2000 steps
+# (bench/bench_bc_normalization.py, bench/results/bc_normalization.json): the mean returns without and with it
+# are about equal on the default mix, and higher without on the weak mix and on few_expert.
+METHOD_SETTINGS: dict[str, dict[str, Any]] = {"bc": {"normalize_obs": False}}
 DT_QUICK_SETTINGS = {"preset": "tiny"}
 EVAL_SEED = 70_000
 
@@ -131,18 +136,21 @@ def data_facts(ds: OfflineDataset) -> dict[str, float]:
 # ---------------------------------------------------------------------- one run
 def run_job(method: str, dataset: str, seed: int, steps: int, dt_steps: int, eval_episodes: int,
             quick: bool = False, device: str = "cpu", batch_size: int | None = None,
-            cache_dir: str | None = None) -> dict[str, Any]:
+            cache_dir: str | None = None, settings: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train `method` on `dataset` (collected with `seed`) and evaluate it; a plain, picklable result.
 
-    Every method is built by its `make_agent` with its own defaults (what `offline-rl train ALGO` would use;
-    `batch_size`, when given, replaces the MLP methods' batch) and trained by the shared loop; the evaluation
+    Every method is built by its `make_agent` with its own defaults (what `offline-rl train ALGO` would use),
+    but BC without observation normalization (`METHOD_SETTINGS`); `batch_size`, when given, replaces the MLP
+    methods' batch, and `settings` any config field; trained by the shared loop; the evaluation
     episodes depend on (dataset, seed) only. With `cache_dir`, the result is written there as JSON and a later
     call with the same arguments reads it back instead of training again (an interrupted lesson resumes).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
     job = {"method": method, "dataset": dataset, "seed": int(seed), "steps": int(steps), "dt_steps": int(dt_steps),
-           "eval_episodes": int(eval_episodes), "quick": bool(quick), "device": str(device), "batch_size": batch_size}
+           "eval_episodes": int(eval_episodes), "quick": bool(quick), "device": str(device), "batch_size": batch_size,
+           **({"settings": settings} if settings else {}),
+           **({"method_settings": METHOD_SETTINGS[method]} if method in METHOD_SETTINGS else {})}
     cache = Path(cache_dir) / f"{method}_{dataset}_seed{seed}.json" if cache_dir else None
     if cache is not None and cache.is_file():
         saved = read_json(cache)
@@ -156,10 +164,10 @@ def run_job(method: str, dataset: str, seed: int, steps: int, dt_steps: int, eva
     module = algos.get_algo(algo)
     n_steps = dt_steps if method == "dt" else steps
     if method == "dt":
-        settings = dict(DT_QUICK_SETTINGS if quick else DT_SETTINGS)
+        fields = dict(DT_QUICK_SETTINGS if quick else DT_SETTINGS)
     else:
-        settings = {} if batch_size is None else {"batch_size": int(batch_size)}
-    agent = module.make_agent(spec, device=device, dataset=ds, **settings)
+        fields = {**METHOD_SETTINGS.get(method, {}), **({} if batch_size is None else {"batch_size": int(batch_size)})}
+    agent = module.make_agent(spec, device=device, dataset=ds, **{**fields, **(settings or {})})
     sampler = algos.sampler_for(module, ds.to(agent.device), agent, seed)
     t0 = time.perf_counter()
     res = train(agent, sampler, n_steps, seed=seed, log_every=max(n_steps // 10, 1), progress=False)
