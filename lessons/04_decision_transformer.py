@@ -64,7 +64,7 @@ from offline_rl.algos import decision_transformer as dt
 from offline_rl.course import LessonReport, cartpole, lesson_args, show_source
 from offline_rl.data import DatasetSpec
 from offline_rl.evaluation import evaluate
-from offline_rl.training import smooth, train
+from offline_rl.training import train
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(4, quick=QUICK)
@@ -136,8 +136,8 @@ report.figure(plotting.save(fig, args.out / "data_returns.png"),
 #
 # One seed = one dataset, one model, one sampler. `train` is the toolbox's shared loop; the agent's
 # `train_step` is one AdamW step (weight decay 1e-4, linear warm-up, gradient norm clipped at 0.25) on the
-# masked cross-entropy above. The loss should fall well below log 2 = 0.69 (a coin flip): the heuristic
-# part of the data is predictable, the random part is not, so it does not go to zero.
+# masked cross-entropy above. The loss falls below log 2 = 0.69 (a coin flip). How far below an honest
+# model can go on this data is the next section's question.
 
 # %%
 agents, logs = {}, {}
@@ -160,20 +160,48 @@ report.add("train_steps", STEPS)
 report.add("loss_first", [logs[s]["metrics"]["loss_action"][0] for s in SEEDS])
 report.add("loss_last", [logs[s]["metrics"]["loss_action"][-1] for s in SEEDS])
 
+# %% [markdown]
+# ## Learning the behaviour, or remembering the episodes?
+#
+# Every step of this data is a random action with probability $f \ge 0.5$ (the episode's random fraction),
+# and a random action is the heuristic's with probability 1/2. So even a predictor that knows the state and
+# $f$ gives the logged action probability $1 - f/2$ at best, and pays the binary entropy $H(f/2)$ per step:
+# averaged over the steps, about 0.6 nats (`cartpole.mixed_quality_loss_floor`). The returns-to-go can tell a
+# little more (a low one says that the episode ends soon, after bad actions), but on episodes it has not seen,
+# a model that learned the behaviour should score near that floor. We measure the training objective,
+# with dropout off, on every window of the training data and of *fresh* episodes: the same behaviour and
+# fractions, collected with other seeds, never trained on (`dt.dataset_loss`).
+#
+# > **What an earlier version of this lesson got wrong: it read the low loss as the random part being
+# > unpredictable.** A training loss of 0.15 nats is far *below* what any model can reach on new episodes of
+# > this behaviour; it is the model remembering the actions of its 40 episodes, random ones included.
+
 # %%
-fig, ax = plotting.new_figure(width=6.5)
-steps_axis = logs[SEEDS[0]]["steps"]
-for i, s in enumerate(SEEDS):
-    ax.plot(steps_axis, smooth(logs[s]["metrics"]["loss_action"], 3), color=f"C{i}", lw=1.2, label=f"seed {s}")
-ax.axhline(float(np.log(2)), ls="--", lw=1, color="gray", label="log 2 (a coin flip)")
-ax.set_xlabel("training step")
-ax.set_ylabel("action loss (cross-entropy, nats)")
-ax.set_title("Decision Transformer training loss")
-ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-ax.grid(alpha=0.3)
-report.figure(plotting.save(fig, args.out / "training_loss.png"),
-              "each seed's action loss falling below the grey log 2 line (a coin flip): the DT predicts the data's "
-              "actions better than chance")
+fresh = {seed: cartpole.mixed_quality_dataset(EPISODES_PER_FRACTION, RANDOM_FRACTIONS, seed=seed + 100,
+                                              device=args.torch_device) for seed in SEEDS}
+floor = {seed: cartpole.mixed_quality_loss_floor(fresh[seed], EPISODES_PER_FRACTION, RANDOM_FRACTIONS)
+         for seed in SEEDS}
+loss_train = {seed: dt.dataset_loss(agents[seed], datasets[seed]) for seed in SEEDS}
+loss_fresh = {seed: dt.dataset_loss(agents[seed], fresh[seed]) for seed in SEEDS}
+for seed in SEEDS:
+    print(f"seed {seed}: loss on its training data {loss_train[seed]:.3f}, on fresh episodes {loss_fresh[seed]:.3f}; "
+          f"the floor for fresh episodes {floor[seed]:.3f} (log 2 = {np.log(2):.3f})")
+
+# %% tags=["harness"]
+report.claim("train_loss_below_noise_floor", all(loss_train[s] < floor[s] for s in SEEDS),
+             "in every seed the loss on the training data (dropout off) is below the floor an honest state-only "
+             f"predictor has on fresh episodes: {loss_train} vs {floor}")
+report.claim("fresh_loss_above_train_loss", all(loss_fresh[s] > loss_train[s] + 0.1 for s in SEEDS),
+             f"in every seed the loss on fresh episodes exceeds the training data's by more than 0.1 nats: "
+             f"{loss_fresh} vs {loss_train}")
+report.add("loss_train_data", loss_train)
+report.add("loss_fresh_episodes", loss_fresh)
+report.add("loss_floor_fresh_episodes", floor)
+
+# %%
+report.figure(cartpole.plot_dt_losses(logs, floor, loss_fresh, args.out / "training_loss.png"),
+              "each seed's training loss falling below the grey log 2 line and then below the dotted floor, which no "
+              "model reaches on new episodes, while the crosses (the same loss on fresh episodes) sit far above it")
 
 # %% [markdown]
 # ## Turning the dial

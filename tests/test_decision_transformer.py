@@ -388,3 +388,26 @@ def test_policy_uses_its_rtg_update():
     pol.rtg_update = lambda rtg, r, d, g: rtg  # the sketch: a constant target
     pol.observe(np.array([1.0, 1.0]), np.array([False, False]))
     assert pol.target.tolist() == [49.0, 50.0]
+
+
+def test_dataset_loss_is_the_objective_on_every_window_and_the_floor_is_the_behaviours_entropy():
+    from offline_rl.course import cartpole
+
+    ds = cartpole.mixed_quality_dataset(2, (1.0, 0.5), seed=0)
+    lengths = ds.episode_lengths.double().numpy()
+    h = np.array([np.log(2)] * 2 + [-(0.25 * np.log(0.25) + 0.75 * np.log(0.75))] * 2)  # H(f/2) per episode
+    assert cartpole.mixed_quality_loss_floor(ds, 2, (1.0, 0.5)) == pytest.approx((h * lengths).sum() / lengths.sum())
+    heuristic_only = cartpole.mixed_quality_dataset(1, (0.0,), seed=0)
+    assert cartpole.mixed_quality_loss_floor(heuristic_only, 1, (0.0,)) == 0.0
+    torch.manual_seed(0)
+    agent = dt.make_agent(DatasetSpec.from_dataset(ds), "cpu", preset="tiny", dataset=ds, dropout=0.3)
+    sampler = dt.make_sampler(ds, agent, seed=0)
+    for _ in range(5):
+        agent.train_step(sampler.sample())
+    chunked = dt.dataset_loss(agent, ds, batch_size=7)  # batches of windows, weighted by their real steps
+    assert agent.model.training  # left as it was
+    agent.model.eval()
+    with torch.no_grad():
+        whole = sampler.window(torch.arange(len(ds)))
+        expected = float(dt.action_loss(agent.predict(whole), whole, discrete=True))
+    assert chunked == pytest.approx(expected, rel=1e-5) and dt.dataset_loss(agent, ds) == pytest.approx(chunked)

@@ -312,6 +312,25 @@ def action_loss(pred: torch.Tensor, batch: TrajectoryBatch, discrete: bool) -> t
     return (per_step * w).sum() / w.sum().clamp(min=1.0)
 
 
+@torch.no_grad()
+def dataset_loss(agent: "DecisionTransformerAgent", dataset: OfflineDataset, batch_size: int = 256) -> float:
+    """The action loss over every window of `dataset` (each transition ends one window, as training draws
+    them), with the model in eval mode (no dropout): the number to compare between the training data and
+    fresh episodes of the same behaviour (a held-out loss far above the training loss is memorisation)."""
+    c = agent.config
+    sampler = TrajectorySampler(dataset.to(agent.device), c.context, batch_size, c.rtg_scale, c.max_timestep)
+    was_training = agent.model.training
+    agent.model.eval()
+    total, steps = 0.0, 0.0
+    for start in range(0, len(dataset), batch_size):  # over batches of windows; each batch is one forward
+        batch = sampler.window(torch.arange(start, min(start + batch_size, len(dataset)), device=agent.device))
+        real = float(batch.mask.sum())
+        total += float(action_loss(agent.predict(batch), batch, agent.discrete)) * real
+        steps += real
+    agent.model.train(was_training)
+    return total / steps
+
+
 def default_rtg_scale(best_return: float) -> float:
     """The power of ten just below the best return (at least 1): 500 -> 100, 3500 -> 1000."""
     return float(10 ** math.floor(math.log10(max(best_return, 1.0)))) if best_return >= 10 else 1.0

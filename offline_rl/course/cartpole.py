@@ -96,6 +96,22 @@ def mixed_quality_dataset(episodes_per_fraction: int = 10, random_fractions=MIXE
     return ds
 
 
+def mixed_quality_loss_floor(ds: OfflineDataset, episodes_per_fraction: int,
+                             random_fractions=MIXED_RANDOM_FRACTIONS) -> float:
+    """The lowest cross-entropy (nats per step) with which anything can predict the actions of
+    `mixed_quality_dataset`'s fresh episodes from the state and the episode's random fraction f: a random action
+    is the heuristic's one with probability 1/2, so the logged action is the heuristic's with probability
+    1 - f/2; per step that costs the binary entropy H(f/2), here averaged over the steps of `ds` (episode i has
+    the fraction random_fractions[i // episodes_per_fraction]). A model that also reads the returns-to-go
+    can know a little more (a low return-to-go says the episode ends soon, after bad actions), so this bounds
+    an honest state-only predictor; a training loss far below it is the model remembering the episodes."""
+    lengths = ds.episode_lengths.double().cpu().numpy()
+    f = np.repeat(np.asarray(random_fractions, dtype=np.float64), episodes_per_fraction)[: len(lengths)] / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = np.nan_to_num(-(f * np.log(f) + (1 - f) * np.log(1 - f)))  # H(0) = 0 (the heuristic alone)
+    return float((h * lengths).sum() / lengths.sum())
+
+
 def dataset_facts(ds: OfflineDataset, gamma: float = GAMMA) -> dict[str, float]:
     """What the data itself says: its returns (the behaviour policy's) and Monte-Carlo discounted returns."""
     ret = ds.episode_returns().double().cpu().numpy()
@@ -323,3 +339,26 @@ def plot_q_curves(ax, runs: dict[str, Sequence[RunResult]], metric: str = "q_max
     # Below the panel: Q curves that span decades leave no free corner inside it.
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1)
     ax.grid(alpha=0.3)
+
+
+def plot_dt_losses(logs: dict[int, dict], floor: dict[int, float], loss_fresh: dict[int, float], path) -> Any:
+    """Lesson 4's training-loss figure: each seed's logged action loss (smoothed over 3 windows), log 2, the
+    floor on fresh episodes (`mixed_quality_loss_floor`, mean over seeds) and each seed's final loss on them."""
+    from offline_rl import plotting
+    from offline_rl.training import smooth
+
+    fig, ax = plotting.new_figure(width=6.5)
+    seeds = list(logs)
+    steps = logs[seeds[0]]["steps"]
+    for i, s in enumerate(seeds):
+        ax.plot(steps, smooth(logs[s]["metrics"]["loss_action"], 3), color=f"C{i}", lw=1.2, label=f"seed {s}")
+    ax.axhline(float(np.log(2)), ls="--", lw=1, color="gray", label="log 2 (a coin flip)")
+    ax.axhline(float(np.mean(list(floor.values()))), ls=":", lw=1.2, color="k", label="floor on fresh episodes")
+    ax.scatter([steps[-1]] * len(seeds), [loss_fresh[s] for s in seeds], color=[f"C{i}" for i in range(len(seeds))],
+               marker="x", zorder=4, label="loss on fresh episodes (end)")
+    ax.set_xlabel("training step")
+    ax.set_ylabel("action loss (cross-entropy, nats)")
+    ax.set_title(f"Decision Transformer training loss ({steps[-1]} steps)")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax.grid(alpha=0.3)
+    return plotting.save(fig, path)
