@@ -36,8 +36,12 @@ def test_lesson4_quick_writes_measured_claims(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["lesson"] == 4 and s["quick"] is True
-    assert set(s["claims"]) == {"data_is_mixed", "loss_falls", "higher_target_higher_return",
+    assert set(s["claims"]) == {"data_is_mixed", "loss_falls", "train_loss_below_noise_floor",
+                                "fresh_loss_above_train_loss", "higher_target_higher_return",
                                 "ceiling_below_data_best", "no_gain_beyond_best"}
+    n = s["numbers"]  # the held-out measurement, per seed; the floor between 0.5 nats and log 2
+    assert all(0.5 < f < np.log(2) for f in n["loss_floor_fresh_episodes"].values())
+    assert set(n["loss_train_data"]) == set(n["loss_fresh_episodes"]) == set(n["loss_floor_fresh_episodes"])
     assert all(isinstance(v, bool) for v in s["claims"].values())
     per_seed = s["numbers"]["achieved_return_mean_per_seed"]
     low, med, high, beyond = "low", "medium", "high (the data's best)", "beyond (2x best)"
