@@ -62,6 +62,20 @@ def summarize(rows: list[dict]) -> dict[str, dict[str, dict]]:
     return {d: {m: aggregate(v) for m, v in ms.items()} for d, ms in table.items()}
 
 
+def comparisons(summary: dict[str, dict[str, dict]]) -> dict[str, dict[str, bool]]:
+    """Per dataset, "A beats B" for every ordered pair of methods: mean(A) - std(A) > mean(B) + std(B) over the
+    seeds (the one-std bands do not overlap; `which_method.beats_unpaired`'s rule); pairs with a method of fewer
+    than 2 seeds are left out (one seed has no spread)."""
+    out: dict[str, dict[str, bool]] = {}
+    for dataset, ms in summary.items():
+        for a in ms:
+            for b in ms:
+                if a != b and ms[a] and ms[b] and min(ms[a]["n"], ms[b]["n"]) >= 2:
+                    out.setdefault(dataset, {})[f"{a} beats {b}"] = bool(
+                        ms[a]["mean"] - ms[a]["std"] > ms[b]["mean"] + ms[b]["std"])
+    return out
+
+
 def markdown(record: dict) -> str:
     methods = [m for m in METHODS if any(m in ms for ms in record["summary"].values())]
     lines = ["| data | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
@@ -72,6 +86,10 @@ def markdown(record: dict) -> str:
     lines.append(f"\nFinal normalized score (D4RL scale), {p['final_episodes']} episodes after {p['steps']} steps, "
                  f"mean ± std over seeds {record['seeds']}; %BC keeps the best {record['top_fraction']:g} of the "
                  f"episodes by return.")
+    holds = [f"`{d}`: " + ", ".join(k for k, v in c.items() if v) for d, c in record["comparisons"].items()]
+    lines.append("Beyond the seed spread (mean - std of one above mean + std of the other): "
+                 + ("; ".join(h if not h.endswith(": ") else h + "none" for h in holds) or "not measured (< 2 seeds)")
+                 + ".")
     return "\n".join(lines)
 
 
@@ -114,6 +132,7 @@ def main(argv=None) -> int:
               "bench_seconds": time.perf_counter() - t0, "load_average_start": load_start,
               "load_average_end": os.getloadavg(), "versions": versions(),
               "command": "python bench/bench_pen_datasets.py " + " ".join(sys.argv[1:] if argv is None else argv)}
+    record["comparisons"] = comparisons(record["summary"])
     write_json(args.json, record)
     print(markdown(record))
     print(f"record: {args.json}")
