@@ -64,14 +64,18 @@ class ObsNormalizer(nn.Module):
         return (obs - self.mean) / self.std if self.enabled else obs
 
 
-def make_adam(params, lr: float, **kwargs) -> torch.optim.Adam:
-    """Adam with the fused kernel (one kernel for all parameters, on CPU and CUDA since torch 2.4); plain
-    Adam on an older torch. `kwargs` go to torch.optim.Adam (betas, weight_decay, ...)."""
+def make_adam(params, lr: float, decoupled: bool = False, fused: bool = True, **kwargs) -> torch.optim.Adam:
+    """Adam (AdamW with `decoupled` weight decay) with the fused kernel (one kernel for all parameters, on CPU
+    and CUDA since torch 2.4) unless `fused` is False; the plain one on an older torch or another device.
+    `kwargs` go to the optimizer (betas, weight_decay, ...)."""
     params = list(params)  # a generator would be spent by the first attempt
-    try:
-        return torch.optim.Adam(params, lr=lr, fused=True, **kwargs)
-    except (RuntimeError, TypeError):  # an older torch without a fused CPU kernel
-        return torch.optim.Adam(params, lr=lr, **kwargs)
+    cls = torch.optim.AdamW if decoupled else torch.optim.Adam
+    if fused:
+        try:
+            return cls(params, lr=lr, fused=True, **kwargs)
+        except (RuntimeError, TypeError):  # an older torch, or a device without a fused kernel
+            pass
+    return cls(params, lr=lr, **kwargs)
 
 
 class EnsembleLinear(nn.Module):

@@ -32,6 +32,22 @@ def get_device(device: str | None = None) -> torch.device:
     return dev
 
 
+def native_bf16_matmul(device: "torch.device") -> bool:
+    """Whether `device` multiplies bf16 matrices in hardware (several times faster than fp32 there): CUDA's
+    `torch.cuda.is_bf16_supported()`; on a CPU, Intel AMX (the `amx_bf16` flag of Linux's /proc/cpuinfo;
+    elsewhere no, so fp32 stays the safe default)."""
+    import torch
+
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type == "cpu" and platform.system() == "Linux":
+        try:
+            return " amx_bf16" in Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return False
+    return False
+
+
 def configure_threads(n: int | None = None) -> None:
     """Use `n` intra-op threads (default 1, or $OFFLINE_RL_THREADS).
 

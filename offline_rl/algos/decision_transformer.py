@@ -50,8 +50,8 @@ import torch.nn.functional as F
 from offline_rl.algos import make_config
 from offline_rl.algos.protocol import action_bound, agent_state, load_agent_state, total_loss
 from offline_rl.data import DatasetSpec, OfflineDataset
-from offline_rl.networks import ObsNormalizer
-from offline_rl.utils import get_device
+from offline_rl.networks import ObsNormalizer, make_adam
+from offline_rl.utils import get_device, native_bf16_matmul
 
 
 @dataclass
@@ -98,12 +98,7 @@ def resolve_precision(precision: str, device: torch.device) -> str:
         raise ValueError(f"precision must be 'auto', 'fp32' or 'bf16', got '{precision}'")
     if precision != "auto":
         return precision
-    if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    if device.type == "cpu":
-        amx = getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
-        return "bf16" if amx() else "fp32"
-    return "fp32"
+    return "bf16" if native_bf16_matmul(device) else "fp32"
 
 
 # ---------------------------------------------------------------------- the model
@@ -382,10 +377,9 @@ class DecisionTransformerAgent:
         decay = [m.weight for m in self.model.modules() if isinstance(m, nn.Linear)]
         decay_ids = {id(p) for p in decay}
         no_decay = [p for p in self.model.parameters() if id(p) not in decay_ids]
-        fused = c.fused_adam and (self.device.type in ("cpu", "cuda"))
-        self.optimizer = torch.optim.AdamW([{"params": decay, "weight_decay": c.weight_decay},
-                                            {"params": no_decay, "weight_decay": 0.0}],
-                                           lr=c.lr, betas=c.betas, fused=fused)
+        self.optimizer = make_adam([{"params": decay, "weight_decay": c.weight_decay},
+                                    {"params": no_decay, "weight_decay": 0.0}], lr=c.lr, betas=c.betas,
+                                   decoupled=True, fused=c.fused_adam)
         self.precision = resolve_precision(c.precision, self.device)
         warmup = max(1, c.warmup_steps)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: min(1.0, (s + 1) / warmup))
