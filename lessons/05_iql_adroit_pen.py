@@ -51,7 +51,8 @@ from offline_rl.parallel import run_parallel
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 DATASET = None  # a Minari dataset id (None: the order in the introduction); `--dataset ID` sets it too
 MINARI_PATH = None  # a folder of local Minari datasets; `--minari-path DIR` sets it too
-args = lesson_args(5, quick=QUICK, options=pen_lesson.lesson_options(DATASET, MINARI_PATH))  # + --preset, --steps...
+ARGS = ""  # any other option, as on the command line: e.g. "--preset corl --steps 50000 --workers 1"
+args = lesson_args(5, quick=QUICK, options=pen_lesson.lesson_options(DATASET, MINARI_PATH), first_cell=ARGS)
 report = LessonReport(args)
 opts = args.options
 pen_lesson.headless_rendering()  # MUJOCO_GL=egl: no display needed

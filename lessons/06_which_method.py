@@ -52,7 +52,8 @@ extra = argparse.ArgumentParser(add_help=False)  # the lesson's own options, bes
 extra.add_argument("--from", dest="pen_record", default=PEN_RECORD,
                    help="the pen benchmark's record (bench/results/pen_mixed.json) to read BC, IQL and DT from")
 extra.add_argument("--workers", type=int, default=None, help="processes for the runs (default: every core)")
-args = lesson_args(6, quick=QUICK, options=extra)
+ARGS = ""  # any other option, as on the command line: e.g. "--workers 1"
+args = lesson_args(6, quick=QUICK, options=extra, first_cell=ARGS)
 report = LessonReport(args)
 opts = args.options
 BUDGET = wm.QUICK if args.quick else wm.FULL

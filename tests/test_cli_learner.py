@@ -253,3 +253,20 @@ def test_exercise_1_and_its_check_name_the_same_functions(tmp_path):
         ROOT / "solutions" / course.EXERCISES[0].file, "solution_ex1_names")).report()
     for name in ("td_target", "conservative_penalty", "q_loss"):
         assert f"[FAIL] {name}: still a stub" in report, report
+
+
+def test_a_lessons_first_cell_args_reach_its_options_and_the_command_line_wins(tmp_path):
+    """Lessons 5 and 6 have `ARGS = "..."` in their first cell: every option of theirs, for a notebook user."""
+    import argparse
+
+    from offline_rl.course import lesson_args
+
+    own = argparse.ArgumentParser(add_help=False)
+    own.add_argument("--workers", type=int, default=None)
+    a = lesson_args(6, argv=["--out", str(tmp_path / "a")], options=own, first_cell="--workers 1 --seed 3")
+    assert a.options.workers == 1 and a.seed == 3
+    b = lesson_args(6, argv=["--out", str(tmp_path / "b"), "--seed", "5"], options=own, first_cell="--seed 3")
+    assert b.seed == 5 and b.options.workers is None
+    for lesson in ("05_iql_adroit_pen.py", "06_which_method.py"):
+        text = (Path(__file__).resolve().parents[1] / "lessons" / lesson).read_text()
+        assert 'ARGS = ""' in text and "first_cell=ARGS" in text

@@ -144,13 +144,15 @@ def claim_lesson_folder(out: Path, number: int, overwrite: bool = False) -> Path
 
 
 def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False,
-                options: argparse.ArgumentParser | None = None) -> LessonArgs:
+                options: argparse.ArgumentParser | None = None, first_cell: str = "") -> LessonArgs:
     """Parse the lesson's options; an unknown one is an error ("no option --quik; did you mean --quick?"),
     exit status 2, before the output folder is made.
 
     `quick` is the lesson's `QUICK = ...` line (what a notebook user edits); `--quick` on the command line
-    turns it on too. `options`: a parser (made with `add_help=False`) of the lesson's own options, parsed
-    with the common ones; their values are in the result's `options`. In a kernel the command line is the
+    turns it on too. `first_cell`: the lesson's `ARGS = "..."` line, any of its options written as on the
+    command line, read before the command line's (which wins where both give one). `options`: a parser
+    (made with `add_help=False`) of the lesson's own options, parsed with the common ones; their values are in
+    the result's `options`. In a kernel the command line is the
     kernel's, so it is ignored; options can then come from the environment variable OFFLINE_RL_LESSON_ARGS
     (e.g. "--out DIR --seed 1"; `offline-rl book` uses it), where an unknown option raises ValueError. The
     output folder follows `claim_lesson_folder`'s no-overwrite rule (`--overwrite`).
@@ -168,6 +170,7 @@ def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False,
     p.add_argument("--overwrite", action="store_true", help="replace a --out folder that holds something else")
     if argv is None:
         argv = shlex.split(os.environ.get(LESSON_ARGS_ENV, "")) if in_notebook() else sys.argv[1:]
+    argv = shlex.split(first_cell) + list(argv)
     if in_notebook():  # a kernel must not exit: an error the cell shows
         a, extra = p.parse_known_args(argv)
         if extra:
