@@ -576,8 +576,7 @@ def interrupted_message(args: argparse.Namespace, argv: Sequence[str]) -> str:
     out, seeds = Path(run_dir), getattr(args, "seeds", None)
     folders = [out / f"seed_{s}" for s in _seed_list(seeds)] if seeds else [out]
     checkpoints = [f / "checkpoint.pt" for f in folders if (f / "checkpoint.pt").is_file()]
-    again = shlex.join(["offline-rl", "train", args.algo or "ALGO", "--resume", str(out), "--seeds", seeds] if seeds
-                       else ["offline-rl", "train", "--resume", str(out)])
+    again = shlex.join(["offline-rl", "train", "--resume", str(out)] + (["--seeds", seeds] if seeds else []))
     if checkpoints:  # (after the last step too: --resume then redoes only the final evaluation and summary)
         from offline_rl.training import load_checkpoint
 

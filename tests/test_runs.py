@@ -194,3 +194,28 @@ def test_resume_seeds_trains_a_seed_that_never_started(minari_root, tmp_path):
     assert _same_weights(_weights(tmp_path / "cut" / "seed_1"), _weights(tmp_path / "seeds" / "seed_1"))
     with pytest.raises(RunSetupError, match="nothing to resume"):
         runs.resume_seeds(tmp_path / "nothing", [0, 1])
+
+
+def test_an_interrupted_multi_seed_run_says_the_command_that_continues_it(minari_root, tmp_path, monkeypatch, capsys):
+    from offline_rl import training
+
+    real = training.train_agents
+
+    def stopped(agents, samplers, steps, **kw):  # train 20 of the 30 steps, checkpoint, then the Ctrl-C
+        real(agents, samplers, 20, **{**kw, "progress": False})
+        raise training.TrainingInterrupted("SIGINT at step 20")
+
+    monkeypatch.setattr(training, "train_agents", stopped)
+    out = tmp_path / "seeds"
+    argv = _config(minari_root, out).argv() + ["--seeds", "0,1"]
+    assert main(argv) == 130
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("interrupted at step 20: checkpoints saved in ") and "(2 of 2 seeds)" in err, err
+    again = err.split("continue with: ")[1].split()
+    assert again == ["offline-rl", "train", "--resume", str(out), "--seeds", "0,1"]
+    monkeypatch.setattr(training, "train_agents", real)
+    assert main(again[1:]) == 0
+    straight = tmp_path / "straight"
+    assert main(_config(minari_root, straight).argv() + ["--seeds", "0,1"]) == 0
+    for s in (0, 1):  # resumed from step 20, the seeds end where uninterrupted ones do
+        assert _same_weights(_weights(out / f"seed_{s}"), _weights(straight / f"seed_{s}"))
