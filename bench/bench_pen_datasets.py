@@ -13,6 +13,7 @@ Runs whose summary.json exists are reused, interrupted ones resume, so the scrip
     python bench/bench_pen_datasets.py --minari-path ../shared/data/minari    # -> bench/results/pen_datasets.json
     python bench/bench_pen_datasets.py --minari-path DIR --steps 2000 --seeds 0 --runs /tmp/pd --json /tmp/pd.json
     python bench/bench_pen_datasets.py --markdown          # the table of the record, nothing trained
+    python bench/bench_pen_datasets.py --markdown --update-readme   # ... and into bench/README.md
 
 The record holds every run's row (`pen.record_row`, read from its summary.json) and, per dataset and method,
 the final normalized score's mean +- std over seeds (ddof 0) with the per-seed values.
@@ -28,6 +29,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+START = "<!-- pen-datasets:start (bench/bench_pen_datasets.py --update-readme writes this) -->"
+END = "<!-- pen-datasets:end -->"
 DATASETS = ("dapg/pen/expert-25ep-v0", "dapg/pen/mixed-v0", "dapg/pen/switch-v0")
 METHODS = {  # name -> (algo, preset, config overrides); top_fraction is filled in from --top-fraction
     "BC": ("bc", "tutorial", {}),
@@ -109,9 +112,18 @@ def main(argv=None) -> int:
     p.add_argument("--runs", default=str(HERE / "runs" / "pen_datasets"), help="the run folders")
     p.add_argument("--json", default=str(HERE / "results" / "pen_datasets.json"))
     p.add_argument("--markdown", action="store_true", help="print the record's table; train nothing")
+    p.add_argument("--update-readme", action="store_true", help="also write the table into bench/README.md")
     args = p.parse_args(argv)
     if args.markdown:
-        print(markdown(json.loads(Path(args.json).read_text())))
+        record = json.loads(Path(args.json).read_text())
+        text = markdown(record) + f"\n\nRecord: `bench/results/pen_datasets.json` (`{record['command']}`)."
+        print(text)
+        if args.update_readme:
+            sys.path.insert(0, str(HERE))
+            from bench_speed import update_readme
+
+            update_readme(text, start=START, end=END)
+            print("bench/README.md updated")
         return 0
     if not args.minari_path:
         p.error("--minari-path DIR (a folder of Minari datasets holding the pen sets) is required")
