@@ -23,9 +23,12 @@ calls) in env steps per CPU-second against raw MuJoCo, `mj_step(model, data, nst
 step of physics, nothing else), per CPU-second. `--compile-check` trains an eager and a compiled agent
 from the same weights on the same batches and records the largest parameter difference along the way.
 
-    python bench/bench_speed.py --minari-path ../shared/data/minari --old-rev dd6f272 --update-readme
+    python bench/bench_speed.py --minari-path ../shared/data/minari --whole-step --stack 4 8 16 --update-readme
+(`--old-rev REV` also times the continuous IQL of an older revision; dd6f272, the one the 2026-12-15 table
+used, no longer imports since the refactor removed its PackedSampler.)
 Writes bench/results/speed.json; `--update-readme` rewrites the table between the speed markers in
-bench/README.md from that file (`--table-only` does that from an existing speed.json, running nothing).
+bench/README.md, and the pen rows between the pen-speed-readme markers of README.md, from that file
+(`--table-only` does that from an existing speed.json, running nothing).
 """
 
 from __future__ import annotations
@@ -445,6 +448,30 @@ def table(r: dict) -> str:
     return "\n".join(lines)
 
 
+README_START = "<!-- pen-speed-readme:start (bench/bench_speed.py --update-readme writes this) -->"
+README_END = "<!-- pen-speed-readme:end -->"
+
+
+def readme_rows(r: dict) -> str:
+    """The pen rows of the top-level README's speed table (medians per CPU-second, from the same record)."""
+    med = statistics.median
+    cpu, ratio, e = r["seed_steps_per_cpu_s"], r["ratio_to_torchrl_cpu"], r["evaluation"]
+    trl = med(cpu["torchrl"])
+    targets = {"eager": 2.0, "compiled": 2.6}
+    names = {"eager": "pen IQL training per CPU-second, single seed, eager (`offline-rl train iql`, EpochSampler), "
+                      "vs the TorchRL 0.15 tutorial stack (ReLU)", "compiled": "... with `--compile`"}
+    rows = []
+    for k in [k for k in ratio if k in names or k.startswith("stacked_")]:
+        target = targets.get(k, 3.0)
+        name = names.get(k) or f"... {k.split('_')[1]} seeds stacked in one process (`--seeds`), per seed"
+        rows.append(f"| {name} | {med(cpu[k]):.0f} | {trl:.0f} | {ratio[k]:.2f}x | {target:g}x "
+                    f"({'met' if ratio[k] >= target else 'not met'}) |")
+    rows.append(f"| pen evaluation env steps per CPU-second vs MuJoCo's own `mj_step` (the limit) | "
+                f"{med(e['ours_env_steps_per_cpu_s']):.0f} | {med(e['raw_mujoco_env_steps_per_cpu_s']):.0f} | "
+                f"{e['ratio_median']:.2f} | - |")
+    return "\n".join(rows)
+
+
 def update_readme(text: str, path: Path = HERE / "README.md", start: str = START, end: str = END) -> None:
     """Replace what lies between the marker lines `start` and `end` of `path` by `text`."""
     doc = path.read_text()
@@ -486,7 +513,8 @@ def main(argv=None) -> int:
     print("\n" + text)
     if args.update_readme:
         update_readme(text)
-        print(f"\nbench/README.md updated from {args.json}")
+        update_readme(readme_rows(r), ROOT / "README.md", README_START, README_END)
+        print(f"\nbench/README.md and README.md updated from {args.json}")
     return 0
 
 

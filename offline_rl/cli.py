@@ -81,9 +81,9 @@ def cmd_lessons(_args) -> int:
     return 0
 
 
-def _find(items, number: int, kind: str):
+def _find(items, number: int | str, kind: str):
     for x in items:
-        if x.number == number:
+        if str(x.number) == str(number):
             return x
     _fail(f"there is no {kind} {number}; {kind}s: {_numbers(items)}")
 
@@ -140,7 +140,7 @@ def cmd_lesson(args) -> int:
 
     lesson = _find(course.LESSONS, args.number, "lesson")
     started = time.time()
-    out = Path(args.out) if args.out else Path("results") / f"lesson_{lesson.number:02d}"
+    out = Path(args.out) if args.out else Path("results") / f"lesson_{lesson.slug}"
     tee, old_stdout = TeeStream(sys.stdout), sys.stdout
     try:  # the lesson's first markdown cell is its title: nothing printed before it
         sys.stdout = tee
@@ -173,13 +173,13 @@ def cmd_notebook(args) -> int:
     return 0
 
 
-def _lesson_numbers(text: str | None) -> list[int] | None:
+def _lesson_numbers(text: str | None) -> list[int | str] | None:
     if text is None:
         return None
-    try:
-        return [int(x) for x in text.replace(" ", "").split(",") if x]
-    except ValueError:
-        _fail(f"--lessons expects numbers separated by commas, e.g. 0,1,2; got '{text}'")
+    numbers = [course.lesson_number(x) for x in text.replace(" ", "").split(",") if x]
+    if not numbers:
+        _fail(f"--lessons expects lesson numbers separated by commas, e.g. 0,0b,1; got '{text}'")
+    return numbers
 
 
 def cmd_book(args) -> int:
@@ -438,8 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("lessons", help="list the numbered lessons")
     s.set_defaults(fn=cmd_lessons)
 
-    def run_opts(sp):
-        sp.add_argument("number", type=int)
+    def run_opts(sp, number_type=int):
+        sp.add_argument("number", type=number_type)
         sp.add_argument("--quick", action="store_true", help="a small budget, seconds to a minute")
         sp.add_argument("--seed", type=int_at_least(0), default=0)
         sp.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
@@ -447,8 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--overwrite", action="store_true",
                         help="replace an --out folder that holds something other than this lesson's own results")
 
-    s = sub.add_parser("lesson", help="run lesson N")
-    run_opts(s)
+    s = sub.add_parser("lesson", help="run lesson N (0, 0b, 1, ..., 6)")
+    run_opts(s, course.lesson_number)
     s.set_defaults(fn=cmd_lesson)
     s = sub.add_parser("exercise", help="run your exercise N (exercises/)")
     run_opts(s)
@@ -463,7 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_check)
 
     s = sub.add_parser("notebook", help="write lesson N as a Jupyter notebook (.ipynb)")
-    s.add_argument("number", type=int)
+    s.add_argument("number", type=course.lesson_number)
     s.add_argument("--out", default=None, metavar="FILE", help="the .ipynb to write (default NN_name.ipynb here)")
     s.add_argument("--quick", action="store_true", help="write it with QUICK = True (a small budget)")
     s.add_argument("--overwrite", action="store_true", help="replace FILE if it exists")
@@ -614,7 +614,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:  # only lessons with options of their own (lesson 5's --dataset) take more: `lesson_args` checks them
-        lesson = next((x for x in course.LESSONS if x.number == getattr(args, "number", None)), None)
+        lesson = course.find_lesson(getattr(args, "number", "")) if args.command == "lesson" else None
         if args.command != "lesson" or lesson is None or not lesson.own_options:
             parser.chosen_parser(args).reject(extra)
         args.lesson_extra = extra

@@ -157,3 +157,84 @@ class GridWorldEnv(gym.Env):
 
 
 gym.register(id="offline_rl/GridWorld-v0", entry_point="offline_rl.gridworld:GridWorldEnv")
+
+
+class SlipperyCorridor:
+    """A `width` x `length` corridor between two rows of lava, where a move slips with probability `slip`.
+
+    Cells are numbered row-major, `s = row * length + col`. The start is the middle row's first cell; the
+    goal is the last column (any safe row), reward 1 on reaching it; rows 0 and width - 1 are lava (the
+    episode ends, reward 0). With probability `slip` the chosen move is replaced by one of the 4 moves
+    drawn uniformly (so the intended one again with probability slip / 4). Walls clip as in `GridWorld`.
+    Lesson 0b's world for compounding error: the longer the corridor, the more slips an episode meets.
+    """
+
+    n_actions = 4
+
+    def __init__(self, length: int, width: int = 7, slip: float = 0.2):
+        if length < 2 or width < 3:
+            raise ValueError(f"the corridor needs length >= 2 and width >= 3, got {length} x {width}")
+        if not 0.0 <= slip <= 1.0:
+            raise ValueError(f"slip is a probability, got {slip}")
+        self.length, self.width, self.slip = length, width, slip
+        self.n_states = length * width
+        rows, cols = np.divmod(np.arange(self.n_states), length)
+        dr = np.array([ACTIONS[a][0] for a in range(4)])
+        dc = np.array([ACTIONS[a][1] for a in range(4)])
+        nr = np.clip(rows[:, None] + dr[None, :], 0, width - 1)
+        nc = np.clip(cols[:, None] + dc[None, :], 0, length - 1)
+        self.next_state = (nr * length + nc).astype(np.int64)
+        self.lava = (rows == 0) | (rows == width - 1)
+        self.goal = ~self.lava & (cols == length - 1)
+        self.terminal = self.lava | self.goal
+        self.start = (width // 2) * length
+        self.rows, self.cols = rows, cols
+
+    def features(self) -> np.ndarray:
+        """(n_states, width + length) float32: the one-hot of the row next to the one-hot of the column."""
+        return np.concatenate([np.eye(self.width, dtype=np.float32)[self.rows],
+                               np.eye(self.length, dtype=np.float32)[self.cols]], axis=1)
+
+    def expert(self, gamma: float = 0.95, tol: float = 1e-12) -> np.ndarray:
+        """The optimal policy (an action per cell) by value iteration with the slip in the model:
+        Q(s, a) = sum_a' P(a' | a) [R(s') + gamma V(s') (s' not terminal)], with s' = next_state[s, a'] and
+        P(a' | a) = (1 - slip) [a' = a] + slip / 4."""
+        reward = self.goal.astype(np.float64)
+        move = (1.0 - self.slip) * np.eye(4) + self.slip / 4.0  # move[a, a']: the move made when a is chosen
+        v = np.zeros(self.n_states)
+        for _ in range(100_000):
+            s2 = self.next_state
+            q = (reward[s2] + gamma * np.where(self.terminal[s2], 0.0, v[s2])) @ move.T  # (S, A)
+            v_new = np.where(self.terminal, 0.0, q.max(axis=1))
+            if np.max(np.abs(v_new - v)) < tol:
+                break
+            v = v_new
+        return q.argmax(axis=1)
+
+    def run(self, policy: np.ndarray, episodes: int, horizon: int,
+            rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
+        """`episodes` episodes of a table policy (an action per cell) from the start, `horizon` steps at most,
+        all at once. Returns (reached the goal, per episode; the states each episode acted in, in order)."""
+        policy = np.asarray(policy)
+        s = np.full(episodes, self.start)
+        alive = np.ones(episodes, dtype=bool)
+        states = np.full((horizon, episodes), -1)
+        for t in range(horizon):
+            states[t] = np.where(alive, s, -1)
+            a = np.where(rng.random(episodes) < self.slip, rng.integers(0, 4, episodes), policy[s])
+            s = np.where(alive, self.next_state[s, a], s)
+            alive &= ~self.terminal[s]
+        reached = self.goal[s]
+        return reached, [col[col >= 0] for col in states.T]
+
+    def states_until(self, policy: np.ndarray, n_states: int, horizon: int, rng: np.random.Generator,
+                     batch: int = 8) -> np.ndarray:
+        """The states of whole episodes of `policy`, in order, until there are `n_states` (the last one cut)."""
+        out, have = [], 0
+        while have < n_states:
+            for ep in self.run(policy, batch, horizon, rng)[1]:
+                out.append(ep)
+                have += len(ep)
+                if have >= n_states:
+                    break
+        return np.concatenate(out)[:n_states]

@@ -40,7 +40,7 @@ def test_quick_book_has_every_page_and_every_link_and_image_works(quick_book):
 
     out = Path(quick_book.out)
     pages = _pages(out)
-    expected = {"index.html"} | {f"lesson_{n:02d}.html" for n in NOTEBOOK_LESSONS} | {
+    expected = {"index.html"} | {f"lesson_{course.lesson_slug(n)}.html" for n in NOTEBOOK_LESSONS} | {
         f"exercise_{e.number}.html" for e in course.EXERCISES}
     assert expected <= set(pages), sorted(pages)
     assert check_links(out) == []
@@ -61,8 +61,8 @@ def test_quick_book_has_every_page_and_every_link_and_image_works(quick_book):
 @pytest.mark.parametrize("number", NOTEBOOK_LESSONS)
 def test_lesson_page_has_prose_code_output_figures_and_its_claims(quick_book, number):
     out = Path(quick_book.out)
-    page = (out / f"lesson_{number:02d}.html").read_text()
-    summary = json.loads((out / "runs" / f"lesson_{number:02d}" / "summary.json").read_text())
+    page = (out / f"lesson_{course.lesson_slug(number)}.html").read_text()
+    summary = json.loads((out / "runs" / f"lesson_{course.lesson_slug(number)}" / "summary.json").read_text())
     assert page.count("<h1>") == 1 and f"Lesson {number}" in page
     assert "<p>" in page and '<pre class="code' in page and '<pre class="out">' in page  # prose, code, output
     assert "lesson_args" in page and "QUICK" in page
@@ -321,7 +321,7 @@ def test_the_browser_check_sees_a_figure_that_does_not_load(small_book, tmp_path
     assert re.search(r'data-figures="0/2"', dom) and 'class="missing"' in dom
 
 
-def _lessons_with_tex() -> set[int]:
+def _lessons_with_tex() -> set[int | str]:
     from offline_rl.course.cells import read_cells
 
     return {x.number for x in course.LESSONS if course.lesson_path(x).exists()
@@ -351,7 +351,7 @@ def test_the_quick_book_in_a_browser_instructions_math_folds_no_stray_values_and
         bottom = re.search(r'<nav class="bottom">(.*?)</nav>', dom, re.S)
         assert bottom and 'href="index.html"' in bottom.group(1), page.name
         if page.name.startswith("lesson_"):
-            lesson = next(x for x in course.LESSONS if x.number == int(page.stem.split("_")[1]))
+            lesson = next(x for x in course.LESSONS if x.slug == page.stem.split("_")[1])
             if lesson.number in with_tex:
                 assert "<math" in dom, page.name
             n_harness = sum(c.is_harness for c in read_cells(course.lesson_path(lesson).read_text()))

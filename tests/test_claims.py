@@ -48,3 +48,10 @@ def test_beyond_spread_fails_on_one_lucky_seed():
     assert claims.beyond_spread(consistent).tolist() == [False, True]
     one_lucky = np.array([[0, 0.9], [0, -0.05], [0, 0.0], [0, 0.05], [0, -0.1]])  # mean 0.16, std 0.37
     assert claims.beyond_spread(one_lucky).tolist() == [False, False]
+
+
+def test_beats_needs_the_seeds_and_the_spread():
+    assert claims.beats([10, 11, 12, 13, 14], [1, 2, 3, 4, 5], need=4)
+    assert not claims.beats([10, 11, 12, 13, 1], [1, 2, 3, 4, 50], need=4)  # 4 of 5, but one seed swamps the mean
+    assert not claims.beats([2, 2, 2, 2, 9], [1, 1, 1, 3, 3], need=4)  # ahead in 4, the spread swamps it
+    assert not claims.beats([1.0, 1.0], [1.0, 1.0], need=1)  # a tie beats nothing

@@ -21,11 +21,11 @@ def test_help_and_lessons_list():
     r = run("lessons")
     assert r.returncode == 0 and r.stderr == ""  # no gymnasium-robotics registration warnings (issue 12)
     lines = r.stdout.strip().splitlines()
-    assert [line.split()[0] for line in lines] == [str(n) for n in range(7)]
+    assert [line.split()[0] for line in lines] == ["0", "0b"] + [str(n) for n in range(1, 7)]
 
 
 @pytest.mark.parametrize("args,expect", [
-    (["lesson", "9"], "there is no lesson 9; lessons: 0, 1, 2, 3, 4, 5, 6"),
+    (["lesson", "9"], "there is no lesson 9; lessons: 0, 0b, 1, 2, 3, 4, 5, 6"),
     (["exercise", "7"], "there is no exercise 7; exercises: 1, 2, 3"),
     (["check", "0"], "there is no exercise 0"),
     (["lessons", "--bogus"], "offline-rl lessons: error: no option --bogus"),
@@ -34,7 +34,7 @@ def test_help_and_lessons_list():
     (["train", "bc", "--stpes", "3"], "offline-rl train: error: no option --stpes; did you mean --steps"),
     (["dataset", "info", "x", "--no-dowload"], "offline-rl dataset info: error: no option --no-dowload; did you mean "
                                                "--no-download?"),
-    (["lesson", "one"], "invalid int value"),
+    (["lesson", "one"], "there is no lesson one; lessons: 0, 0b, 1"),
 ])
 def test_unknown_numbers_and_bad_flags_are_one_line_errors_with_status_2(args, expect, capsys):
     # in-process (a subprocess per case costs seconds of imports); test_train_steps_minus_5_from_the_shell

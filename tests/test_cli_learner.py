@@ -35,7 +35,7 @@ def test_lesson_typo_is_an_error_with_its_close_match_and_writes_nothing(tmp_pat
 
 
 def test_lesson_file_run_directly_rejects_a_typo_before_its_folder(tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "lessons" / course.LESSONS[1].file), "--quik"], cwd=tmp_path,
+    r = subprocess.run([sys.executable, str(ROOT / "lessons" / course.find_lesson(1).file), "--quik"], cwd=tmp_path,
                        env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "lesson 1: error: no option --quik; did you mean --quick?" in r.stderr and "Traceback" not in r.stderr

@@ -1,5 +1,5 @@
-"""Lesson 0: the jolts move what they say they move, and the --quick run (fresh folder: the experts are trained,
-not loaded) writes its claims."""
+"""Lessons 0 and 0b: the jolts move what they say they move, and the --quick runs write their claims (lesson 0b
+on a fresh folder: the experts are trained, not loaded)."""
 
 import json
 import os
@@ -17,8 +17,10 @@ ROOT = Path(__file__).resolve().parent.parent
 # Measured and reported by the lesson, but not required to hold at the --quick budget (3 seeds, 10 episodes
 # per jolt, clones trained for 500 steps): whether a clone degrades more than the expert beyond the seed
 # spread is the full run's question (5 seeds, 30 episodes; see the README's results).
+# The same for DAgger's own-state error at 3 seeds and 500 episodes (the full run has 5 seeds and 2000).
 MEASURED_NOT_REQUIRED = {"clone_1_ep_degrades_more_than_expert", "clone_5_ep_degrades_more_than_expert",
-                         "clone_25_ep_degrades_more_than_expert", "clone_1_ep_on_manifold"}
+                         "clone_25_ep_degrades_more_than_expert", "clone_1_ep_on_manifold",
+                         "dagger_errs_less_on_its_own_states"}
 
 
 def _reset_state(env_or_wrapper, seed):
@@ -55,29 +57,44 @@ def test_same_seed_gives_every_policy_the_same_jolted_starts():
     np.testing.assert_allclose(starts[0], starts[1])
 
 
-def test_lesson0_quick_writes_its_claims(tmp_path):
+def _run_quick(lesson_file: str, tmp_path: Path) -> tuple[subprocess.CompletedProcess, dict, Path]:
     out = tmp_path / "out"
     env = {**os.environ, "OFFLINE_RL_THREADS": "1", "MPLBACKEND": "Agg"}
-    proc = subprocess.run([sys.executable, str(ROOT / "lessons" / "00_recap_irl_bc.py"), "--quick", "--out", str(out)],
+    proc = subprocess.run([sys.executable, str(ROOT / "lessons" / lesson_file), "--quick", "--out", str(out)],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["quick"] is True and summary["lesson"] == 0
-    claims = summary["claims"]
-    expected = {"irl_policy_matches_expert", "irl_reward_differs_from_true", "irl_reward_rises_towards_goal",
-                "expert_reaches_475", "observation_jolt_barely_perturbs", "maxent_correlation_climbs",
-                "maxent_full_data_finds_goal", "maxent_blind_spot_loses_goal", "maxent_blind_spot_unconstrained",
-                "continued_network_hides_blind_spot"}
-    expected |= {f"clone_{n}_ep_{what}" for n in (1, 5, 25) for what in ("on_manifold", "degrades_more_than_expert")}
-    assert set(claims) == expected
-    failing = {k for k, v in claims.items() if not v and k not in MEASURED_NOT_REQUIRED}
+    for fig in summary["figures"]:
+        assert Path(fig).stat().st_size > 10_000
+    failing = {k for k, v in summary["claims"].items() if not v and k not in MEASURED_NOT_REQUIRED}
     assert not failing, {k: summary["claim_details"][k] for k in failing}
+    return proc, summary, out
+
+
+def test_lesson0_quick_writes_its_claims(tmp_path):
+    _, summary, _ = _run_quick("00_recap_irl.py", tmp_path)
+    assert summary["quick"] is True and summary["lesson"] == 0
+    assert set(summary["claims"]) == {
+        "irl_policy_matches_expert", "irl_reward_differs_from_true", "irl_reward_rises_towards_goal",
+        "maxent_correlation_climbs", "maxent_full_data_finds_goal", "maxent_blind_spot_loses_goal",
+        "maxent_blind_spot_unconstrained", "continued_network_hides_blind_spot", "goal_visible_goal_is_best",
+        "goal_visible_blind_cells_unconstrained"}
+    assert summary["numbers"]["reward_fn_s0_is_cell_above"] is True
+
+
+def test_lesson0b_quick_writes_its_claims(tmp_path):
+    proc, summary, out = _run_quick("00b_recap_bc.py", tmp_path)
+    assert summary["quick"] is True and summary["lesson"] == "0b"
+    expected = {"expert_reaches_475", "observation_jolt_barely_perturbs", "clone_small_error_on_expert_states",
+                "clone_errs_more_on_its_own_states", "clone_error_compounds", "control_no_slip_no_compounding",
+                "dagger_beats_bc_same_labels", "dagger_errs_less_on_its_own_states"}
+    expected |= {f"clone_{n}_ep_{what}" for n in (1, 5, 25) for what in ("on_manifold", "degrades_more_than_expert")}
+    assert set(summary["claims"]) == expected
     cliff = summary["numbers"]["bc_cliff"]
     assert len(cliff["seeds"]) == 2 and cliff["policies"] == ["expert", "clone 1 ep", "clone 5 ep", "clone 25 ep"]
-    assert summary["numbers"]["reward_fn_s0_is_cell_above"] is True
+    corridor = summary["numbers"]["corridor"]
+    assert corridor["lengths"] == [8, 32] and corridor["labels"] == [80, 320]
     # a fresh folder: the experts were trained in this run, and cached under OUT/cache for the next; nothing
     # is written outside --out
     assert "trained now" in proc.stdout
     assert (out / "cache" / "cartpole_expert_seed0.pt").exists() and not (tmp_path / "results").exists()
-    for fig in summary["figures"]:
-        assert Path(fig).stat().st_size > 10_000

@@ -22,7 +22,7 @@ pytest.importorskip("jupytext")
 
 def executed(book, number: int):
     """The executed notebook of lesson `number` in the quick book, and its results folder."""
-    run_dir = Path(book.out) / "runs" / f"lesson_{number:02d}"
+    run_dir = Path(book.out) / "runs" / f"lesson_{course.lesson_slug(number)}"
     return nbformat.read(str(run_dir / "lesson.ipynb"), as_version=4), run_dir
 
 
@@ -60,7 +60,7 @@ def test_notebook_command_writes_an_ipynb_with_the_quick_switch(tmp_path, capsys
     assert re.search(r"^QUICK = True\b", code, re.M) and "lesson_args(1, quick=QUICK)" in code
     assert nb.cells[0].cell_type == "markdown" and "QUICK = True" in nb.cells[0].source
     # the lesson's cells, in order: as many code cells as the file has `# %%` code markers
-    text = course.lesson_path(course.LESSONS[1]).read_text()
+    text = course.lesson_path(course.find_lesson(1)).read_text()
     markers = re.findall(r"^# %%(.*)$", text, re.M)
     assert sum(1 for c in nb.cells if c.cell_type == "code") == sum(1 for m in markers if "[markdown]" not in m)
 

@@ -170,7 +170,7 @@ def _wait_for(proc: subprocess.Popen, text: str, timeout: float) -> str:
 def test_ctrl_c_in_a_lesson_is_one_line_status_130_and_the_folder_reruns(tmp_path):
     """Lesson 4 --quick (the fastest quick lesson, about 13 s): SIGINT once it prints the heading of its training
     section, then the same command again, which completes and reads like the notebook."""
-    lesson = course.LESSONS[4]
+    lesson = course.find_lesson(4)
     out = tmp_path / "out"
     command = [sys.executable, "-m", "offline_rl.cli", "lesson", "4", "--quick", "--out", str(out)]
     proc = subprocess.Popen(command, cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -23,10 +23,31 @@ REPO_ROOT = Path(__file__).resolve().parent.parent.parent
 
 @dataclass(frozen=True)
 class Lesson:
-    number: int
+    number: int | str  # 0-6, or "0b": the second part of the recap
     file: str
     title: str
     own_options: bool = False  # the lesson passes options of its own to `lesson_args(options=...)`
+
+    @property
+    def slug(self) -> str:
+        return lesson_slug(self.number)
+
+
+def lesson_number(text: str) -> int | str:
+    """A lesson number as typed: "3" -> 3, "0b" -> "0b" (whether such a lesson exists is `find_lesson`'s to say)."""
+    text = str(text).strip().lower()
+    return int(text) if text.isdigit() else text
+
+
+def lesson_slug(number: int | str) -> str:
+    """The lesson's part of folder and page names: 0 -> "00", 6 -> "06", "0b" -> "00b"."""
+    text = str(number)
+    digits = text[:len(text) - len(text.lstrip("0123456789"))] or "0"
+    return f"{int(digits):02d}{text[len(digits):]}"
+
+
+def find_lesson(number: int | str) -> "Lesson | None":
+    return next((x for x in LESSONS if str(x.number) == str(lesson_number(str(number)))), None)
 
 
 @dataclass(frozen=True)
@@ -38,7 +59,8 @@ class Exercise:
 
 
 LESSONS = [
-    Lesson(0, "00_recap_irl_bc.py", "Recap: inverse RL (projection, MaxEnt) and behavioral cloning"),
+    Lesson(0, "00_recap_irl.py", "Recap I: inverse RL by projection and by maximum entropy, and its blind spot"),
+    Lesson("0b", "00b_recap_bc.py", "Recap II: behavioral cloning, compounding error and DAgger"),
     Lesson(1, "01_distribution_shift.py", "Distribution shift: naive offline DQN overestimates and fails"),
     Lesson(2, "02_cql.py", "Conservative Q-learning keeps Q grounded"),
     Lesson(3, "03_iql.py", "Implicit Q-learning: expectiles, never querying unseen actions"),
@@ -106,19 +128,19 @@ def _describe_folder(out: Path) -> str:
     return what
 
 
-def _holds_lesson(out: Path, number: int) -> bool:
+def _holds_lesson(out: Path, number: int | str) -> bool:
     marker = out / LESSON_MARKER
     if marker.is_file() and marker.read_text().strip() == str(number):
         return True
     try:
         import json
 
-        return json.loads((out / "summary.json").read_text()).get("lesson") == number
+        return str(json.loads((out / "summary.json").read_text()).get("lesson")) == str(number)
     except (ValueError, OSError, AttributeError):
         return False
 
 
-def claim_lesson_folder(out: Path, number: int, overwrite: bool = False) -> Path:
+def claim_lesson_folder(out: Path, number: int | str, overwrite: bool = False) -> Path:
     """Make `out` lesson `number`'s output folder, by the same no-overwrite rule as `offline-rl train`.
 
     The rule: a lesson writes into a new or empty folder, or one that already holds *its own* earlier
@@ -143,7 +165,7 @@ def claim_lesson_folder(out: Path, number: int, overwrite: bool = False) -> Path
     return out
 
 
-def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False,
+def lesson_args(number: int | str, argv: list[str] | None = None, quick: bool = False,
                 options: argparse.ArgumentParser | None = None, first_cell: str = "") -> LessonArgs:
     """Parse the lesson's options; an unknown one is an error ("no option --quik; did you mean --quick?"),
     exit status 2, before the output folder is made.
@@ -166,7 +188,7 @@ def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False,
     p.add_argument("--quick", action="store_true", help="a small budget (seconds to a minute)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--out", default=None, help=f"output folder (default results/lesson_{number:02d})")
+    p.add_argument("--out", default=None, help=f"output folder (default results/lesson_{lesson_slug(number)})")
     p.add_argument("--overwrite", action="store_true", help="replace a --out folder that holds something else")
     if argv is None:
         argv = shlex.split(os.environ.get(LESSON_ARGS_ENV, "")) if in_notebook() else sys.argv[1:]
@@ -178,7 +200,7 @@ def lesson_args(number: int, argv: list[str] | None = None, quick: bool = False,
     else:
         a = p.parse_args(argv)
     a.quick = bool(a.quick or quick)
-    out = Path(a.out) if a.out else Path("results") / f"lesson_{number:02d}"
+    out = Path(a.out) if a.out else Path("results") / f"lesson_{lesson_slug(number)}"
     try:
         claim_lesson_folder(out, number, overwrite=a.overwrite)
     except FileExistsError as e:

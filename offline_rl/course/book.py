@@ -184,8 +184,8 @@ def _page(title: str, body: str, nav: str) -> str:
             f"{FIGURE_SCRIPT}\n</body>\n</html>\n")
 
 
-def lesson_page_name(number: int) -> str:
-    return f"lesson_{number:02d}.html"
+def lesson_page_name(number: int | str) -> str:
+    return f"lesson_{course.lesson_slug(number)}.html"
 
 
 def exercise_page_name(number: int) -> str:
@@ -241,7 +241,7 @@ def _outputs_html(outputs: list, page: LessonPage, out: Path, scrub: Scrubber,
         elif kind in ("display_data", "execute_result"):
             data = o.get("data", {})
             if "image/png" in data:
-                rel = f"figures/lesson_{page.number:02d}/figure_{len(page.figures) + 1}.png"
+                rel = f"figures/lesson_{course.lesson_slug(page.number)}/figure_{len(page.figures) + 1}.png"
                 _image_file(data["image/png"], out / rel)
                 page.figures.append(rel)
                 parts.append(f'<div class="figure" id="figure-{len(page.figures)}"><img src="{rel}" alt="figure '
@@ -258,7 +258,7 @@ def _outputs_html(outputs: list, page: LessonPage, out: Path, scrub: Scrubber,
 
 def _lesson_body(page: LessonPage, out: Path, scrub: Scrubber, quick: bool | None) -> str:
     md, hl = _markdown(), _highlighter()
-    lesson = next(x for x in course.LESSONS if x.number == page.number)
+    lesson = course.find_lesson(page.number)
     body = [f'<p class="source">Source: <code>lessons/{html.escape(lesson.file)}</code> &middot; run it with '
             f'<code>offline-rl lesson {page.number}</code>, or as a notebook: <code>offline-rl notebook '
             f'{page.number}</code>.</p>']
@@ -339,7 +339,7 @@ def _copy_figures(page: LessonPage, files: list[Path], out: Path) -> list[str]:
     """Copy a run's figure files into the book; their <div>s."""
     parts = []
     for src in files:
-        rel = f"figures/lesson_{page.number:02d}/{src.name}"
+        rel = f"figures/lesson_{course.lesson_slug(page.number)}/{src.name}"
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(src, out / rel)
         page.figures.append(rel)
@@ -459,7 +459,7 @@ def _read_run(page: LessonPage, run_dir: Path) -> None:
             page.summary = json.loads(summary.read_text())
         except ValueError:
             page.error = f"{summary.name} is not valid JSON"
-        if page.summary and page.summary.get("lesson") not in (None, page.number):
+        if page.summary and str(page.summary.get("lesson")) not in ("None", str(page.number)):
             page.error = f"{run_dir.name}/summary.json is lesson {page.summary.get('lesson')}'s, not this one's"
             page.summary = None
     nb_path = run_dir / "lesson.ipynb"
@@ -479,9 +479,10 @@ def build_book(out: str | Path = "results/book", quick: bool = False, from_dir: 
     failed are in `failed` (their pages show the error)."""
     out = Path(out)
     _claim_book_folder(out, overwrite)
-    wanted = [x for x in course.LESSONS if course.lesson_path(x).exists() and (lessons is None or x.number in lessons)]
-    if lessons is not None:
-        unknown = sorted(set(lessons) - {x.number for x in course.LESSONS})
+    asked = None if lessons is None else {str(n) for n in lessons}
+    wanted = [x for x in course.LESSONS if course.lesson_path(x).exists() and (asked is None or str(x.number) in asked)]
+    if asked is not None:
+        unknown = sorted(asked - {str(x.number) for x in course.LESSONS})
         if unknown:
             raise ValueError(f"there is no lesson {unknown[0]}; lessons: "
                              f"{', '.join(str(x.number) for x in course.LESSONS)}")
@@ -490,8 +491,8 @@ def build_book(out: str | Path = "results/book", quick: bool = False, from_dir: 
     if from_dir is None:
         from offline_rl.parallel import run_parallel
 
-        jobs = [{"number": p.number, "out": str(runs_root / f"lesson_{p.number:02d}"), "quick": quick, "seed": seed,
-                 "timeout": timeout} for p in pages]
+        jobs = [{"number": p.number, "out": str(runs_root / f"lesson_{course.lesson_slug(p.number)}"), "quick": quick,
+                 "seed": seed, "timeout": timeout} for p in pages]
         log(f"running {len(jobs)} lessons as notebooks{' (--quick)' if quick else ''}, {workers} at a time, into "
             f"{out / 'runs'}")
         t0 = time.perf_counter()
@@ -507,7 +508,7 @@ def build_book(out: str | Path = "results/book", quick: bool = False, from_dir: 
         raise FileNotFoundError(f"--from {from_dir}: no such folder (it should hold lesson_NN/ folders of earlier "
                                 "`offline-rl lesson N --out DIR/lesson_NN` runs)")
     for page in pages:
-        _read_run(page, runs_root / f"lesson_{page.number:02d}")
+        _read_run(page, runs_root / f"lesson_{course.lesson_slug(page.number)}")
     scrub = Scrubber([(runs_root, "results"), (out.resolve(), "book"), (course.REPO_ROOT, "."),
                       (Path.cwd().resolve(), "."), (Path.home().resolve(), "~")])
     (out / "style.css").write_text(CSS + _pygments_css())

@@ -67,6 +67,13 @@ def beyond_spread(diffs: np.ndarray) -> np.ndarray:
     return d.mean(0) - d.std(0) > 0
 
 
+def beats(a: Sequence[float], b: Sequence[float], need: int) -> bool:
+    """"a beats b": per seed a > b in at least `need` seeds, and the mean of a - b over seeds exceeds its std
+    over seeds (paired by seed: the same data and training noise on both sides)."""
+    diff = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    return in_at_least(paired_greater(a, b), need) and bool(diff.mean() - diff.std() > 0)
+
+
 def exceeds(values: Sequence[float], limits: Sequence[float] | float) -> list[bool]:
     """Per seed: value > limit (a limit per seed, or one for all)."""
     lim = np.broadcast_to(np.asarray(limits, dtype=np.float64), (len(values),))

@@ -39,7 +39,7 @@ def _require(module: str, what: str):
 
 def lesson_text(number: int, quick: bool | None = None) -> str:
     """The lesson file's text; with `quick` given, its `QUICK = ...` line set to it."""
-    lesson = next((x for x in course.LESSONS if x.number == number), None)
+    lesson = course.find_lesson(number)
     if lesson is None:
         raise ValueError(f"there is no lesson {number}; lessons: {', '.join(str(x.number) for x in course.LESSONS)}")
     path = course.lesson_path(lesson)
@@ -58,7 +58,7 @@ def lesson_notebook(number: int, quick: bool | None = None):
     """Lesson `number` as an nbformat v4 notebook (a header cell, then the file's cells in order)."""
     jupytext = _require("jupytext", "writing a notebook")
     nbformat = _require("nbformat", "writing a notebook")
-    lesson = next(x for x in course.LESSONS if x.number == number)
+    lesson = course.find_lesson(number)
     nb = jupytext.reads(lesson_text(number, quick), fmt="py:percent")
     nb.metadata.pop("jupytext", None)  # a plain notebook, not paired with the .py
     nb.metadata["kernelspec"] = dict(KERNELSPEC)
@@ -67,7 +67,7 @@ def lesson_notebook(number: int, quick: bool | None = None):
               f"`lessons/{lesson.file}`. It needs the package in this kernel (`pip install -e \".[notebook]\"` in "
               f"the course's folder). Set `QUICK = True` in the first code cell for a small budget (seconds to a "
               f"minute), `False` for the full lesson. Figures show below the cells that draw them and are saved "
-              f"under `results/lesson_{number:02d}/`, with `summary.json`.*")
+              f"under `results/lesson_{course.lesson_slug(number)}/`, with `summary.json`.*")
     nb.cells.insert(0, nbformat.v4.new_markdown_cell(header))
     for i, cell in enumerate(nb.cells):  # stable ids: the same lesson gives the same notebook
         cell["id"] = f"lesson{number}-cell{i}"
@@ -78,7 +78,7 @@ def lesson_notebook(number: int, quick: bool | None = None):
 
 
 def default_notebook_name(number: int) -> str:
-    lesson = next(x for x in course.LESSONS if x.number == number)
+    lesson = course.find_lesson(number)
     return Path(lesson.file).with_suffix(".ipynb").name
 
 

@@ -1,11 +1,13 @@
-"""Helpers of lesson 0 (the recap of inverse RL and behavioral cloning).
+"""Helpers of lessons 0 and 0b (the recap of inverse RL and of behavioral cloning).
 
 The experiments themselves (which policies, which jolts, which seeds, which statistic) are written out in
-`lessons/00_recap_irl_bc.py`; the algorithms are in `offline_rl.algos` (`irl.py`, `bc.py`, `reinforce.py`).
+`lessons/00_recap_irl.py` and `lessons/00b_recap_bc.py`; the algorithms are in `offline_rl.algos` (`irl.py`,
+`bc.py`, `reinforce.py`).
 What lives here is what the lesson, its tests and its worker processes share:
 
 - grid helpers: `optimal_action_sets`, `pearson`, `spearman`, `mean_pairwise_corr`, `tie_uniform_expert`,
-  `maxent_train` (rounds of MaxEnt IRL on the grid), `maxent_runs` (section 3's three runs of each seed);
+  `maxent_train` (rounds of MaxEnt IRL on the grid), `maxent_runs` (lesson 0's three runs of each seed),
+  `maxent_fresh_rewards` (fresh networks on any mask of observed cells);
 - the CartPole expert (`cartpole_expert`, a cached REINFORCE run), its demonstrations (`expert_episodes`,
   `episodes_dataset`), a behavioral clone (`clone`);
 - the two jolts: `JoltState` moves the simulator's start *state*; `JoltFirstObservation` is the newsletter's
@@ -112,6 +114,27 @@ def maxent_train(irl: MaxEntIRL, grid: GridWorld, d_expert: np.ndarray, start: n
     return r, corr_rounds, corrs
 
 
+def expert_visitation(grid: GridWorld, gamma: float = 0.9, horizon: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """(the start distribution, uniform over the non-goal cells; the expected visits over `horizon` steps of
+    the expert that picks uniformly among the optimal actions): the data of lesson 0's MaxEnt runs."""
+    non_goal = np.arange(grid.n_states) != grid.goal
+    start = np.where(non_goal, 1.0 / non_goal.sum(), 0.0)
+    return start, state_visitation(grid.next_state, tie_uniform_expert(grid, gamma), start, horizon)
+
+
+def fresh_maxent(grid: GridWorld, seed: int) -> MaxEntIRL:
+    """Lesson 0's reward network: an MLP 25 -> 64 -> 64 -> 1 on the cell's one-hot, Adam at lr 0.005."""
+    return MaxEntIRL(MaxEntIRLConfig(feature_dim=grid.n_states, hidden=(64, 64), lr=0.005, seed=seed))
+
+
+def maxent_fresh_rewards(grid: GridWorld, seeds: Sequence[int], rounds: int, observed: np.ndarray,
+                         gamma: float = 0.9, horizon: int = 12) -> np.ndarray:
+    """(seeds, cells): the reward of a fresh network per seed after `rounds` rounds on the `observed` cells."""
+    start, d_expert = expert_visitation(grid, gamma, horizon)
+    return np.array([maxent_train(fresh_maxent(grid, seed), grid, d_expert, start, observed, rounds, gamma,
+                                  horizon, rounds)[0] for seed in seeds])
+
+
 def maxent_runs(grid: GridWorld, seeds: Sequence[int], rounds: int, gamma: float = 0.9, horizon: int = 12,
                 report_every: int = 8,
                 top_rows: int = 2) -> tuple[list[tuple], list[tuple], list[np.ndarray], np.ndarray]:
@@ -123,20 +146,14 @@ def maxent_runs(grid: GridWorld, seeds: Sequence[int], rounds: int, gamma: float
     only; and the newsletter's sabotage: the *same* network, already fitted on the whole grid, trained
     further on the top rows. Returns (whole-grid results, top-rows results, the continued networks' rewards, the
     mask of the observed top-rows cells)."""
-    non_goal = np.arange(grid.n_states) != grid.goal
-    start = np.where(non_goal, 1.0 / non_goal.sum(), 0.0)
-    d_expert = state_visitation(grid.next_state, tie_uniform_expert(grid, gamma), start, horizon)
+    start, d_expert = expert_visitation(grid, gamma, horizon)
     everything = np.ones(grid.n_states, dtype=bool)
     top = np.arange(grid.n_states) < top_rows * grid.size
-
-    def fresh_maxent(seed: int) -> MaxEntIRL:
-        return MaxEntIRL(MaxEntIRLConfig(feature_dim=grid.n_states, hidden=(64, 64), lr=0.005, seed=seed))
-
     full_runs, top_runs, continued = [], [], []
     for seed in seeds:
-        net = fresh_maxent(seed)
+        net = fresh_maxent(grid, seed)
         full_runs.append(maxent_train(net, grid, d_expert, start, everything, rounds, gamma, horizon, report_every))
-        top_runs.append(maxent_train(fresh_maxent(seed), grid, d_expert, start, top, rounds, gamma, horizon,
+        top_runs.append(maxent_train(fresh_maxent(grid, seed), grid, d_expert, start, top, rounds, gamma, horizon,
                                      report_every))
         # The newsletter's sabotage: keep training the *same* network (already fitted on the whole grid) on the
         # top rows.
@@ -235,13 +252,14 @@ def episodes_dataset(episodes: Sequence[dict[str, np.ndarray]]) -> OfflineDatase
 
 
 def clone(dataset: OfflineDataset, steps: int = 2000, seed: int = 0, hidden: tuple[int, ...] = (64, 64),
-          lr: float = 1e-3, batch_size: int = 256,
-          device: str | torch.device = "cpu") -> tuple[BehavioralCloning, dict]:
+          lr: float = 1e-3, batch_size: int = 256, device: str | torch.device = "cpu",
+          normalize_obs: bool = True) -> tuple[BehavioralCloning, dict]:
     """Behavioral cloning (cross-entropy on the expert's actions) with the shared training loop."""
     torch.manual_seed(seed)
     dataset = dataset.to(device)
     agent = BehavioralCloning(dataset.obs_dim, n_actions=dataset.n_actions,
-                              config=BCConfig(hidden=hidden, lr=lr, batch_size=batch_size), device=device)
+                              config=BCConfig(hidden=hidden, lr=lr, batch_size=batch_size,
+                                              normalize_obs=normalize_obs), device=device)
     res = train(agent, EpochSampler(dataset, batch_size, seed=seed), steps, seed=seed, log_every=max(steps // 10, 1),
                 progress=False)
     return agent, res

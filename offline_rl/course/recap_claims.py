@@ -144,7 +144,7 @@ def report_bc_cliff(report: LessonReport, cliff: Sequence[dict[str, Any]], lengt
             f"{name}_degrades_more_than_expert", degrades[p],
             f"excess relative drop (clone's 1 - L(j)/L(0) minus the expert's, same starts) at jolts "
             f"{list(jolts)}: mean {np.round(excess[p].mean(0), 2).tolist()}, std over seeds "
-            f"{np.round(excess[p].std(0), 2).tolist()}; beyond the seed spread at j = {held_at or 'no jolt'} "
+            f"{np.round(excess[p].std(0), 2).tolist()}; beyond the seed spread at j = {held_at or 'none'} "
             f"(at two jolts or more required: a range off the manifold, not one lucky jolt)")
     as_lists = {where: {p: v.tolist() for p, v in by_policy.items()} for where, by_policy in lengths.items()}
     report.add("bc_cliff", {"seeds": list(seeds), **design, "jolts": list(jolts), "policies": policies,
@@ -295,3 +295,30 @@ def report_continued_network(report: LessonReport, corr_blind: dict[str, list[fl
                  f"{np.mean(corr_blind[FRESH]):.2f} (the continued one higher by > 0.3 required)")
     for k, v in corr_blind.items():
         print(f"  {k:44s} {np.mean(v):5.2f}  (seeds: {np.round(v, 2).tolist()})")
+
+
+def report_goal_visible(report: LessonReport, grid: GridWorld, rewards: np.ndarray, observed: np.ndarray,
+                        top_rows: int) -> None:
+    """The fair blind spot: fresh networks fitted on the top `top_rows` rows *and the goal's cell*.
+
+    `goal_visible_goal_is_best`: the goal holds the unique largest reward in every seed (the data shows it;
+    with the goal hidden the same question has no answer). `goal_visible_blind_cells_unconstrained`: below the
+    line the seeds still disagree (mean pairwise Pearson across seeds on the never-seen cells < 0.5) while they
+    agree on the seen ones (> 0.5). `rewards`: (seeds, cells), each shifted here to mean 0 on the seen cells."""
+    r = rewards - rewards[:, observed].mean(1, keepdims=True)
+    blind = ~observed
+    goal_best = [recap.unique_argmax_is(x, grid.goal) for x in r]
+    agree_seen, agree_blind = recap.mean_pairwise_corr(r[:, observed]), recap.mean_pairwise_corr(r[:, blind])
+    towards = [claims.spearman(x[blind], -grid.manhattan_to_goal()[blind]) for x in r]
+    n = len(r)
+    report.claim("goal_visible_goal_is_best", all(goal_best),
+                 f"observing the top {top_rows} rows and the goal's cell, the goal holds the unique largest reward in "
+                 f"{sum(goal_best)} of {n} seeds (every seed required); its reward, shifted to mean 0 on the seen "
+                 f"cells: {np.round(r[:, grid.goal], 2).tolist()}")
+    report.claim("goal_visible_blind_cells_unconstrained", agree_seen > 0.5 and agree_blind < 0.5,
+                 f"mean pairwise Pearson across seeds: {agree_seen:.2f} on the seen cells (> 0.5 required), "
+                 f"{agree_blind:.2f} on the never-seen ones (< 0.5 required); Spearman of the never-seen cells' "
+                 f"reward with minus the distance to the goal, per seed: {np.round(towards, 2).tolist()}")
+    report.add("maxent_goal_visible", {"goal_reward": r[:, grid.goal].tolist(),
+                                       "blind_mean": r[:, blind].mean(1).tolist(), "seed_agreement_seen": agree_seen,
+                                       "seed_agreement_blind": agree_blind, "spearman_blind_towards_goal": towards})

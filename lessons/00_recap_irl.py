@@ -1,30 +1,26 @@
 # %% [markdown]
-# # Lesson 0 - Recap: inverse RL and behavioral cloning
+# # Lesson 0 - Recap I: inverse RL, and what a learned reward does not know
 #
 # This course follows a newsletter issue, Learn AI #115 ("Offline RL"), and the issue before it, on inverse
 # RL and behavioral cloning; "the newsletter" below means them. That previous issue ended with three
-# exercises. This lesson is their solution, written with the from-scratch `LinearIRL`, `MaxEntIRL` and
-# `BehavioralCloning` of this package. Every experiment is in this file: which policies, which data, which
-# seeds, and the statistic behind each claim. Each claim is written to `summary.json` (in the output
-# folder) as `true` or `false`, with the numbers behind it.
+# exercises. This lesson and the next (lesson 0b, behavioral cloning) are their solution, written with the
+# from-scratch `LinearIRL`, `MaxEntIRL` and `BehavioralCloning` of this package. Every experiment is in the
+# lesson's file: which policies, which data, which seeds, and the statistic behind each claim. Each claim is
+# written to `summary.json` (in the output folder) as `true` or `false`, with the numbers behind it.
 #
 # 1. **Tiny IRL** on the 5x5 grid: recover a reward from expert trajectories (projection method).
-# 2. **The compounding-error cliff**: behavioral clones of a CartPole expert, made from 1, 5 and 25
-#    demonstrations, and the expert itself, all from the same jolted start states.
-# 3. **MaxEnt IRL and its blind spot**: what a reward learned from visitation knows about cells the
+# 2. **MaxEnt IRL and its blind spot**: what a reward learned from visitation knows about cells the
 #    data never shows.
 #
 # Where the newsletter's own sketch of an exercise got something wrong, a box says what, and names the test
-# that shows it. Run the lesson with `offline-rl lesson 0` (`--quick`: about a minute on 2 cores).
+# that shows it. Run the lesson with `offline-rl lesson 0` (`--quick`: seconds), then `offline-rl lesson 0b`.
 
 # %%
 import numpy as np
 
-from offline_rl.algos.bc import BehavioralCloning
 from offline_rl.algos.irl import LinearIRL, LinearIRLConfig, MaxEntIRL, projection_step
 from offline_rl.course import LessonReport, claims, lesson_args, recap, recap_claims, show_source
 from offline_rl.gridworld import GridWorld
-from offline_rl.parallel import run_parallel
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(0, quick=QUICK)
@@ -134,109 +130,7 @@ report.figure(recap_claims.plot_tiny_irl(irl_runs[0], grid, args.out / "tiny_irl
 recap_claims.report_shifted_reward(report, irl_runs[0]["w"], feature_fn, grid.size)  # w vs reward_fn(s, 0)
 
 # %% [markdown]
-# ## 2. The compounding-error cliff of behavioral cloning
-#
-# Behavioral cloning is supervised learning on the expert's $(s, a)$ pairs,
-#
-# $$\min_\theta\ \mathbb{E}_{(s,a)\sim D}\big[-\log \pi_\theta(a \mid s)\big].$$
-#
-# It is trained only on the states the expert visits.
-# Ross & Bagnell's argument: off those states the clone's errors are unconstrained, one error leads to
-# a state further off, and the cost can grow like $\epsilon T^2$ over a horizon $T$. So the claim is
-# *comparative*: **off the demonstrations' manifold, the clone degrades more than the expert does, from
-# the same starts.** The expert degrades too (a pole jolted 0.3 rad may be lost whoever balances it);
-# only the difference is the clone's.
-#
-# The design:
-# - **The expert**: REINFORCE with a learned baseline (`offline_rl.algos.reinforce`), one per seed, trained
-#   until its greedy policy averages >= 495 (cached in the output folder's `cache/`; delete it to retrain).
-# - **The clones**: an MLP classifier (64-64, cross-entropy, 2000 steps) on the first 1, 5 and 25 of the
-#   expert's greedy episodes (500 steps each). A well-fed clone extrapolates the expert's nearly linear
-#   rule far beyond its data; a clone from few demonstrations has seen a thin tube of states.
-# - **The jolt**: after reset, the simulator's *state* (cart position and velocity, pole angle and
-#   angular velocity) gets $U(-j, j)$ on every component, for $j$ in the sweep below.
-# - **Identical starts**: in each seed every policy runs the same seeded episodes, so the same jolts.
-# - **The statistic**: a policy's relative drop at jolt $j$ is $1 - L(j)/L(0)$, $L$ the mean episode length.
-#   The clone's *excess* drop is its relative drop minus the expert's, per seed. The claim holds at a
-#   jolt where the mean excess drop over seeds exceeds its std over seeds (`claims.beyond_spread`).
-#
-# The code that runs: BC's loss, and the jolt.
-
-# %%
-show_source(BehavioralCloning.losses, recap.JoltState.reset)
-
-# %%
-DEMO_EPISODES = (1, 5, 25)
-JOLTS = (0.0, 0.2, 0.4) if args.quick else (0.0, 0.1, 0.2, 0.3, 0.4)
-EVAL_EPISODES = 10 if args.quick else 20  # per (policy, jolt, seed), the state jolted
-OBSERVATION_EPISODES = 5  # per (policy, jolt, seed), the newsletter's first-observation jolt (it barely matters)
-BC_STEPS = 500 if args.quick else 2000
-CLIFF_SEEDS = SEEDS[:2] if args.quick else SEEDS  # --quick: 2 seeds (each trains an expert on a fresh folder)
-CLIFF_NEED = claims.seeds_needed(len(CLIFF_SEEDS))
-jobs = [dict(seed=s, demo_episodes=DEMO_EPISODES, jolts=JOLTS, eval_episodes=EVAL_EPISODES, bc_steps=BC_STEPS,
-             observation_episodes=OBSERVATION_EPISODES, device=args.device, cache_dir=str(args.out / "cache"))
-        for s in CLIFF_SEEDS]
-cliff = run_parallel(recap.bc_cliff_seed, jobs, desc="seeds")  # one worker process per seed, on every core
-lengths = recap_claims.cliff_lengths(cliff, JOLTS)  # lengths[where][policy]: (seeds, jolts) mean episode lengths
-
-# %% [markdown]
-# ### The claims
-# - `expert_reaches_475`: every seed's expert averages >= 475 on 20 fresh, un-jolted episodes.
-# - `clone_N_ep_on_manifold`: from normal starts the N-demonstration clone lasts >= 90% of the expert's
-#   length, in at least 4 of 5 seeds (2 of 2 with `--quick`; it learned the task where it was shown it).
-# - `clone_N_ep_degrades_more_than_expert`: at two or more jolts of the sweep, the clone's excess relative
-#   drop is beyond the seed spread (mean over seeds minus std over seeds > 0); the detail lists the jolts
-#   where it is. (With 5 seeds, "mean > std" is a mean about twice its standard error; asking for two
-#   jolts keeps one lucky jolt from making the claim.)
-
-# %% tags=["harness"]
-excess, degrades = recap_claims.report_bc_cliff(report, cliff, lengths, JOLTS, CLIFF_SEEDS, CLIFF_NEED, design=jobs[0])
-
-# %%
-report.figure(recap.plot_bc_cliff(JOLTS, lengths, args.out / "bc_cliff.png",
-                                  {"state": EVAL_EPISODES, "observation": OBSERVATION_EPISODES}),
-              "on the left, how much faster each clone's line falls with the jolt than the expert's (the gap is "
-              "the clone's, the fall itself is not); on the right, the first-observation jolt leaves every line "
-              "near 500")
-
-# %% [markdown]
-# > **Where the newsletter's sketch went wrong: the jolt on the observation.** The newsletter "jolted" the
-# > start by adding the noise to the first *observation* it handed the policy, and left the simulator's
-# > state as reset made it (`recap.JoltFirstObservation` does exactly that). The policy then acts once on
-# > a wrong picture of a state that is still near upright, and from the second step on it sees the true
-# > state again: nothing has been moved off the manifold, so nothing degrades. The right panel of the
-# > figure is that experiment, with the same noise: flat lines. Test:
-# > `tests/test_lesson0.py::test_state_jolt_moves_the_simulator_and_observation_jolt_does_not`.
-
-# %%
-show_source(recap.JoltFirstObservation.reset)
-
-# %% tags=["harness"]
-state_drop, obs_drop = recap_claims.drops_at_largest_jolt(lengths, JOLTS)  # 1 - L(j)/L(0) per seed, j = JOLTS[-1]
-recap_claims.report_observation_jolt(report, state_drop, obs_drop, JOLTS[-1])
-
-# %% [markdown]
-# **Reading the result.** Every policy loses length as the jolt grows, the expert included: a start
-# with the pole at 0.3 rad and the wrong angular velocity is sometimes unrecoverable, or already past
-# CartPole's 0.21 rad limit. What the clone adds to that is the excess drop, and the compounding-error
-# argument predicts it is largest for the clone that saw the fewest states. Where a clone's claim is
-# `false`, the excess drop stayed inside the seed spread: CartPole forgives, and a small ReLU network
-# extrapolates the expert's nearly linear rule well beyond the states it was trained on, so a clone with
-# enough demonstrations is about as good off the manifold as the expert. The clone from a single
-# demonstration is a different case: in some seeds it is unreliable even from normal starts (see its
-# `on_manifold` claim), so its excess drop, though the largest, varies between seeds as much as it is
-# large, and 5 seeds cannot separate it from the noise. The cell below says which clones pass, with the
-# numbers of this run. None falls off a cliff: with 5 or 25 demonstrations the excess drop is a few
-# hundredths of the episode, and where so small an excess is consistent across seeds the claim can still be
-# `true` (the 25-demonstration clone's 0.02-0.03 at jolts 0.1-0.2 in the 2026-12-18 record,
-# `bench/results/lesson_00_summary.json`; `false` on another CPU's record): a real but small effect, not
-# compounding error.
-
-# %%
-recap_claims.print_cliff_verdicts(excess, degrades, JOLTS)
-
-# %% [markdown]
-# ## 3. MaxEnt IRL and its blind spot (Ziebart et al., 2008)
+# ## 2. MaxEnt IRL and its blind spot (Ziebart et al., 2008)
 #
 # Maximum-entropy IRL models the expert as $\pi(\tau) \propto \exp\big(\sum_t r_\theta(s_t)\big)$. The log-likelihood's
 # gradient is a difference of state visitations,
@@ -282,9 +176,8 @@ corr_rounds, corr = recap_claims.maxent_correlations(full_runs, SEEDS)  # corr: 
 # > **Read `maxent_blind_spot_loses_goal` for what it is: it holds by construction.** The top-rows mask
 # > hides the goal itself, and below the line the true reward is 0 everywhere but there, so the Pearson on
 # > the never-seen cells asks whether the network can single out a cell that the data never shows; no
-# > reward learned from that data can. A fair version keeps the goal visible (hide the bottom rows but not
-# > the goal's cell) and asks whether the reward still rises towards it. It is not run yet, and the claim
-# > stays as it is until it is.
+# > reward learned from that data can. The fair version, run at the end of this section, keeps the goal's
+# > cell visible and hides the rest of the bottom rows.
 
 # %% tags=["harness"]
 spot = recap_claims.maxent_blind_spot(grid, full_runs, top_runs, continued, observed=top)  # shift, agree, correlate
@@ -321,15 +214,31 @@ report.figure(recap_claims.plot_maxent(corr_rounds, corr, spot, TOP_ROWS, args.o
 recap_claims.report_continued_network(report, spot.corr_blind)
 
 # %% [markdown]
+# **The fair blind spot: the goal stays visible.** The same fresh networks, fitted on the top two rows
+# *and the goal's cell* (the data now records the visits there). Two claims, each able to fail:
+# `goal_visible_goal_is_best` (the goal holds the unique largest reward in every seed: the data shows it,
+# and with the goal hidden no seed could) and `goal_visible_blind_cells_unconstrained` (below the line the
+# seeds still disagree, mean pairwise Pearson < 0.5, while they agree on the seen cells, > 0.5). The
+# detail also gives, per seed, the Spearman of the never-seen cells' reward with minus the distance to the
+# goal: whether the reward there rises towards the goal, which the true reward (0 on all of them) does not.
+
+# %%
+visible = top.copy()
+visible[grid.goal] = True  # the top rows and the goal's cell
+fair = recap.maxent_fresh_rewards(grid, SEEDS, ROUNDS, visible, GAMMA, HORIZON)  # (seeds, cells)
+
+# %% tags=["harness"]
+recap_claims.report_goal_visible(report, grid, fair, visible, TOP_ROWS)
+
+# %% [markdown]
 # ## Take-aways
 #
 # - IRL recovers *a* reward that explains the behaviour, not *the* reward: the greedy policies agree,
 #   the rewards do not.
-# - Behavioral cloning copies actions on the expert's states; what it does elsewhere is extrapolation.
-#   Measure it against the expert from the same starts, and move the real state: a jolted observation is
-#   not a jolted state.
-# - A reward learned from data is only constrained where the data goes. Offline RL has the same blind
-#   spot in its Q-function, which is what the next lessons are about.
+# - A reward learned from data is only constrained where the data goes, and there it may be optimistic.
+#   Offline RL has the same blind spot in its Q-function, which is what lessons 1-3 are about.
+# - Next, lesson 0b: behavioral cloning, the other way to learn from demonstrations, and where its
+#   errors compound.
 
 # %% tags=["harness"]
 report.save()
