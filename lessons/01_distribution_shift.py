@@ -22,12 +22,19 @@
 # **Two causes, one symptom.** Q can run away for a second reason: the newsletter's naive DQN has no target
 # network, so y is computed with the very network being trained (bootstrapping, function approximation
 # and off-policy data together: the "deadly triad"). That can blow Q up even when every action is in the data. To
-# see which cause does what, we train two agents on two datasets (a 2 x 2 design, 5 seeds each; 2 with `--quick`):
+# see which cause does what, we train two agents on three datasets (5 seeds each; 2 with `--quick`):
 #
-# | | **narrow data**: the heuristic, 10% random | **broad data**: 70% random |
-# |---|---|---|
-# | **naive DQN** (no target network, the newsletter's) | both causes | the missing target only |
-# | **naive DQN + target network** (Polyak, rate 0.005) | unseen actions only | neither |
+# | | **narrow**: heuristic, 10% random | **short narrow**: weak heuristic, 10% random | **broad**: 70% random |
+# |---|---|---|---|
+# | **naive DQN** (no target network, the newsletter's) | both causes | both causes | the missing target only |
+# | **naive DQN + target network** (Polyak, rate 0.1) | unseen actions only | unseen actions only | neither |
+#
+# The short narrow data is there because the narrow and the broad data differ in more than coverage (next
+# section): it has the narrow data's thin coverage and the broad data's short episodes that all end in
+# failure. The target network moves at rate $\tau = 0.1$: value then propagates with a time constant of
+# $1/(\tau(1-\gamma))$ = 1000 steps, so the 3000 steps let Q reach its fixed point. (At the default 0.005
+# the constant is 20,000 steps and an honest Q could not pass about 14 in this budget: a claim that Q stays
+# low could not fail.)
 
 # %%
 import numpy as np
@@ -55,16 +62,19 @@ LOG_EVERY = 25 if args.quick else 100
 #   data hardly ever took there.
 # - **broad**: 100 episodes with 70% random actions (the course's default log): in every state both
 #   actions are common (at least 35% each).
+# - **short narrow**: 100 episodes of a weak heuristic (push towards the side the pole leans to, ignoring
+#   its angular velocity) with 10% random actions: coverage as thin as the narrow data's (95% / 5% in every
+#   state), episodes as short as the broad data's (about 44 steps), and every one ends in failure.
 #
-# The two also differ in how long their episodes last and how they end: the narrow ones mostly run into
-# the 500-step time limit, the broad ones all fail within a few dozen steps (the take-away gives the
-# numbers).
+# The narrow and the broad data differ in how long their episodes last and how they end: the narrow ones
+# mostly run into the 500-step time limit, the broad ones all fail within a few dozen steps (the take-away
+# gives the numbers). The short narrow data differs from the broad data in coverage, not in that.
 #
 # `cartpole.action_coverage` measures, on the data's own states, the share of each action, the share of
 # the behaviour's rarely chosen action, and, for a trained Q, where its greedy choice falls.
 
 # %%
-DATA = {"narrow": cartpole.NARROW, "broad": {}}
+DATA = {"narrow": cartpole.NARROW, "short narrow": {"behaviour": "weak", "random_fraction": 0.1}, "broad": {}}
 facts = {name: {s: cartpole.dataset_facts(cartpole.dataset(seed=s, **kw)) for s in SEEDS} for name, kw in DATA.items()}
 behaviour = {name: [facts[name][s]["behaviour_return_mean"] for s in SEEDS] for name in DATA}
 mc_max = {name: [facts[name][s]["mc_return_max"] for s in SEEDS] for name in DATA}
@@ -83,13 +93,13 @@ report.add("dataset", {name: {str(s): f for s, f in fs.items()} for name, fs in 
 show_source(td_target, NaiveDQN.td_loss, NaiveDQN.train_step)
 
 # %% [markdown]
-# ## Train the four (agent, data) pairs, five seeds each (two with `--quick`)
+# ## Train the six (agent, data) pairs, five seeds each (two with `--quick`)
 # One run per (agent, data, seed) in worker processes (one torch thread each). The training loop logs
 # `q_max` (the largest Q(s, a) over the batch and both actions) and `q_mean` (Q at the data's actions)
 # every `LOG_EVERY` steps. We do *not* stop a run when Q passes 100: the point is to see it.
 
 # %%
-AGENTS = {"naive DQN": {}, "naive DQN + target network": {"target_network": True}}
+AGENTS = {"naive DQN": {}, "naive DQN + target network": {"target_network": True, "target_tau": 0.1}}
 SHORT = {"naive DQN": "naive", "naive DQN + target network": "target"}  # for crowded axis labels
 common = dict(steps=STEPS, batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES, device=args.device)
 keys = [(agent, data) for agent in AGENTS for data in DATA]
@@ -122,28 +132,28 @@ for (agent, data), rs in runs.items():
 
 # %%
 COLORS = {a: f"C{i}" for i, a in enumerate(AGENTS)}  # one colour per agent in every panel
-bar_colors = {"behaviour\nnarrow": "gray", "behaviour\nbroad": "darkgray",
-              **{f"{SHORT[a]}\n{d}": COLORS[a] for a, d in keys}}
-fig, ax = plotting.new_figure(ncols=3, width=5.0, height=3.8)
+bar_colors = {**{f"behaviour\n{d}": "gray" for d in DATA}, **{f"{SHORT[a]}\n{d}": COLORS[a] for a, d in keys}}
+fig, ax = plotting.new_figure(ncols=4, width=4.6, height=3.8)
 for k, data in enumerate(DATA):
     cartpole.plot_q_curves(ax[k], {a: runs[(a, data)] for a in AGENTS}, "q_max", title=f"Q on the {data} data",
                            hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX}, colors=COLORS)
 greedy_rare = {f"{SHORT[a]}\n{d}": [r.diagnostics["coverage"]["greedy_rare_fraction"] for r in runs[(a, d)]]
                for a, d in keys}
-plotting.bars(ax[2], greedy_rare, ylabel="share of the data's states",
+plotting.bars(ax[3], greedy_rare, ylabel="share of the data's states",
               title="greedy choice on the rarely taken action",
               hlines={"narrow data's own share": float(np.mean([r.diagnostics["coverage"]["data_rare_fraction"]
                                                                 for r in runs[("naive DQN", "narrow")]]))},
               limits=(0.0, 1.0), colors=bar_colors)
-ax[2].tick_params(axis="x", labelsize=7)
-ax[2].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25))  # below: the bars fill the panel
+ax[3].tick_params(axis="x", labelsize=6)
+ax[3].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.25))  # below: the bars fill the panel
 report.figure(plotting.save(fig, args.out / "naive_q.png"),
-              "the blue naive-DQN lines climbing past the black 1/(1-gamma) = 100 line on both datasets while the "
-              "orange target-network lines stay lower; on the right, how often the greedy choice falls on the "
-              "rarely taken action, against the data's own share (the line)")
+              "the blue naive-DQN lines climbing past the black 1/(1-gamma) = 100 line on every dataset, and the "
+              "orange target-network lines: decades higher on the narrow data than on the short narrow and the broad "
+              "data; on the right, how often the greedy choice falls on the rarely taken action, against the data's "
+              "own share (the line)")
 
-fig, ax = plotting.new_figure(ncols=1, width=6.5, height=3.6)
-plotting.bars(ax, {"behaviour\nnarrow": behaviour["narrow"], "behaviour\nbroad": behaviour["broad"],
+fig, ax = plotting.new_figure(ncols=1, width=8.0, height=3.6)
+plotting.bars(ax, {**{f"behaviour\n{d}": behaviour[d] for d in DATA},
                    **{f"{SHORT[a]}\n{d}": [r.final_return for r in runs[(a, d)]] for a, d in keys}},
               ylabel="episode return", title=f"what each greedy policy earns ({EVAL_EPISODES} episodes per seed)",
               limits=(0.0, 500.0), colors=bar_colors)
@@ -210,6 +220,17 @@ report.claim("broad_data_keeps_target_network_q_grounded", claims.in_at_least(fl
              f"in {claims.k_of_n(flags)}; greedy choice on the less frequent action "
              f"{fmt(per_seed(TARGET, 'broad', 'greedy_rare_fraction'))} (the data: "
              f"{fmt(per_seed(TARGET, 'broad', 'data_rare_fraction'))})")
+flags = claims.exceeds(per_seed(TARGET, "short narrow", "peak"), MAX)
+report.claim("thin_coverage_inflates_q_with_short_failing_episodes", claims.in_at_least(flags, NEED),
+             f"with a target network on the short narrow data (the broad data's short episodes that all fail, the "
+             f"narrow data's thin coverage): peak q_max {fmt(per_seed(TARGET, 'short narrow', 'peak'))} > {MAX:.0f} "
+             f"in {claims.k_of_n(flags)}; the data's best Monte-Carlo return {fmt(mc_max['short narrow'])}")
+short, broad = np.log10(per_seed(TARGET, "short narrow", "peak")), np.log10(per_seed(TARGET, "broad", "peak"))
+report.claim("thin_coverage_inflates_q_beyond_broad_coverage", claims.beats(short, broad, NEED),
+             f"with a target network, the data matched on episode length and failures, only coverage differing: "
+             f"log10 peak q_max on the short narrow data {np.round(short, 2).tolist()} vs on the broad data "
+             f"{np.round(broad, 2).tolist()} (higher in {claims.k_of_n(claims.paired_greater(short, broad))}; "
+             f"mean difference {np.mean(short - broad):.2f} ± {np.std(short - broad):.2f} decades)")
 flags = claims.exceeds(per_seed(NAIVE, "broad", "peak"), MAX)
 report.claim("missing_target_network_inflates_q_with_full_coverage", claims.in_at_least(flags, NEED),
              f"naive DQN (no target network) on the broad data: peak q_max {fmt(per_seed(NAIVE, 'broad', 'peak'))} > "
@@ -225,31 +246,32 @@ report.save()
 
 # %% [markdown]
 # ## Take-away
-# Read the 2 x 2 table against the claims. With the target network, the narrow and the broad run differ
-# in more than what the data covers. The narrow episodes last 478 steps on average (460.9 to 491.9 per
-# seed: `behaviour_return_mean` under `dataset` in `bench/results/lesson_01_summary.json`; one reward per
-# step, so a return is a length), and 81 of the 100 narrow episodes of seeds 0-4 are cut by the 500-step
-# time limit, so a seed's 9,200-9,800 transitions hold only 1 to 7 failures (d = 1). The broad episodes
-# last 54 steps (52.7 to 55.3 per seed) and every one ends in failure (the longest, 157 to 262 steps, is
-# far from the limit): 100 terminal transitions in about 5,400. So coverage, episode length and how often
-# the TD target meets d = 1 (the one place y does not bootstrap) all change together, and this 2 x 2
-# cannot say which of them keeps Q grounded. (The failure counts are from the data of seeds 0-4,
-# `terminations` and `truncations`; the record keeps only the lengths.) What it shows: on the narrow
-# data Q still passes what CartPole can pay, the action the data hardly ever took is valued above the one
-# it took, and the greedy policy chooses it; on the broad data the same agent stays low. Low is not yet
-# grounded: with Polyak rate $\tau = 0.005$ and $\gamma = 0.99$ the target carries value with a time
-# constant of $1/(\tau(1 - \gamma))$ = 20,000 steps, so in 3000 steps an honestly learned Q reaches only
-# about $100\,(1 - e^{-0.15}) \approx 14$, and the broad run's peak q_max (15.6 to 19.1) is about that (on
-# the narrow data, under the same lag, it reaches 136 to 206: what carries it there is not the reward).
-# Without the target network Q runs away on both datasets: that is the deadly triad, a second cause of the
-# same symptom, which a target network removes and unseen actions do not need. The two causes act on
-# different time scales: without a target network Q passes 100 within the first few hundred steps on both
-# datasets; with one, on the narrow data, Q crosses 100 only late in the 3000 steps (the left panel),
-# decades lower. With a budget of a few hundred steps only the missing target network would show, which is
-# why this lesson trains 3000. Yet the greedy choice is wrong on the narrow data long before Q passes 100
-# (the `--quick` run shows it after 300 steps): the ranking of the actions goes first. Offline RL's own
-# problem is the first one: Q-learning's `max` is an optimizer, and offline it optimizes against the errors
-# of Q on the actions the data never tried. Lesson 2 (CQL) and lesson 3 (IQL) are two ways to stop that.
+# Read the table of runs against the claims; the numbers below are the recorded full run's
+# (`bench/results/lesson_01_summary.json`, 2026-12-18, 5 seeds), your run's are in its claims.
 #
-# The Q values themselves are no evidence: nothing in the training signal tells you that 150 is wrong
-# when the data's honest values are around 99. Compare Q with $1/(1-\gamma)$ and with the data's own returns.
+# - **Without a target network Q runs away on every dataset** (peak q_max 3e4 to 5e7, against 100 that
+#   CartPole can pay), and on the narrow data the greedy policy falls over (return 9-10 where the
+#   behaviour gets about 478). That is the deadly triad: a second cause of the symptom, which needs no
+#   unseen action.
+# - **With a target network that lets Q converge** (Polyak 0.1), Q still passes 100 on all three datasets.
+#   On the narrow data it reaches 1e7 and the action the data hardly ever took is valued (a hair) above the
+#   one it took; the greedy choice is then a coin flip between two inflated values (0.50 of the states).
+#   On the broad data, where both actions are common, it reaches 261 to 2830: not grounded either (the
+#   earlier record's "grounded" 15.6-19.1 was the slow default target, Polyak 0.005, whose time constant of
+#   20,000 steps lets an honest Q reach only about 14 in 3000 steps).
+# - **What the narrow-versus-broad contrast was made of.** The narrow episodes last 478 steps on average,
+#   81 of the 100 narrow episodes of seeds 0-4 are cut by the 500-step time limit, and a seed's 9,200-9,800
+#   transitions hold only 1 to 7 failures (d = 1, the one place y does not bootstrap); the broad episodes
+#   last 54 steps and every one ends in failure. The short narrow data has the narrow coverage and the
+#   broad episodes (about 44 steps, all failing): there Q reaches 380 to 2690, the same decades as on the
+#   broad data (`thin_coverage_inflates_q_beyond_broad_coverage` says whether it is higher beyond the seed
+#   spread). So at this budget most of the gap between 1e7 and 1e3 comes from the long episodes without
+#   failures, along which the max's errors are bootstrapped hundreds of steps without an anchor; thin
+#   coverage gives the `max` its wrong values to pick, and the episode structure decides how far they are
+#   carried.
+#
+# Offline RL's own problem is the first part of that: Q-learning's `max` is an optimizer, and offline it
+# optimizes against the errors of Q on the actions the data never tried. Lesson 2 (CQL) and lesson 3 (IQL)
+# are two ways to stop that. The Q values themselves are no evidence: nothing in the training signal tells
+# you that 150 is wrong when the data's honest values are around 99. Compare Q with $1/(1-\gamma)$ and with
+# the data's own returns.

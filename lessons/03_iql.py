@@ -26,26 +26,29 @@
 
 # %%
 import numpy as np
-import torch
 
 from offline_rl import plotting
 from offline_rl.algos.iql_discrete import IQLAgent
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
-from offline_rl.course import LessonReport, cartpole, lesson_args, show_source
+from offline_rl.course import LessonReport, cartpole, claims, lesson_args, show_source
+from offline_rl.parallel import run_parallel
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(3, quick=QUICK)
 report = LessonReport(args)
-SEEDS = [args.seed + i for i in range(3)]
+SEEDS = [args.seed + i for i in range(3)]  # 3 seeds: IQL's runs are the course's slowest (about 40 s each)
+NEED = claims.seeds_needed(len(SEEDS))  # "in at least NEED of the seeds": 3 of 3
+TARGET_TAU = 0.1  # every Q-learner's target rate: a time constant of 1000 steps, so Q converges in 3000 (lesson 2)
 TAUS = (0.5, 0.7, 0.9)
 STEPS = 300 if args.quick else 3000
 BATCH = 64 if args.quick else 256
 EVAL_EPISODES = 4 if args.quick else 20
 LOG_EVERY = 25 if args.quick else 100
-common = dict(batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES, device=args.device)
+common = dict(steps=STEPS, batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES, device=args.device)
+DATA = {"broad": {}, "misleading": cartpole.MISLEADING}  # lesson 1's broad data; lesson 2's misleading data
 datasets = {s: cartpole.dataset(seed=s) for s in SEEDS}
-facts = {s: cartpole.dataset_facts(ds) for s, ds in datasets.items()}
-behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
+facts = {d: {s: cartpole.dataset_facts(cartpole.dataset(seed=s, **kw)) for s in SEEDS} for d, kw in DATA.items()}
+behaviour = [facts["broad"][s]["behaviour_return_mean"] for s in SEEDS]
 
 # %% [markdown]
 # ## The code this lesson runs
@@ -57,7 +60,7 @@ behaviour = [facts[s]["behaviour_return_mean"] for s in SEEDS]
 # > holds either still: the feedback loop a target network is there to slow down in DQN. Here $L_V$ and
 # > the advantage of $L_\pi$ read $Q_{\bar\theta}$, a Polyak average of Q
 # > ($\bar\theta \leftarrow (1 - \tau_{\mathrm{target}})\,\bar\theta + \tau_{\mathrm{target}}\,\theta$ after
-# > every step, $\tau_{\mathrm{target}} = 0.005$). Tests, in `tests/test_dqn_cql_iql.py`:
+# > every step; here $\tau_{\mathrm{target}} = 0.1$, as in lesson 2). Tests, in `tests/test_dqn_cql_iql.py`:
 # > `test_iql_value_regresses_on_the_target_network` (V's loss and the advantage are computed from a target
 # > network made to differ from the online one, and the online one gives another loss) and
 # > `test_iql_target_network_is_a_polyak_average_of_q`.
@@ -100,24 +103,19 @@ report.add("toy_expectiles", {str(k): v for k, v in toy.items()})
 # *below* the mean, it has not caught up with Q yet within this budget: the two are learned together.
 
 # %%
-iql = {tau: [cartpole.run("iql", datasets[s], STEPS, seed=s, expectile=tau, keep_agent=True, extra_policies=("greedy",),
-                   **common) for s in SEEDS] for tau in TAUS}
-
-
-def expectile_position(run: cartpole.RunResult, ds) -> dict[str, float]:
-    """V against the mean and the max of the target Q over the data's states."""
-    agent = run.agent
-    obs, actions = ds.observations.to(agent.device), ds.actions.to(agent.device)
-    with torch.no_grad():
-        q_all = agent.q_target(agent.normalizer(obs))
-    q_data = q_all.gather(1, actions.view(-1, 1)).squeeze(1)
-    v = agent.values(obs)
-    mean_q, max_q, v_mean = float(q_data.mean()), float(q_all.max(-1).values.mean()), float(v.mean())
-    return {"q_data_mean": mean_q, "q_max_mean": max_q, "v_mean": v_mean,
-            "position": (v_mean - mean_q) / max(max_q - mean_q, 1e-8)}
-
-
-positions = {tau: [expectile_position(r, datasets[r.seed]) for r in rs] for tau, rs in iql.items()}
+AGENTS = {**{f"IQL tau={t}": ("iql", {"expectile": t, "target_tau": TARGET_TAU, "extra_policies": ("greedy",)})
+             for t in TAUS},
+          "CQL": ("cql", {"target_tau": TARGET_TAU}), "naive DQN": ("naive-dqn", {}),
+          "BC": ("bc", {"normalize_obs": False})}  # BC with raw observations, as in lessons 2 and 6
+ON = {"broad": list(AGENTS), "misleading": [f"IQL tau={t}" for t in TAUS] + ["BC"]}
+keys = [(d, name) for d in DATA for name in ON[d]]
+jobs = [dict(algo=AGENTS[name][0], seed=s, data=DATA[d], **AGENTS[name][1], **common)
+        for d, name in keys for s in SEEDS]
+# one fresh worker process per run, on every core (--quick: one after another here)
+results = run_parallel(cartpole.run_job, jobs, workers=1 if args.quick else None, desc="runs")
+runs = {key: results[i * len(SEEDS):(i + 1) * len(SEEDS)] for i, key in enumerate(keys)}
+iql = {t: runs[("broad", f"IQL tau={t}")] for t in TAUS}
+positions = {tau: [r.diagnostics["expectile_position"] for r in rs] for tau, rs in iql.items()}
 for tau in TAUS:
     p = positions[tau]
     print(f"tau={tau}: V {cartpole.mean_pm_std([x['v_mean'] for x in p], 3)}, mean Q_target(s,a_data) "
@@ -135,43 +133,37 @@ report.figure(path, "on the left, the expectile lines moving from the mean of th
                     "the max (1) for a higher tau")
 
 # %% [markdown]
-# ## IQL against CQL and the behaviour policy, and the policy the sketch did not have
+# ## IQL against CQL, BC and the behaviour policy, and the policy the sketch did not have
 # IQL (tau = 0.7, AWR policy, beta = 3) and, from the very same trained networks, the greedy
-# argmax_a Q(s, a); CQL with cql_alpha = 1 on the same data and budget. With 70% random actions both
+# argmax_a Q(s, a); CQL with cql_alpha = 1 and BC on the same data and budget. With 70% random actions both
 # actions occur in every state of this data, so the greedy argmax is not over unseen actions here; what
 # it measures is whether acting on Q's own ranking of the two actions does as well as the
 # advantage-weighted imitation of the data's good actions. The two are evaluated on the same episodes.
 
 # %%
-cql = [cartpole.run("cql", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
-naive = [cartpole.run("naive-dqn", datasets[s], STEPS, seed=s, **common) for s in SEEDS]
-ret = {"behaviour": behaviour, "naive DQN": [r.final_return for r in naive], "CQL": [r.final_return for r in cql],
-       "IQL (AWR)": [r.final_return for r in iql[0.7]],
+ret = {"behaviour": behaviour, "BC": [r.final_return for r in runs[("broad", "BC")]],
+       "naive DQN": [r.final_return for r in runs[("broad", "naive DQN")]],
+       "CQL": [r.final_return for r in runs[("broad", "CQL")]], "IQL (AWR)": [r.final_return for r in iql[0.7]],
        "IQL (greedy Q)": [r.extra_returns["greedy"] for r in iql[0.7]]}
-for k, v in ret.items():
-    print(f"{k:15s} return {cartpole.mean_pm_std(v)}")
+mis = {"behaviour": [facts["misleading"][s]["behaviour_return_mean"] for s in SEEDS],
+       "BC": [r.final_return for r in runs[("misleading", "BC")]],
+       **{f"IQL tau={t}": [r.final_return for r in runs[("misleading", f"IQL tau={t}")]] for t in TAUS}}
+for name, table in (("broad", ret), ("misleading", mis)):
+    for k, v in table.items():
+        print(f"{name:10s} {k:15s} return {cartpole.mean_pm_std(v)}")
 awr_minus_greedy = np.array(ret["IQL (AWR)"]) - np.array(ret["IQL (greedy Q)"])
 n_awr_better = int((awr_minus_greedy > 0).sum())
 print(f"AWR policy minus greedy argmax Q, per seed: {awr_minus_greedy.round(1)}: AWR ahead in {n_awr_better} of "
       f"{len(SEEDS)} seeds (same networks, same evaluation episodes)")
-fig, ax = plotting.new_figure(ncols=1, width=8)
-labels = list(ret)
-means = np.array([np.mean(v) for v in ret.values()])
-stds = np.array([np.std(v) for v in ret.values()])
-lo, hi = np.clip(means - stds, 0, 500), np.clip(means + stds, 0, 500)  # CartPole returns lie in [0, 500]
-ax.bar(labels, means, yerr=[means - lo, hi - means], capsize=4, color=[f"C{i}" for i in range(len(labels))],
-       alpha=0.7, label="mean over seeds, +- std (clipped to [0, 500])")
-for i, v in enumerate(ret.values()):
-    ax.scatter(np.full(len(v), i), v, color="k", s=12, zorder=3, label="one seed" if i == 0 else None)
-ax.axhline(500, ls="--", lw=1, color="gray", label="CartPole's maximum (500)")
-ax.set_ylim(0, 530)
-ax.set_ylabel("episode return")
-ax.set_title("CartPole return (same data and budget)")
-ax.tick_params(axis="x", labelsize=8)
-ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+fig, ax = plotting.new_figure(ncols=2, width=6.5, height=4.0)
+for k, (name, table) in enumerate((("broad", ret), ("misleading", mis))):
+    plotting.bars(ax[k], {label.replace(" (", "\n("): v for label, v in table.items()}, ylabel="episode return",
+                  title=f"CartPole return, {name} data ({STEPS} steps, {len(SEEDS)} seeds)", limits=(0.0, 500.0))
+    ax[k].tick_params(axis="x", labelsize=7)
 path = plotting.save(fig, args.out / "iql_returns.png")
-report.figure(path, "the IQL bars against the behaviour's and the naive DQN's, and whether the AWR policy and the "
-                    "greedy argmax Q of the same networks earn the same")
+report.figure(path, "on the left, the IQL bars against the behaviour's, BC's and naive DQN's, and whether the AWR "
+                    "policy and the greedy argmax Q of the same networks earn the same; on the right, BC below the "
+                    "behaviour on the misleading data, and whether a higher expectile earns more there")
 
 # %% [markdown]
 # ## The claims, measured
@@ -181,6 +173,8 @@ for k, v in ret.items():
     report.add(f"{k} return", v)
 report.add("expectile_positions", {str(t): positions[t] for t in TAUS})
 report.add("iql_tau_returns", {str(t): [r.final_return for r in iql[t]] for t in TAUS})
+report.add("misleading_returns", mis)
+report.add("design", {"steps": STEPS, "seeds": SEEDS, "target_tau": TARGET_TAU, "data": DATA, "agents": ON})
 report.add("steps", STEPS)
 v_by_tau = np.array([[x["v_mean"] for x in positions[t]] for t in TAUS])  # (taus, seeds)
 report.claim("v_increases_with_tau", bool((np.diff(v_by_tau, axis=0) > 0).all()),
@@ -191,20 +185,22 @@ report.claim("toy_expectile_moves_to_max", toy[0.5] < toy[0.7] < toy[0.9] <= flo
              f"expectiles {toy} vs mean {float(g0.mean()):.2f}, max {float(g0.max()):.2f}")
 
 
-def higher_in(a, b) -> str:
-    """How many seeds (seed k of both on the same data) a is higher than b in."""
-    return f"higher in {int((np.array(a) > np.array(b)).sum())} of {len(a)} seeds"
+def beats_claim(name: str, table: dict, a: str, b: str, where: str) -> None:
+    """`a` beats `b`: higher in every seed (3 of 3) and the mean difference beyond its spread (`claims.beats`)."""
+    diff = np.subtract(table[a], table[b])
+    report.claim(name, claims.beats(table[a], table[b], NEED),
+                 f"{where} data, {len(SEEDS)} seeds: {a} {cartpole.mean_pm_std(table[a])} vs {b} "
+                 f"{cartpole.mean_pm_std(table[b])}; higher in "
+                 f"{claims.k_of_n(claims.paired_greater(table[a], table[b]))}, mean difference {diff.mean():.1f} "
+                 f"± {diff.std():.1f}")
 
 
-report.claim("iql_beats_behaviour", np.mean(ret["IQL (AWR)"]) > np.mean(behaviour),
-             f"mean over {len(SEEDS)} seeds (+- std): IQL {cartpole.mean_pm_std(ret['IQL (AWR)'])} vs behaviour "
-             f"{cartpole.mean_pm_std(behaviour)}; {higher_in(ret['IQL (AWR)'], behaviour)}")
-report.claim("iql_beats_naive", np.mean(ret["IQL (AWR)"]) > np.mean(ret["naive DQN"]),
-             f"mean over {len(SEEDS)} seeds (+- std): IQL {cartpole.mean_pm_std(ret['IQL (AWR)'])} vs naive "
-             f"{cartpole.mean_pm_std(ret['naive DQN'])}; {higher_in(ret['IQL (AWR)'], ret['naive DQN'])}")
-report.claim("cql_beats_behaviour", np.mean(ret["CQL"]) > np.mean(behaviour),
-             f"mean over {len(SEEDS)} seeds (+- std): CQL {cartpole.mean_pm_std(ret['CQL'])} vs behaviour "
-             f"{cartpole.mean_pm_std(behaviour)}; {higher_in(ret['CQL'], behaviour)}")
+beats_claim("iql_beats_bc", ret, "IQL (AWR)", "BC", "broad")
+beats_claim("iql_beats_naive", ret, "IQL (AWR)", "naive DQN", "broad")
+beats_claim("cql_beats_bc", ret, "CQL", "BC", "broad")
+beats_claim("misleading_iql_beats_bc", mis, "IQL tau=0.7", "BC", "misleading")
+best = max((f"IQL tau={t}" for t in TAUS[1:]), key=lambda k: np.mean(mis[k]))  # the better of tau 0.7 and 0.9
+beats_claim("misleading_higher_expectile_beats_mean", mis, best, "IQL tau=0.5", "misleading")
 report.add("iql_vs_cql", f"IQL {cartpole.mean_pm_std(ret['IQL (AWR)'])} vs CQL {cartpole.mean_pm_std(ret['CQL'])}")
 report.add("awr_minus_greedy_per_seed", awr_minus_greedy.tolist())
 report.add("awr_ahead_of_greedy_in_seeds", f"{n_awr_better} of {len(SEEDS)}")
@@ -213,7 +209,18 @@ report.save()
 # %% [markdown]
 # ## Take-away
 # IQL's only "max" is the expectile, and it is taken over actions that exist in the data; there is
-# nothing for the Q-function to exploit. The price: V can only be as good as the best *logged*
-# behaviour from each state, stitched together across states. And V and Q are not yet a policy: the
-# advantage-weighted extraction is the third loss, not an afterthought (the printed per-seed difference
-# against the greedy argmax says how much it is worth on this data).
+# nothing for the Q-function to exploit at unseen actions. The price: V can only be as good as the best
+# *logged* behaviour from each state, stitched together across states. And V and Q are not yet a policy:
+# the advantage-weighted extraction is the third loss, not an afterthought.
+#
+# What the recorded full run says (`bench/results/lesson3_full_summary.json`, 2026-12-18, 3 seeds, every
+# target at Polyak 0.1 so that Q converges):
+# - On the broad data IQL returns 500 in every seed, but so does, nearly, **BC** (482, 500, 470): the data's
+#   most frequent action in every state is the heuristic's, so imitation recovers it, and `iql_beats_bc`
+#   is `false`. The earlier record's "IQL beats the behaviour" was mostly that.
+# - **The expectile moves V as the theory says** (0.1, 0.5 and 0.9 of the way from the mean to the max of
+#   Q at tau 0.5, 0.7, 0.9), and at tau 0.9 it brings the over-estimation back: mean V about 595, against
+#   100 that CartPole can pay. A target slow enough to hide that (Polyak 0.005) hid it in earlier records.
+# - On the misleading data, where imitation is wrong (BC returns 9), IQL returns 110-206 at every tau:
+#   beyond BC in every seed, and the expectile makes no difference beyond the seed spread. Data where it
+#   should (trajectories whose good parts must be stitched) is not in the course yet.

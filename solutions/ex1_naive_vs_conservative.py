@@ -17,17 +17,18 @@ and lesson 1 shows a Q-network with a target network staying low on it. Both run
 network, so on the 70/30 mix naive and conservative would look alike. The narrow log is where the max
 meets the action the data hardly ever took: the failure the penalty is for.
 
-Why a target rate of 0.05, when lesson 2 uses 0.005? A Polyak target passes value on with a time constant of
-about 1 / (tau (1 - gamma)) steps: 1 / (0.005 * 0.01) = 20,000 steps in lesson 2, 1 / (0.05 * 0.01) = 2,000
-here. A Q that tracks r + gamma * Q_target, starting near 0, can therefore reach at most about
+Why a target rate of 0.05, when CQL's default is 0.005 (and lesson 2 uses 0.1)? A Polyak target passes value
+on with a time constant of about 1 / (tau (1 - gamma)) steps: 1 / (0.005 * 0.01) = 20,000 steps at the default,
+1 / (0.05 * 0.01) = 2,000 here, 1,000 in lesson 2 (whose 3000 steps are 3 time constants: Q converges there).
+A Q that tracks r + gamma * Q_target, starting near 0, can therefore reach at most about
 100 (1 - exp(-steps / 2,000)) from the rewards alone: about 53 after this exercise's 1500 steps and 26 after
-600 (--quick). At lesson 2's rate the bound would be 7 and 3, and lesson 1's naive DQN with a target network
-at that rate passes 100 only late in 3000 steps: too late for this budget. Read the bound both ways. A naive
-Q above 100 within 1500 steps is far more than the rewards can have carried by then: it is over-estimation.
-A conservative Q below 100 proves little, since the lag alone keeps an honest Q under about 53 (26 with
---quick; the logged peak q_max may sit a little above it, as it is a maximum over a batch and the penalty
-lifts the data's action). Compare it with the data's Monte-Carlo returns instead (the best about 99,
-printed by lesson 1).
+600 (--quick). At the default rate the bound would be 7 and 3: no run could over-estimate in this budget.
+Read the bound both ways. A naive Q above 100 within 1500 steps is far more than the rewards can have carried
+by then: it is over-estimation. A conservative Q below 100 proves little, since the lag alone keeps an honest
+Q under about 53 (26 with --quick; the logged peak q_max may sit a little above it, as it is a maximum over a
+batch and the penalty lifts the data's action): this exercise shows the penalty's effect on the max, not a
+converged Q. Lesson 2 runs the converged version, and there alpha = 1 diverges in 3 of 5 seeds, which is why it
+also trains alpha = 10.
 
 You write three functions (marked YOUR CODE HERE in exercises/ex1_naive_vs_conservative.py):
   td_target(q_next, rewards, terminations, gamma)  y = r + gamma * max_a' Q(s', a') * (1 - terminal)

@@ -28,9 +28,12 @@ You write two functions (marked YOUR CODE HERE in exercises/ex2_cql_alpha_sweep.
       (`*_gap`) and std over seeds (`*_spread`, numpy's default std); is_u is True when the best alpha is
       neither end and both gaps exceed their spreads.
 Provided: `sweep` runs your train_and_evaluate for every (seed, alpha) in worker processes (one per
-core), and `main` prints the table, saves the figure and the numbers (results/exercise_02/sweep.json).
-Run:   python exercises/ex2_cql_alpha_sweep.py [--quick]     (the full sweep: 35 runs, ~14 CPU-minutes:
-                                                               ~7 min on 2 free cores)
+core), `bc_returns` the control (behavioral cloning on the same data and budget: where the best alpha does
+not beat it, conservatism only bought imitation), and `main` prints the table, saves the figure and the
+numbers (results/exercise_02/sweep.json). The Q panel has a log axis and the ceiling 1/(1 - gamma) = 100:
+with the target fast enough to converge (CQL below), the left arm of the U is Q above what CartPole can pay.
+Run:   python exercises/ex2_cql_alpha_sweep.py [--quick]     (the full sweep: 35 runs + 5 of BC, ~11 CPU-minutes:
+                                                               ~6 min on 2 free cores)
 Check: offline-rl check 2     (it reads the sweep.json of your full run and compares it with the
                                solution's record, bench/results/ex2_sweep.json)
 """
@@ -42,13 +45,16 @@ from pathlib import Path
 
 import numpy as np
 
-from offline_rl.course import cartpole
+from offline_rl.course import cartpole, claims
 from offline_rl.parallel import run_parallel
 
 ALPHAS = [0.0, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0]
 SEEDS = 5
 DATA = {"behaviour": "weak", "random_fraction": 0.1}  # the poor heuristic, 10% random actions, 100 episodes
-CQL = {}  # CQL's defaults otherwise (Adam 3e-4, a Polyak target network at rate 0.005)
+# A target network fast enough for Q to converge within the budget: at Polyak rate tau, value propagates with a time
+# constant of 1 / (tau (1 - gamma)) steps, 1000 at tau = 0.1 (3 of them in 3000 steps), 20,000 at CQL's default
+# 0.005 (where Q cannot pass about 14 in 3000 steps, whatever alpha: no over-estimation could show).
+CQL = {"target_tau": 0.1}  # CQL's defaults otherwise (Adam 3e-4)
 FULL = dict(steps=3000, batch_size=256, eval_episodes=20)
 QUICK = dict(steps=400, batch_size=128, eval_episodes=4)
 
@@ -77,6 +83,14 @@ def u_shape(alphas, returns: np.ndarray) -> dict:
 
 
 # ---------------------------------------------------------------------- provided: the sweep, the table, the figure
+def bc_returns(seeds, steps: int, batch_size: int, eval_episodes: int) -> list[float]:
+    """The control: behavioral cloning on the same data and budget (raw observations, as lesson 6's BC), the
+    final greedy return per seed. A conservatism that only copies the data's majority action gets this."""
+    jobs = [dict(algo="bc", seed=s, steps=steps, data=DATA, batch_size=batch_size, eval_episodes=eval_episodes,
+                 normalize_obs=False) for s in seeds]
+    return [r.final_return for r in run_parallel(cartpole.run_job, jobs, desc="BC")]
+
+
 def sweep(alphas, seeds, workers: int | None = None, **kwargs) -> dict[str, np.ndarray]:
     """train_and_evaluate (of this file) for every (seed, alpha), one worker process per core:
     {"return": array (seeds, alphas), "q_max": array (seeds, alphas)}."""
@@ -87,8 +101,9 @@ def sweep(alphas, seeds, workers: int | None = None, **kwargs) -> dict[str, np.n
     return {k: np.array([[cell[k] for cell in row] for row in grid], dtype=np.float64) for k in ("return", "q_max")}
 
 
-def plot_sweep(alphas, res: dict[str, np.ndarray], behaviour, path) -> Path:
-    """Final return and peak q_max against alpha: the seed mean as a line, every seed as a dot."""
+def plot_sweep(alphas, res: dict[str, np.ndarray], behaviour, path, bc=None) -> Path:
+    """Final return and peak q_max against alpha: the seed mean as a line, every seed as a dot. Q on a log axis
+    with the ceiling 1/(1 - gamma) = 100: a linear axis would magnify differences of a few tenths."""
     from offline_rl import plotting
 
     fig, ax = plotting.new_figure(ncols=2)
@@ -102,6 +117,10 @@ def plot_sweep(alphas, res: dict[str, np.ndarray], behaviour, path) -> Path:
         ax[k].set_ylabel(label)
         ax[k].grid(alpha=0.3)
     ax[0].axhline(np.mean(behaviour), ls="--", color="gray", label="behaviour (mean)")
+    if bc is not None:
+        ax[0].axhline(np.mean(bc), ls=":", color="C3", label="BC, same data (mean)")
+    ax[1].axhline(cartpole.Q_POSSIBLE_MAX, ls="--", color="k", label="1/(1-gamma) = 100")
+    ax[1].set_yscale("log")
     ax[0].set_ylim(0, 520)
     ax[0].set_title("return against conservatism")
     ax[1].set_title("how high Q went")
@@ -124,18 +143,25 @@ def main(argv=None) -> None:
         print(f"alpha {alpha:5.1f}: return {cartpole.mean_pm_std(res['return'][:, j])}, peak q_max "
               f"{cartpole.mean_pm_std(res['q_max'][:, j])}")
     print(f"behaviour   : return {cartpole.mean_pm_std(behaviour)}")
+    bc = bc_returns(seeds, **budget)
+    print(f"BC          : return {cartpole.mean_pm_std(bc)}")
     shape = u_shape(ALPHAS, res["return"])
     print(f"best alpha {shape['best_alpha']} (return {shape['best_return']:.1f}); below it at alpha {ALPHAS[0]} "
           f"by {shape['left_gap']:.1f} +- {shape['left_spread']:.1f} and at alpha {ALPHAS[-1]} by "
           f"{shape['right_gap']:.1f} +- {shape['right_spread']:.1f} (mean +- std over seeds of the per-seed gaps): "
           + ("a U-shape" if shape["is_u"] else "no U-shape beyond the seed spread"))
+    best = res["return"][:, ALPHAS.index(shape["best_alpha"])]
+    shape["best_beats_bc"] = claims.beats(best, bc, claims.seeds_needed(len(seeds)))
+    print(f"the best alpha against BC on the same data: {cartpole.mean_pm_std(best)} vs {cartpole.mean_pm_std(bc)}: "
+          + ("beats it" if shape["best_beats_bc"] else "does not beat it beyond the seed spread"))
 
     from offline_rl.utils import write_json
 
     out = Path(a.out)
     write_json(out / "sweep.json", {"alphas": ALPHAS, "seeds": seeds, **budget, **res, "data": DATA, "cql": CQL,
-                                    "behaviour_return": behaviour, "u_shape": shape, "quick": a.quick})
-    path = plot_sweep(ALPHAS, res, behaviour, out / "alpha_sweep.png")  # the numbers are saved first
+                                    "behaviour_return": behaviour, "bc_return": bc, "u_shape": shape,
+                                    "quick": a.quick})
+    path = plot_sweep(ALPHAS, res, behaviour, out / "alpha_sweep.png", bc)  # the numbers are saved first
     print(f"figure: {path}; numbers: {out / 'sweep.json'}")
 
 

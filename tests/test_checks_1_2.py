@@ -60,7 +60,7 @@ def test_solution_2_with_its_full_sweep_passes(tmp_path, monkeypatch):
     solution = _load(ROOT / "solutions" / NAMES[2], "sol_ex2_p")
     result = ex2.check(solution, solution)
     assert result.ok, result.report()
-    assert "U-shaped beyond the seed spread" in result.report()
+    assert "U-shape verdict is the record's" in result.report()
 
 
 def _load(path, name):
@@ -138,4 +138,10 @@ def test_check2_full_sweep_part_fails_without_a_sweep_or_with_a_quick_or_flat_on
     sweep.write_text(json.dumps({**record, "return": flat.tolist()}))
     items = []
     ex2._check_full_sweep(items, solution)
-    assert [ok for _, ok, _ in items] == [False, False]  # matches the record: no; U-shaped: no
+    assert [ok for _, ok, _ in items] == [False, record["u_shape"]["is_u"] is False]  # matches the record: no
+    verdict = not record["u_shape"]["is_u"]  # a sweep whose U-shape verdict is the record's opposite
+    table = ex2._U if verdict else flat
+    sweep.write_text(json.dumps({**record, "return": np.asarray(table, dtype=float).tolist()}))
+    items = []
+    ex2._check_full_sweep(items, solution)
+    assert [ok for _, ok, _ in items] == [False, False]  # neither the numbers nor the verdict are the record's

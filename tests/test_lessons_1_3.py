@@ -14,17 +14,32 @@ EXPECTED = {
     1: {"naive_q_exceeds_possible_max", "naive_q_exceeds_data_returns", "naive_policy_worse_than_behaviour",
         "unseen_actions_alone_inflate_q", "rarely_taken_actions_valued_above_data_actions",
         "greedy_prefers_rarely_taken_actions", "broad_data_keeps_target_network_q_grounded",
+        "thin_coverage_inflates_q_with_short_failing_episodes", "thin_coverage_inflates_q_beyond_broad_coverage",
         "missing_target_network_inflates_q_with_full_coverage"},
-    2: {"alpha0_q_exceeds_possible_max", "cql_q_within_possible_max", "cql_q_within_data_returns",
-        "penalty_moves_greedy_choice_to_data_actions", "penalty_improves_return", "cql_beats_naive",
-        "cql_beats_behaviour"},
-    3: {"v_increases_with_tau", "toy_expectile_moves_to_max", "iql_beats_behaviour", "iql_beats_naive",
-        "cql_beats_behaviour"},
+    2: {"alpha0_q_exceeds_possible_max", "cql_q_grounded", "strong_penalty_q_grounded",
+        "penalty_moves_greedy_choice_to_data_actions", "misleading_bc_copies_the_bad_action"}
+    | {f"{tag}{name}" for tag in ("", "misleading_") for name in (
+        "penalty_improves_return", "cql_beats_naive", "cql_beats_bc", "strong_penalty_beats_bc",
+        "strong_penalty_costs_return")},
+    3: {"v_increases_with_tau", "toy_expectile_moves_to_max", "iql_beats_bc", "iql_beats_naive", "cql_beats_bc",
+        "misleading_iql_beats_bc", "misleading_higher_expectile_beats_mean"},
 }
-# Measured and reported, but not required to hold at the --quick budget: with a slow target network
+# Measured and reported, but not required to hold at the --quick budget (lesson 1's target network, Polyak 0.1,
+# has a time constant of 1000 steps: 300 steps settle nothing about Q with it): with a slow target network
 # (Polyak 0.005) Q cannot climb past 100 in 300-600 steps, whatever the data (the full runs train 3000
-# steps), and after 300 steps V differs between expectiles by a few thousandths only.
-MEASURED_NOT_REQUIRED = {"unseen_actions_alone_inflate_q", "alpha0_q_exceeds_possible_max", "v_increases_with_tau"}
+# steps), and after 300 steps V differs between expectiles by a few thousandths only. Lesson 2's CQL target
+# (Polyak 0.1) has a time constant of 1000 steps: at 600 steps its Q and the comparisons that hinge on it are
+# not settled, and the claims the full run reports false (CQL against BC on the narrow data, the penalty on the
+# misleading data) are the full run's question.
+MEASURED_NOT_REQUIRED = {"unseen_actions_alone_inflate_q", "alpha0_q_exceeds_possible_max", "v_increases_with_tau",
+                         "greedy_prefers_rarely_taken_actions", "broad_data_keeps_target_network_q_grounded",
+                         "thin_coverage_inflates_q_with_short_failing_episodes",
+                         "thin_coverage_inflates_q_beyond_broad_coverage", "iql_beats_bc", "iql_beats_naive",
+                         "misleading_higher_expectile_beats_mean",
+                         "cql_q_grounded", "strong_penalty_q_grounded", "penalty_moves_greedy_choice_to_data_actions",
+                         "penalty_improves_return", "cql_beats_naive", "cql_beats_bc", "strong_penalty_beats_bc",
+                         "strong_penalty_costs_return", "misleading_penalty_improves_return",
+                         "misleading_strong_penalty_beats_bc", "misleading_strong_penalty_costs_return"}
 FILES = {1: "01_distribution_shift.py", 2: "02_cql.py", 3: "03_iql.py"}
 
 
@@ -60,4 +75,4 @@ def test_offline_rl_lesson_1_runs_the_same_file_and_its_claims_hold(tmp_path, mo
     monkeypatch.chdir(tmp_path)
     assert main(["lesson", "1", "--quick", "--out", str(tmp_path / "l1")]) == 0
     _assert_summary(tmp_path / "l1", 1)
-    assert_reads_like_the_notebook(capsys.readouterr().out, course.LESSONS[1], tmp_path / "l1")
+    assert_reads_like_the_notebook(capsys.readouterr().out, course.find_lesson(1), tmp_path / "l1")

@@ -62,7 +62,7 @@ LESSONS = [
     Lesson(0, "00_recap_irl.py", "Recap I: inverse RL by projection and by maximum entropy, and its blind spot"),
     Lesson("0b", "00b_recap_bc.py", "Recap II: behavioral cloning, compounding error and DAgger"),
     Lesson(1, "01_distribution_shift.py", "Distribution shift: naive offline DQN overestimates and fails"),
-    Lesson(2, "02_cql.py", "Conservative Q-learning keeps Q grounded"),
+    Lesson(2, "02_cql.py", "Conservative Q-learning: the penalty that grounds Q, and what it costs"),
     Lesson(3, "03_iql.py", "Implicit Q-learning: expectiles, never querying unseen actions"),
     Lesson(4, "04_decision_transformer.py", "The Decision Transformer: RL as sequence modelling"),
     Lesson(5, "05_iql_adroit_pen.py", "IQL on the Adroit hand pen (continuous control, Minari)", own_options=True),

@@ -39,13 +39,21 @@ def weak_heuristic(obs: np.ndarray, rng: np.random.Generator) -> int:
 BEHAVIOURS: dict[str, Callable | None] = {
     "mixed": None,  # the collector's default: 70% random, 30% the good heuristic
     "weak": weak_heuristic,  # 70% random, 30% the poor heuristic: the mode of the data is mediocre too
+    "misleading": None,  # the collector's `misleading`: the good heuristic's opposite in WRONG_FRACTION of the steps
 }
+WRONG_FRACTION = 0.6  # "misleading": in every state the most frequent action (60%) is the bad one
 # The non-random part of each behaviour, for a whole (N, 4) array of observations at once (the same rules as
 # `offline_rl.collect.cartpole_heuristic` and `weak_heuristic`; tests/test_cartpole_course.py checks they agree).
 HEURISTIC_ACTIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "mixed": lambda obs: obs[:, 2] + 0.5 * obs[:, 3] > 0,
     "weak": lambda obs: obs[:, 2] > 0,
+    "misleading": lambda obs: obs[:, 2] + 0.5 * obs[:, 3] <= 0,  # its frequent action: the good heuristic's opposite
 }
+
+# Lessons 2-3: data where imitation is wrong. 200 episodes of the misleading behaviour (return about 16): in every
+# state the most frequent action is the bad one (60%), and the good one is there 40% of the time, often enough
+# to learn its value. Seeds are collection seeds as well as training seeds.
+MISLEADING = {"episodes": 200, "behaviour": "misleading"}
 
 # Lessons 1-2 and exercise 1: the good heuristic with only 10% random actions, 20 episodes (~9,700 steps).
 # In every state the data holds the heuristic's action (95%) and only rarely the other one (5%): the `max`
@@ -57,6 +65,8 @@ NARROW = {"episodes": 20, "random_fraction": 0.1}
 def _cartpole_episodes(behaviour: str, episodes: int, random_fraction: float, seed: int):
     if behaviour not in BEHAVIOURS:
         raise ValueError(f"unknown behaviour '{behaviour}'; choose from {', '.join(BEHAVIOURS)}")
+    if behaviour == "misleading":
+        return collect(ENV_ID, episodes=episodes, policy="misleading", wrong_fraction=WRONG_FRACTION, seed=seed)
     return collect(ENV_ID, episodes=episodes, random_fraction=random_fraction, seed=seed,
                    act_fn=BEHAVIOURS[behaviour])
 
@@ -69,6 +79,8 @@ def dataset(seed: int = 0, episodes: int = 100, random_fraction: float = 0.7, be
     env = gym.make(ENV_ID)
     meta = {"env_id": ENV_ID, "max_episode_steps": env.spec.max_episode_steps, "behaviour_policy": behaviour,
             "random_fraction": random_fraction, "seed": seed}
+    if behaviour == "misleading":  # no random actions: the rare one (the good heuristic's) has probability 0.4
+        meta.update(random_fraction=0.0, wrong_fraction=WRONG_FRACTION, rare_probability=1.0 - WRONG_FRACTION)
     ds = OfflineDataset.from_episodes(c.episodes, env.observation_space, env.action_space, device=device,
                                       metadata=meta)
     env.close()
@@ -186,10 +198,11 @@ def run_seeds(algo: str, seeds: Sequence[int], steps: int, dataset_kwargs: dict 
 
 
 def behaviour_actions(ds: OfflineDataset) -> torch.Tensor:
-    """The action the behaviour policy's heuristic takes in each of the data's states, (N,) long.
+    """The behaviour's most frequent action in each of the data's states, (N,) long: its heuristic's.
 
     With probability 1 - random_fraction the behaviour took exactly this action, otherwise a uniformly
     random one: the other action was taken with probability random_fraction / 2 (the "rarely seen" one).
+    For "misleading" data it is the good heuristic's opposite (taken 60% of the time; the good one is "rare").
     """
     behaviour = ds.metadata.get("behaviour_policy", "mixed")
     if behaviour not in HEURISTIC_ACTIONS:
@@ -218,19 +231,37 @@ def action_coverage(q_values: torch.Tensor, ds: OfflineDataset) -> dict[str, Any
     at = lambda idx: q.gather(1, idx.view(-1, 1)).squeeze(1)  # noqa: E731 - Q at one action per state
     rf = float(ds.metadata.get("random_fraction", float("nan")))
     return {"data_action_fraction": [float((a == k).double().mean()) for k in range(q.shape[1])],
-            "data_rare_fraction": float((a != h).double().mean()), "behaviour_rare_probability": rf / 2,
+            "data_rare_fraction": float((a != h).double().mean()),
+            "behaviour_rare_probability": float(ds.metadata.get("rare_probability", rf / 2)),
             "q_data": float(at(a).mean()), "q_other": float(at(1 - a).mean()),
             "q_heuristic": float(at(h).mean()), "q_rare": float(at(rare).mean()),
             "greedy_rare_fraction": float((q.argmax(1) == rare).double().mean())}
 
 
+def expectile_position(agent: Any, ds: OfflineDataset) -> dict[str, float]:
+    """Where a trained discrete IQL's V sits over the data's states: against the mean of the target Q at the
+    data's actions (what expectile 0.5 aims at) and the mean of max_a Q_target(s, a); `position` is
+    (V - mean) / (max - mean), 0 at the mean and 1 at the max (lesson 3)."""
+    obs, actions = ds.observations.to(agent.device), ds.actions.to(agent.device)
+    with torch.no_grad():
+        q_all = agent.q_target(agent.normalizer(obs))
+        q_data = q_all.gather(1, actions.view(-1, 1)).squeeze(1)
+        v = agent.values(obs)
+    mean_q, max_q, v_mean = float(q_data.mean()), float(q_all.max(-1).values.mean()), float(v.mean())
+    return {"q_data_mean": mean_q, "q_max_mean": max_q, "v_mean": v_mean,
+            "position": (v_mean - mean_q) / max(max_q - mean_q, 1e-8)}
+
+
 def run_job(algo: str, seed: int, steps: int, data: dict | None = None, **run_kwargs) -> RunResult:
     """One run for `offline_rl.parallel.run_parallel`: collect `dataset(seed=seed, **data)`, train `algo` on it
-    with `run`, and add the final Q's `action_coverage` on the data (agents with `q_values`) as diagnostics."""
+    with `run`, and add the final Q's `action_coverage` on the data (agents with `q_values`) and, for IQL, its
+    `expectile_position`, as diagnostics."""
     ds = dataset(seed=seed, **(data or {}))
     r = run(algo, ds, steps, seed=seed, keep_agent=True, **run_kwargs)
     if hasattr(r.agent, "q_values"):
         r.diagnostics["coverage"] = action_coverage(r.agent.q_values(ds.observations), ds)
+    if hasattr(r.agent, "values") and hasattr(r.agent, "q_target"):
+        r.diagnostics["expectile_position"] = expectile_position(r.agent, ds)
     r.diagnostics["data"] = dataset_facts(ds)
     r.agent = None  # results travel back from worker processes; the agent stays there
     return r

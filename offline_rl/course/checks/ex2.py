@@ -113,12 +113,15 @@ def _check_full_sweep(items: list, solution: ModuleType) -> None:
     items.append(("your sweep matches the solution's record", match,
                   f"mean return per alpha {np.round(m, 1).tolist()} vs the record's {np.round(rm, 1).tolist()} "
                   f"(alphas {record['alphas']}; within 25 steps or 25% each)"))
-    shape = solution.u_shape(record["alphas"], ret)
-    items.append(("the sweep is U-shaped beyond the seed spread", shape["is_u"],
-                  f"best alpha {shape['best_alpha']:g} (return {shape['best_return']:.1f}); the first alpha is "
+    shape, want = solution.u_shape(record["alphas"], ret), record["u_shape"]
+    items.append(("your sweep's U-shape verdict is the record's", shape["is_u"] == want["is_u"],
+                  f"yours: best alpha {shape['best_alpha']:g} (return {shape['best_return']:.1f}); the first alpha is "
                   f"{shape['left_gap']:.1f} +- {shape['left_spread']:.1f} below it and the last "
-                  f"{shape['right_gap']:.1f} +- {shape['right_spread']:.1f} (per-seed gaps, mean +- std; each gap "
-                  f"must exceed its spread)"))
+                  f"{shape['right_gap']:.1f} +- {shape['right_spread']:.1f} (per-seed gaps, mean +- std; a U needs "
+                  f"each gap above its spread): {'a U' if shape['is_u'] else 'no U'}; the record: "
+                  f"{'a U' if want['is_u'] else 'no U'} (best alpha {want['best_alpha']:g}, left gap "
+                  f"{want['left_gap']:.1f} +- {want['left_spread']:.1f}). A measured verdict, true or false, is the "
+                  f"answer: the check asks that yours is the same one"))
 
 
 def check(learner: ModuleType, solution: ModuleType) -> CheckResult:
