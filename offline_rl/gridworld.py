@@ -16,6 +16,17 @@ ACTIONS = {0: (-1, 0), 1: (1, 0), 2: (0, -1), 3: (0, 1)}
 ACTION_NAMES = ("up", "down", "left", "right")
 
 
+def next_state_table(n_rows: int, n_cols: int) -> np.ndarray:
+    """next_state[s, a] of an n_rows x n_cols grid (cells row-major, walls by clipping), built once with array
+    arithmetic."""
+    rows, cols = np.divmod(np.arange(n_rows * n_cols), n_cols)
+    dr = np.array([ACTIONS[a][0] for a in range(4)])
+    dc = np.array([ACTIONS[a][1] for a in range(4)])
+    nr = np.clip(rows[:, None] + dr[None, :], 0, n_rows - 1)
+    nc = np.clip(cols[:, None] + dc[None, :], 0, n_cols - 1)
+    return (nr * n_cols + nc).astype(np.int64)
+
+
 @dataclass
 class ValueIterationResult:
     values: np.ndarray  # V*(s), shape (S,)
@@ -42,13 +53,7 @@ class GridWorld:
             raise ValueError(f"reward must have one entry per cell ({self.n_states}), got shape {reward.shape}")
         self.reward = reward
         self.terminal_goal = terminal_goal
-        # next_state[s, a]: the transition table, built once with array arithmetic.
-        rows, cols = np.divmod(np.arange(self.n_states), size)
-        dr = np.array([ACTIONS[a][0] for a in range(4)])
-        dc = np.array([ACTIONS[a][1] for a in range(4)])
-        nr = np.clip(rows[:, None] + dr[None, :], 0, size - 1)
-        nc = np.clip(cols[:, None] + dc[None, :], 0, size - 1)
-        self.next_state = (nr * size + nc).astype(np.int64)
+        self.next_state = next_state_table(size, size)  # next_state[s, a]
 
     def coords(self, s: int | np.ndarray) -> tuple:
         return np.divmod(s, self.size)
@@ -179,11 +184,7 @@ class SlipperyCorridor:
         self.length, self.width, self.slip = length, width, slip
         self.n_states = length * width
         rows, cols = np.divmod(np.arange(self.n_states), length)
-        dr = np.array([ACTIONS[a][0] for a in range(4)])
-        dc = np.array([ACTIONS[a][1] for a in range(4)])
-        nr = np.clip(rows[:, None] + dr[None, :], 0, width - 1)
-        nc = np.clip(cols[:, None] + dc[None, :], 0, length - 1)
-        self.next_state = (nr * length + nc).astype(np.int64)
+        self.next_state = next_state_table(width, length)
         self.lava = (rows == 0) | (rows == width - 1)
         self.goal = ~self.lava & (cols == length - 1)
         self.terminal = self.lava | self.goal

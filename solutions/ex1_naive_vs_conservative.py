@@ -45,7 +45,10 @@ What your functions receive (B = batch size, A = 2 actions for CartPole):
     batch.next_observations  (B, 4) float32  s'
     batch.terminations       (B,)   float32  1.0 where the episode ended by failure in s' (no bootstrap);
                                              0.0 otherwise, also at the 500-step time limit (s' had a future)
-Everything else (data, network, target network, training loop, evaluation) comes from the package.
+Everything else (data, network, target network, training loop, evaluation) comes from the package. `main`
+also trains behavioral cloning on the same data and budget, the control every "beats" needs: here it returns
+about as much as the conservative run, because the data's frequent action is the good heuristic's (lesson 2
+has data where imitation is wrong).
 Run:   python exercises/ex1_naive_vs_conservative.py [--quick]
 Check: offline-rl check 1
 """
@@ -110,16 +113,22 @@ def main(argv=None) -> None:
         print(f"{name:12s} peak q_max per seed {[round(r.peak('q_max'), 1) for r in rs]}, "
               f"return {cartpole.mean_pm_std([r.final_return for r in rs])}")
     print(f"behaviour    return {cartpole.mean_pm_std(behaviour)}")
+    # The control of any "conservative beats ..." reading: behavioral cloning on the same data and budget (lesson 2).
+    bc = [cartpole.run_job("bc", s, steps, data=cartpole.NARROW, batch_size=batch, eval_episodes=episodes,
+                           normalize_obs=False).final_return for s in seeds]
+    print(f"BC           return {cartpole.mean_pm_std(bc)} (on this data the frequent action is the heuristic's: "
+          "imitation is already good, and the penalty is itself a classifier of the data's actions)")
 
     from pathlib import Path
 
     from offline_rl import plotting
 
-    colors = {"behaviour": "gray", "naive": "C0", "conservative": "C1"}  # the same in both panels
+    colors = {"behaviour": "gray", "naive": "C0", "conservative": "C1", "BC": "C4"}  # the same in both panels
     fig, ax = plotting.new_figure(ncols=2)
     cartpole.plot_q_curves(ax[0], runs, "q_max", title="max Q during training (only alpha differs)",
                            hlines={"1/(1-gamma) = 100": cartpole.Q_POSSIBLE_MAX}, colors=colors)
-    plotting.bars(ax[1], {"behaviour": behaviour, **{k: [r.final_return for r in v] for k, v in runs.items()}},
+    returns = {"behaviour": behaviour, **{k: [r.final_return for r in v] for k, v in runs.items()}, "BC": bc}
+    plotting.bars(ax[1], returns,
                   ylabel="episode return", title="greedy policy return", limits=(0.0, 500.0), colors=colors)
     path = plotting.save(fig, Path(a.out) / "naive_vs_conservative.png")
     print(f"figure: {path}")

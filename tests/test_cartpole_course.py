@@ -15,6 +15,21 @@ def test_vectorized_heuristics_agree_with_the_collector():
                                       [scalar(o, None) for o in obs])
 
 
+def test_misleading_data_takes_the_bad_action_most_often_and_coverage_says_so():
+    """The misleading data's most frequent action (behaviour_actions) is the good heuristic's opposite, taken in
+    about 60% of the steps; action_coverage's "rare" action is then the good one, with probability 0.4."""
+    ds = cartpole.dataset(seed=0, episodes=20, behaviour="misleading")
+    obs = ds.observations.cpu().numpy()
+    good = np.array([cartpole_heuristic(o, None) for o in obs])
+    frequent = cartpole.behaviour_actions(ds).numpy()
+    assert (frequent == 1 - good).all()
+    share = float((ds.actions.cpu().numpy() == frequent).mean())
+    assert 0.55 < share < 0.66, share  # WRONG_FRACTION = 0.6 in expectation
+    cov = cartpole.action_coverage(torch.zeros(len(ds), 2), ds)
+    assert cov["behaviour_rare_probability"] == pytest.approx(1 - cartpole.WRONG_FRACTION)
+    assert abs(cov["data_rare_fraction"] - (1 - share)) < 1e-9
+
+
 @pytest.fixture(scope="module")
 def narrow():
     return cartpole.dataset(seed=0, episodes=3, random_fraction=0.1)

@@ -37,4 +37,4 @@ def test_lesson3_says_the_sketch_had_no_policy_extraction_and_measures_the_greed
              and isinstance(call.func, ast.Attribute) and call.func.attr == "add" and call.args
              and isinstance(call.args[0], ast.Constant)}
     assert {"awr_minus_greedy_per_seed", "awr_ahead_of_greedy_in_seeds"} <= added
-    assert 'extra_policies=("greedy",)' in src  # the greedy argmax Q of the same trained networks
+    assert '"extra_policies": ("greedy",)' in src  # the greedy argmax Q of the same trained networks
