@@ -7,7 +7,7 @@
 # that statement (and each method against plain behavioral cloning) in whatever direction the numbers fall.
 #
 # The methods, each with its package defaults (what `offline-rl train ALGO` uses):
-# - **BC** copies the data's actions (lesson 0); it is the baseline, so it gets its stronger setting, raw
+# - **BC** copies the data's actions (lesson 0b); it is the baseline, so it gets its stronger setting, raw
 #   observations (`--set normalize_obs=false`; `wm.METHOD_SETTINGS` says why);
 # - **naive DQN** is Q-learning on the log (lesson 1), **CQL** adds the conservative penalty (lesson 2),
 #   **IQL** never queries unseen actions and extracts an advantage-weighted policy (lesson 3): the

@@ -357,7 +357,7 @@ def run_lesson(path: Path | str, argv: list[str], stream: TextIO | None = None, 
 def interrupted_message(number: int, out: Path | str, started: float, rerun: str) -> str:
     """The one line a Ctrl-C'd lesson prints: what its output folder holds now, and the command that reruns it.
 
-    A lesson has no checkpoint to continue from: it reruns from the start (lesson 0 reuses its cached experts).
+    A lesson has no checkpoint to continue from: it reruns from the start (lesson 0b reuses its cached experts).
     A summary.json older than `started` (the time.time() the run began) describes an earlier run whose files
     this one has begun to replace, so it is removed when this run saved anything: a folder with a summary.json
     holds one complete run.
