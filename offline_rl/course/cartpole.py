@@ -47,8 +47,8 @@ WRONG_FRACTION = 0.6  # "misleading": in every state the most frequent action (6
 HEURISTIC_ACTIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "mixed": lambda obs: obs[:, 2] + 0.5 * obs[:, 3] > 0,
     "weak": lambda obs: obs[:, 2] > 0,
-    "misleading": lambda obs: obs[:, 2] + 0.5 * obs[:, 3] <= 0,  # its frequent action: the good heuristic's opposite
 }
+HEURISTIC_ACTIONS["misleading"] = lambda obs: ~HEURISTIC_ACTIONS["mixed"](obs)  # its frequent action: the opposite
 
 # Lessons 2-3: data where imitation is wrong. 200 episodes of the misleading behaviour (return about 16): in every
 # state the most frequent action is the bad one (60%), and the good one is there 40% of the time, often enough
