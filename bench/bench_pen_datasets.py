@@ -13,7 +13,7 @@ Runs whose summary.json exists are reused, interrupted ones resume, so the scrip
     python bench/bench_pen_datasets.py --minari-path ../shared/data/minari    # -> bench/results/pen_datasets.json
     python bench/bench_pen_datasets.py --minari-path DIR --steps 2000 --seeds 0 --runs /tmp/pd --json /tmp/pd.json
     python bench/bench_pen_datasets.py --markdown          # the table of the record, nothing trained
-    python bench/bench_pen_datasets.py --markdown --update-readme   # ... and into bench/README.md
+    python bench/bench_pen_datasets.py --markdown --update-readme   # ... and into bench/README.md and README.md
 
 The record holds every run's row (`pen.record_row`, read from its summary.json) and, per dataset and method,
 the final normalized score's mean +- std over seeds (ddof 0) with the per-seed values.
@@ -28,6 +28,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 HERE = Path(__file__).resolve().parent
 START = "<!-- pen-datasets:start (bench/bench_pen_datasets.py --update-readme writes this) -->"
 END = "<!-- pen-datasets:end -->"
@@ -36,7 +38,24 @@ METHODS = {  # name -> (algo, preset, config overrides); top_fraction is filled 
     "BC": ("bc", "tutorial", {}),
     "%BC": ("bc", "tutorial", {"top_fraction": None}),
     "IQL": ("iql", "tutorial", {}),
+    "DT": ("dt", "small", {}),  # its own budget: --dt-steps, or chosen by the held-out loss (--dt-holdout)
 }
+HOLDOUT = 0.2  # the DT's held-out share of the episodes when its budget is chosen
+
+
+def dt_budget(holdout_rows: list[dict]) -> int:
+    """The DT's training steps from its held-out runs (one per dataset): the median over the datasets of the
+    step where the held-out action loss was lowest, rounded to 100 steps (one budget on every dataset)."""
+    best = sorted(r["holdout"]["best_step"] for r in holdout_rows)
+    return max(100, int(round(float(np.median(best)) / 100.0)) * 100)
+
+
+def holdout_jobs(args) -> list[tuple[str, dict]]:
+    """One DT run per dataset (seed 0) with HOLDOUT of the episodes held out, --dt-holdout-steps long."""
+    return [("DT", {"algo": "dt", "dataset": d, "out": str(Path(args.runs) / f"{d.split('/')[-1]}_DT_holdout"),
+                    "seed": 0, "preset": METHODS["DT"][1], "minari_path": args.minari_path,
+                    "steps": args.dt_holdout_steps, "eval_every": 0, "eval_episodes": args.eval_episodes,
+                    "final_episodes": 0, "overrides": {}, "holdout": HOLDOUT}) for d in args.datasets]
 
 
 def jobs(args) -> list[tuple[str, dict]]:
@@ -48,10 +67,12 @@ def jobs(args) -> list[tuple[str, dict]]:
                 algo, preset, overrides = METHODS[method]
                 overrides = {k: (args.top_fraction if v is None else v) for k, v in overrides.items()}
                 name = f"{dataset.split('/')[-1]}_{method.replace('%', 'pct')}_s{seed}"
+                dt = method == "DT"  # the DT: its own budget, no evaluation during training
                 out.append((method, {"algo": algo, "dataset": dataset, "out": str(Path(args.runs) / name), "seed": seed,
-                            "preset": preset, "minari_path": args.minari_path, "steps": args.steps,
-                            "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
-                            "final_episodes": args.final_episodes, "overrides": overrides}))
+                            "preset": preset, "minari_path": args.minari_path,
+                            "steps": args.dt_steps if dt else args.steps, "eval_every": 0 if dt else args.eval_every,
+                            "eval_episodes": args.eval_episodes, "final_episodes": args.final_episodes,
+                            "overrides": overrides}))
     return out
 
 
@@ -88,7 +109,11 @@ def markdown(record: dict) -> str:
     p = record["protocol"]
     lines.append(f"\nFinal normalized score (D4RL scale), {p['final_episodes']} episodes after {p['steps']} steps, "
                  f"mean ± std over seeds {record['seeds']}; %BC keeps the best {record['top_fraction']:g} of the "
-                 f"episodes by return.")
+                 f"episodes by return."
+                 + (f" The DT (preset `small`) trains {record['dt_protocol']['steps']} steps, the budget where its "
+                    f"held-out loss was lowest ({record['dt_protocol']['chosen_by']}; "
+                    f"{100 * record['dt_protocol']['holdout_fraction']:.0f}% of the episodes held out)."
+                    if record.get("dt_protocol") else ""))
     holds = [f"`{d}`: " + ", ".join(k for k, v in c.items() if v) for d, c in record["comparisons"].items()]
     lines.append("Beyond the seed spread (mean - std of one above mean + std of the other): "
                  + ("; ".join(h if not h.endswith(": ") else h + "none" for h in holds) or "not measured (< 2 seeds)")
@@ -108,11 +133,16 @@ def main(argv=None) -> int:
     p.add_argument("--eval-episodes", type=int, default=20)
     p.add_argument("--final-episodes", type=int, default=100)
     p.add_argument("--top-fraction", type=float, default=0.25)
+    p.add_argument("--dt-steps", type=int, default=None,
+                   help="the DT's training steps (default: chosen by its held-out loss, see --dt-holdout-steps)")
+    p.add_argument("--dt-holdout-steps", type=int, default=5000,
+                   help="the length of the DT's held-out runs that choose its budget (one per dataset, seed 0)")
     p.add_argument("--workers", type=int, default=1, help="runs trained at once (one process, one thread each)")
     p.add_argument("--runs", default=str(HERE / "runs" / "pen_datasets"), help="the run folders")
     p.add_argument("--json", default=str(HERE / "results" / "pen_datasets.json"))
     p.add_argument("--markdown", action="store_true", help="print the record's table; train nothing")
-    p.add_argument("--update-readme", action="store_true", help="also write the table into bench/README.md")
+    p.add_argument("--update-readme", action="store_true",
+                   help="also write the table between its markers in bench/README.md, README.md")
     args = p.parse_args(argv)
     if args.markdown:
         record = json.loads(Path(args.json).read_text())
@@ -120,24 +150,39 @@ def main(argv=None) -> int:
         print(text)
         if args.update_readme:
             sys.path.insert(0, str(HERE))
-            from bench_speed import update_readme
+            from bench_speed import update_readmes
 
-            update_readme(text, start=START, end=END)
-            print("bench/README.md updated")
+            update_readmes(text, START, END)  # wherever the markers are
         return 0
     if not args.minari_path:
         p.error("--minari-path DIR (a folder of Minari datasets holding the pen sets) is required")
     from offline_rl.course import pen
+    from offline_rl.data import OfflineDataset
     from offline_rl.parallel import run_parallel
     from offline_rl.utils import versions, write_json
 
-    todo = jobs(args)
     t0, load_start = time.perf_counter(), os.getloadavg()
+    holdout_rows = []
+    if "DT" in args.methods and args.dt_steps is None:  # the DT's budget from its held-out loss
+        todo = holdout_jobs(args)
+        got = run_parallel(pen.train_run, [job for _, job in todo], workers=args.workers, desc="DT held-out runs")
+        holdout_rows = [{**row, "dataset": job["dataset"], "method": "DT"} for (_, job), row in zip(todo, got)]
+        args.dt_steps = dt_budget(holdout_rows)
+        print(f"DT budget: {args.dt_steps} steps (lowest held-out loss at steps "
+              f"{[r['holdout']['best_step'] for r in holdout_rows]})")
+    todo = jobs(args)
     got = run_parallel(pen.train_run, [job for _, job in todo], workers=args.workers, desc="pen runs")
     rows = [{**row, "dataset": job["dataset"], "method": method} for (method, job), row in zip(todo, got)]
+    data = {d: pen.dataset_facts(OfflineDataset.from_minari(d, minari_path=args.minari_path), args.top_fraction)
+            for d in args.datasets}
     record = {"datasets": args.datasets, "methods": args.methods, "seeds": args.seeds,
-              "top_fraction": args.top_fraction,
+              "top_fraction": args.top_fraction, "data": data,
               "protocol": {k: getattr(args, k) for k in ("steps", "eval_every", "eval_episodes", "final_episodes")},
+              "dt_protocol": {"steps": args.dt_steps, "eval_every": 0, "final_episodes": args.final_episodes,
+                              "holdout_fraction": HOLDOUT, "holdout_steps": args.dt_holdout_steps,
+                              "chosen_by": "median over the datasets of the step of lowest held-out loss"
+                              if holdout_rows else "--dt-steps"} if "DT" in args.methods else None,
+              "dt_holdout_runs": holdout_rows,
               "presets": {m: {"algo": a, "preset": pr, "overrides": o} for m, (a, pr, o) in METHODS.items()
                           if m in args.methods},
               "summary": summarize(rows), "runs": rows, "workers": args.workers,

@@ -472,6 +472,14 @@ def readme_rows(r: dict) -> str:
     return "\n".join(rows)
 
 
+def update_readmes(text: str, start: str, end: str) -> None:
+    """`update_readme` in each of bench/README.md and the repository's README.md that holds the markers."""
+    for readme in (HERE / "README.md", HERE.parent / "README.md"):
+        if start in readme.read_text():
+            update_readme(text, path=readme, start=start, end=end)
+            print(f"{readme} updated")
+
+
 def update_readme(text: str, path: Path = HERE / "README.md", start: str = START, end: str = END) -> None:
     """Replace what lies between the marker lines `start` and `end` of `path` by `text`."""
     doc = path.read_text()

@@ -36,8 +36,8 @@ from offline_rl.parallel import run_parallel
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(3, quick=QUICK)
 report = LessonReport(args)
-SEEDS = [args.seed + i for i in range(3)]  # 3 seeds: IQL's runs are the course's slowest (about 40 s each)
-NEED = claims.seeds_needed(len(SEEDS))  # "in at least NEED of the seeds": 3 of 3
+SEEDS = [args.seed + i for i in range(3 if args.quick else 5)]  # 5 seeds, as lessons 1 and 2; --quick: 3
+NEED = claims.seeds_needed(len(SEEDS))  # "in at least NEED of the seeds": 4 of 5 (quick: 3 of 3)
 TARGET_TAU = 0.1  # every Q-learner's target rate: a time constant of 1000 steps, so Q converges in 3000 (lesson 2)
 TAUS = (0.5, 0.7, 0.9)
 STEPS = 300 if args.quick else 3000
@@ -93,7 +93,7 @@ ax[0].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2
 report.add("toy_expectiles", {str(k): v for k, v in toy.items()})
 
 # %% [markdown]
-# ## IQL with tau = 0.5, 0.7, 0.9, three seeds each
+# ## IQL with tau = 0.5, 0.7, 0.9, five seeds each
 # After training we measure, over every state of the dataset, V(s) and what V regresses onto: the
 # target Q at the data's action (its mean is what tau = 0.5 aims at) and max_a Q_target(s, a) (with 70%
 # random actions both actions occur all over the data, so this max is over in-data actions). The plot
@@ -213,14 +213,17 @@ report.save()
 # *logged* behaviour from each state, stitched together across states. And V and Q are not yet a policy:
 # the advantage-weighted extraction is the third loss, not an afterthought.
 #
-# What the recorded full run says (`bench/results/lesson3_full_summary.json`, 2026-12-18, 3 seeds, every
+# What the recorded full run says (`bench/results/lesson3_full_summary.json`, 2026-12-18, 5 seeds, every
 # target at Polyak 0.1 so that Q converges):
-# - On the broad data IQL returns 500 in every seed, but so does, nearly, **BC** (482, 500, 470): the data's
-#   most frequent action in every state is the heuristic's, so imitation recovers it, and `iql_beats_bc`
-#   is `false`. The earlier record's "IQL beats the behaviour" was mostly that.
+# - On the broad data IQL returns 500 in four seeds and 497 in the fifth, and **BC** comes close (482, 500,
+#   470, 451, 465): the data's most frequent action in every state is the heuristic's, so imitation recovers
+#   most of it. `iql_beats_bc` holds, by 26 +- 16 (higher in 4 of 5 seeds, tied in one); with the first 3
+#   seeds alone it did not (an earlier record): the margin is small, and 5 seeds are what resolve it. CQL
+#   does not beat BC (two seeds at 123 and 180).
 # - **The expectile moves V as the theory says** (0.1, 0.5 and 0.9 of the way from the mean to the max of
-#   Q at tau 0.5, 0.7, 0.9), and at tau 0.9 it brings the over-estimation back: mean V about 595, against
+#   Q at tau 0.5, 0.7, 0.9), and at tau 0.9 it brings the over-estimation back: mean V 467-711, against the
 #   100 that CartPole can pay. A target slow enough to hide that (Polyak 0.005) hid it in earlier records.
-# - On the misleading data, where imitation is wrong (BC returns 9), IQL returns 110-206 at every tau:
-#   beyond BC in every seed, and the expectile makes no difference beyond the seed spread. Data where it
-#   should (trajectories whose good parts must be stitched) is not in the course yet.
+# - On the misleading data, where imitation is wrong (BC returns 9), IQL returns 86-352 at every tau:
+#   beyond BC in every seed, and the expectile makes no difference beyond the seed spread (tau 0.9 above
+#   tau 0.5 in 3 of 5 seeds, by 7 +- 81). Data where it should (trajectories whose good parts must be
+#   stitched) is not in the course yet.

@@ -63,19 +63,24 @@ from offline_rl import plotting
 from offline_rl.algos import decision_transformer as dt
 from offline_rl.course import LessonReport, cartpole, lesson_args, show_source
 from offline_rl.data import DatasetSpec
-from offline_rl.evaluation import evaluate
-from offline_rl.training import train
+from offline_rl.training import KeepLowestHeldout, train
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(4, quick=QUICK)
 report = LessonReport(args)
 QUICK = args.quick
 SEEDS = [args.seed + i for i in range(3)]
-EPISODES_PER_FRACTION = 5 if QUICK else 10  # per random fraction; 4 fractions
-RANDOM_FRACTIONS = (1.0, 0.9, 0.7, 0.5)  # no heuristic-only episodes: the data's best stays well below 500
+EPISODES_PER_FRACTION = 5 if QUICK else 40  # per random fraction; 4 fractions
+# No heuristic-only episodes, and none above 40% heuristic: with 40 episodes a fraction, 0.5's best episodes
+# already reach CartPole's cap of 500 (a ceiling that cannot fail); at 0.6 every seed's best is 170-410.
+RANDOM_FRACTIONS = (1.0, 0.9, 0.7, 0.6)
+HOLDOUT = 0.2  # the share of each seed's episodes held out of training: their loss picks the model kept
 STEPS = 120 if QUICK else 1000
-# "small": embedding 64, 2 layers, 4 heads, context 20 (CartPole needs no more); "tiny" for --quick.
-PRESET = "tiny" if QUICK else "small"
+LOG_EVERY = max(STEPS // 40, 5)  # the held-out loss is measured at every log window
+# "small": embedding 64, 2 layers, 4 heads, context 20 (CartPole needs no more); "tiny" for --quick. The
+# learning rate is the paper's 1e-4, not the preset's 6e-4: at 6e-4 the held-out loss is lowest within the
+# first 100 steps (the warm-up) and rises from there, so "the best model" would be one that barely trained.
+PRESET, LR = ("tiny", 1e-3) if QUICK else ("small", 1e-4)
 EVAL_EPISODES = 4 if QUICK else 20
 # Requested returns as multiples of each seed's best episode return in the data.
 TARGETS = {"low": 0.2, "medium": 0.5, "high (the data's best)": 1.0, "beyond (2x best)": 2.0}
@@ -95,9 +100,9 @@ show_source(dt.causal_mask, dt.DecisionTransformer.forward, dt.action_loss, dt.T
 # ## Data of mixed quality, with a best episode well below 500
 #
 # The CartPole behaviour policy of `offline_rl.collect` at four random fractions, from 1.0 (uniformly
-# random, return ~20) to 0.5 (half the heuristic, up to ~270), concatenated. Without the
-# heuristic-only episodes (return 500, CartPole's cap), the data's best is a ceiling a model could
-# pass.
+# random, return ~20) to 0.6 (40% the heuristic, up to a few hundred), 40 episodes each, concatenated.
+# Without the heuristic-only episodes (return 500, CartPole's cap), the data's best is a ceiling a model
+# could pass.
 
 # %%
 datasets = {seed: cartpole.mixed_quality_dataset(EPISODES_PER_FRACTION, RANDOM_FRACTIONS, seed=seed,
@@ -132,123 +137,147 @@ report.figure(plotting.save(fig, args.out / "data_returns.png"),
               "asked for beyond that has never been seen")
 
 # %% [markdown]
-# ## Training: supervised learning on windows
+# ## Training: supervised learning on windows, and a held-out part of the data
 #
 # One seed = one dataset, one model, one sampler. `train` is the toolbox's shared loop; the agent's
 # `train_step` is one AdamW step (weight decay 1e-4, linear warm-up, gradient norm clipped at 0.25) on the
-# masked cross-entropy above. The loss falls below log 2 = 0.69 (a coin flip). How far below an honest
-# model can go on this data is the next section's question.
+# masked cross-entropy above. A fifth of each seed's episodes is held out (`OfflineDataset.split_episodes`:
+# whole episodes, drawn with the seed) and never trained on; at every log window the loop measures the same
+# loss on them with dropout off (`window_metrics=KeepLowestHeldout(...)`, what `offline-rl train dt --holdout
+# 0.2` does) and keeps a copy of the weights where it was lowest. That step is the model's budget: the point
+# after which more training only fits the training episodes better.
 
 # %%
-agents, logs = {}, {}
+show_source(KeepLowestHeldout)
+agents, kept, logs, budget, heldout, best = {}, {}, {}, {}, {}, {}
 for seed in SEEDS:
     torch.manual_seed(seed)
-    ds = datasets[seed]
-    agent = dt.make_agent(DatasetSpec.from_dataset(ds), args.torch_device, preset=PRESET, dataset=ds)
-    res = train(agent, dt.make_sampler(ds, agent, seed=seed), STEPS, seed=seed, log_every=max(STEPS // 40, 5),
-                progress=False)
-    agents[seed], logs[seed] = agent, res["log"]
-    loss = res["log"]["metrics"]["loss_action"]
-    print(f"seed {seed}: loss {loss[0]:.3f} -> {loss[-1]:.3f}; {res['train_steps_per_s']:.1f} train steps/s")
+    train_part, heldout[seed] = datasets[seed].split_episodes(HOLDOUT, seed=seed)
+    spec = DatasetSpec.from_dataset(train_part)
+    best[seed] = float(train_part.episode_returns().max())  # the best episode the model trained on
+    agent = dt.make_agent(spec, args.torch_device, preset=PRESET, dataset=train_part, lr=LR)
+    keeper = KeepLowestHeldout(heldout[seed])
+    res = train(agent, dt.make_sampler(train_part, agent, seed=seed), STEPS, seed=seed, log_every=LOG_EVERY,
+                progress=False, window_metrics=keeper)
+    kept[seed] = dt.make_agent(spec, args.torch_device, preset=PRESET, dataset=train_part, lr=LR)
+    keeper.restore(kept[seed])  # the weights at the lowest held-out loss
+    agents[seed], logs[seed], budget[seed] = agent, res["log"], keeper.best_step
+    datasets[seed] = train_part
+    m = res["log"]["metrics"]
+    print(f"seed {seed}: {train_part.n_episodes} episodes trained on, {heldout[seed].n_episodes} held out; loss "
+          f"{m['loss_action'][0]:.3f} -> {m['loss_action'][-1]:.3f}; held-out loss lowest {keeper.best_value:.3f} "
+          f"at step {keeper.best_step}, {m['heldout_loss_action'][-1]:.3f} at the end; "
+          f"{res['train_steps_per_s']:.1f} train steps/s")
 
 # %% tags=["harness"]
 report.claim("loss_falls", all(logs[s]["metrics"]["loss_action"][-1] < logs[s]["metrics"]["loss_action"][0] - 0.05
                                for s in SEEDS),
-             "the action loss falls by more than 0.05 nats in every seed (loss_first -> loss_last)")
+             "the action loss on the training batches falls by more than 0.05 nats in every seed (loss_first -> "
+             "loss_last)")
 report.add("config", {k: v for k, v in vars(agents[SEEDS[0]].config).items()})
 report.add("train_steps", STEPS)
+report.add("heldout_fraction", HOLDOUT)
+report.add("budget_steps_lowest_heldout_loss", budget)
 report.add("loss_first", [logs[s]["metrics"]["loss_action"][0] for s in SEEDS])
 report.add("loss_last", [logs[s]["metrics"]["loss_action"][-1] for s in SEEDS])
+report.add("heldout_curves", {s: {"steps": logs[s]["steps"], "heldout_loss_action": logs[s]["metrics"][
+    "heldout_loss_action"]} for s in SEEDS})
 
 # %% [markdown]
 # ## Learning the behaviour, or remembering the episodes?
 #
-# Every step of this data is a random action with probability $f \ge 0.5$ (the episode's random fraction),
+# Every step of this data is a random action with probability $f \ge 0.6$ (the episode's random fraction),
 # and a random action is the heuristic's with probability 1/2. So even a predictor that knows the state and
 # $f$ gives the logged action probability $1 - f/2$ at best, and pays the binary entropy $H(f/2)$ per step:
-# averaged over the steps, about 0.6 nats (`cartpole.mixed_quality_loss_floor`). The returns-to-go can tell a
-# little more (a low one says that the episode ends soon, after bad actions), but on episodes it has not seen,
-# a model that learned the behaviour should score near that floor. We measure the training objective,
-# with dropout off, on every window of the training data and of *fresh* episodes: the same behaviour and
-# fractions, collected with other seeds, never trained on (`dt.dataset_loss`).
+# averaged over the steps, about 0.6 nats (`cartpole.mixed_quality_loss_floor`, here on each seed's held-out
+# episodes). The returns-to-go can tell a little more (a low one says that the episode ends soon, after bad
+# actions), but on episodes it has not seen, a model that learned the behaviour should score near that floor.
+# Besides the held-out episodes (which chose the model, so they are not an untouched test), *fresh* episodes
+# of the same behaviour, collected with other seeds, measure both models: the kept one and the last one.
 #
 # > **What an earlier version of this lesson got wrong: it read the low loss as the random part being
-# > unpredictable.** A training loss of 0.15 nats is far *below* what any model can reach on new episodes of
-# > this behaviour; it is the model remembering the actions of its 40 episodes, random ones included.
+# > unpredictable, and it used the last model.** With 10 episodes per fraction and the preset's learning rate
+# > the training loss reached 0.10-0.14 nats after 1,000 steps, far *below* what any model can reach on new
+# > episodes of this behaviour, and the same model scored 1.7-2.0 nats on fresh ones: it was remembering the
+# > actions of its 40 episodes, random ones included. This version has four times the episodes, the paper's
+# > learning rate and the model of the lowest held-out loss.
 
 # %%
 fresh = {seed: cartpole.mixed_quality_dataset(EPISODES_PER_FRACTION, RANDOM_FRACTIONS, seed=seed + 100,
                                               device=args.torch_device) for seed in SEEDS}
-floor = {seed: cartpole.mixed_quality_loss_floor(fresh[seed], EPISODES_PER_FRACTION, RANDOM_FRACTIONS)
+floor = {seed: cartpole.mixed_quality_loss_floor(heldout[seed], EPISODES_PER_FRACTION, RANDOM_FRACTIONS,
+                                                 heldout[seed].metadata["holdout"]["heldout_episodes"])
          for seed in SEEDS}
-loss_train = {seed: dt.dataset_loss(agents[seed], datasets[seed]) for seed in SEEDS}
-loss_fresh = {seed: dt.dataset_loss(agents[seed], fresh[seed]) for seed in SEEDS}
+loss = {name: {seed: dt.dataset_loss(models[seed], data[seed]) for seed in SEEDS}
+        for name, models, data in (("train_kept", kept, datasets), ("heldout_kept", kept, heldout),
+                                   ("fresh_kept", kept, fresh), ("train_last", agents, datasets),
+                                   ("fresh_last", agents, fresh))}
 for seed in SEEDS:
-    print(f"seed {seed}: loss on its training data {loss_train[seed]:.3f}, on fresh episodes {loss_fresh[seed]:.3f}; "
-          f"the floor for fresh episodes {floor[seed]:.3f} (log 2 = {np.log(2):.3f})")
+    print(f"seed {seed}: the model kept (step {budget[seed]}): loss {loss['train_kept'][seed]:.3f} on its training "
+          f"data, {loss['heldout_kept'][seed]:.3f} held out (floor {floor[seed]:.3f}), {loss['fresh_kept'][seed]:.3f} "
+          f"on fresh episodes; the last model (step {STEPS}): {loss['train_last'][seed]:.3f} and "
+          f"{loss['fresh_last'][seed]:.3f}")
 
 # %% tags=["harness"]
-report.claim("train_loss_below_noise_floor", all(loss_train[s] < floor[s] for s in SEEDS),
-             "in every seed the loss on the training data (dropout off) is below the floor an honest state-only "
-             f"predictor has on fresh episodes: {loss_train} vs {floor}")
-report.claim("fresh_loss_above_train_loss", all(loss_fresh[s] > loss_train[s] + 0.1 for s in SEEDS),
-             f"in every seed the loss on fresh episodes exceeds the training data's by more than 0.1 nats: "
-             f"{loss_fresh} vs {loss_train}")
-report.add("loss_train_data", loss_train)
-report.add("loss_fresh_episodes", loss_fresh)
-report.add("loss_floor_fresh_episodes", floor)
+report.claim("heldout_loss_above_noise_floor", all(loss["heldout_kept"][s] >= floor[s] for s in SEEDS),
+             "in every seed the kept model's loss on its held-out episodes is at or above their floor: "
+             f"{loss['heldout_kept']} vs {floor} (gap "
+             f"{ {s: round(loss['heldout_kept'][s] - floor[s], 3) for s in SEEDS} })")
+report.claim("last_model_worse_on_fresh_episodes", all(loss["fresh_last"][s] > loss["fresh_kept"][s] for s in SEEDS),
+             f"in every seed the last model's loss on fresh episodes exceeds the kept model's: {loss['fresh_last']} vs "
+             f"{loss['fresh_kept']}")
+report.add("losses", loss)
+report.add("loss_floor_heldout_episodes", floor)
 
 # %%
-report.figure(cartpole.plot_dt_losses(logs, floor, loss_fresh, args.out / "training_loss.png"),
-              "each seed's training loss falling below the grey log 2 line and then below the dotted floor, which no "
-              "model reaches on new episodes, while the crosses (the same loss on fresh episodes) sit far above it")
+report.figure(cartpole.plot_dt_losses(logs, floor, budget, {"kept": loss["fresh_kept"], "last": loss["fresh_last"]},
+                                      args.out / "training_loss.png"),
+              "each seed's dashed held-out loss reaching its lowest (the triangle: the model kept) and rising again "
+              "while the solid training loss keeps falling towards and below the dotted floor; the circles and "
+              "crosses are the kept and the last model on fresh episodes")
 
 # %% [markdown]
 # ## Turning the dial
 #
-# Each trained model is evaluated at 0.2, 0.5, 1 and 2 times the best return in its data. The policy
-# decrements its target by every reward, so "R_t" always says how much is still to come. All targets of
-# a seed are compared on the same evaluation episodes (the same seed).
+# Each model is evaluated at 0.2, 0.5, 1 and 2 times the best return in its training data. The policy
+# decrements its target by every reward, so "R_t" always says how much is still to come. All targets of a
+# seed are compared on the same evaluation episodes (the same seed). The claims are the kept model's; the
+# last model, which trained on to step 1,000, is measured beside it.
 #
 # What to look at: the achieved return should climb with the requested one, tracking the diagonal at
 # first, and stay below the data's best however much more is asked for.
 
 # %%
-achieved = {name: [] for name in TARGETS}  # per target: one mean per seed
-episode_returns = {name: [] for name in TARGETS}
-for seed in SEEDS:
-    env_fn = DatasetSpec.from_dataset(datasets[seed]).make_env
-    for name, f in TARGETS.items():
-        r = evaluate(agents[seed].policy(target_return=f * best[seed]), env_fn, episodes=EVAL_EPISODES,
-                     num_envs=EVAL_EPISODES, seed=50_000 + seed).returns
-        achieved[name].append(float(r.mean()))
-        episode_returns[name].append(r.tolist())
-    print(f"seed {seed}: " + ", ".join(f"{name} {TARGETS[name] * best[seed]:.0f} -> {achieved[name][-1]:.0f}"
-                                       for name in TARGETS))
+show_source(cartpole.dt_dial)
+achieved, episode_returns = cartpole.dt_dial(kept, datasets, best, TARGETS, SEEDS, EVAL_EPISODES)
+achieved_last, episode_returns_last = cartpole.dt_dial(agents, datasets, best, TARGETS, SEEDS, EVAL_EPISODES)
+for seed_i, seed in enumerate(SEEDS):
+    print(f"seed {seed} (requested -> kept model, last model): " + ", ".join(
+        f"{TARGETS[n] * best[seed]:.0f} -> {achieved[n][seed_i]:.0f}, {achieved_last[n][seed_i]:.0f}" for n in TARGETS))
 
 # %% tags=["harness"]
 report.add("target_multiples_of_best", TARGETS)
 report.add("targets_per_seed", {name: [f * best[s] for s in SEEDS] for name, f in TARGETS.items()})
+report.add("data_best_trained_on", best)
 report.add("achieved_return_mean_per_seed", achieved)
 report.add("achieved_episode_returns", episode_returns)
+report.add("last_model_achieved_return_mean_per_seed", achieved_last)
 report.add("eval_episodes", EVAL_EPISODES)
 
 names = list(TARGETS)
-mean = {k: float(np.mean(v)) for k, v in achieved.items()}
-per_seed = np.array([achieved[k] for k in names[:3]])  # (3 targets up to the best, seeds)
-rises = bool(mean[names[0]] < mean[names[1]] < mean[names[2]] and (per_seed[2] > per_seed[0]).all())
-report.claim("higher_target_higher_return", rises,
-             f"mean achieved over {len(SEEDS)} seeds: low {mean[names[0]]:.0f} < medium {mean[names[1]]:.0f} < "
-             f"at the best {mean[names[2]]:.0f}, and at the best > low in every seed ({per_seed[2].round(0)} vs "
-             f"{per_seed[0].round(0)})")
+ok, text = cartpole.dial_rises(achieved, names)
+report.claim("higher_target_higher_return", ok, "the kept model: " + text)
+ok, text = cartpole.dial_rises(achieved_last, names)
+report.claim("last_model_higher_target_higher_return", ok, "the last model: " + text)
 # The ceiling, stated so that it can fail: the data's best is below CartPole's 500, so a model that did
 # better than its data could show it.
 top = np.array(achieved[names[-1]])
 bests = np.array([best[s] for s in SEEDS])
 report.add("achieved_at_2x_best_minus_data_best", (top - bests).tolist())
 report.claim("ceiling_below_data_best", bool((top < bests).all()),
-             f"asking for 2x the data's best, the mean achieved return stays below that seed's data best in "
-             f"{int((top < bests).sum())} of {len(SEEDS)} seeds (achieved {top.round(0)} vs best {bests.round(0)})")
+             f"the kept model asked for 2x the data's best: the mean achieved return stays below that seed's data "
+             f"best in {int((top < bests).sum())} of {len(SEEDS)} seeds (achieved {top.round(0)} vs best "
+             f"{bests.round(0)})")
 # And asking beyond the best buys nothing: two standard errors of the difference, pooled over all seeds'
 # episodes (CartPole returns vary by ~100 between episodes).
 hi = np.array(episode_returns[names[-2]]).ravel()
@@ -256,31 +285,18 @@ beyond = np.array(episode_returns[names[-1]]).ravel()
 gain = float(beyond.mean() - hi.mean())
 se = float(np.sqrt(hi.var(ddof=1) / len(hi) + beyond.var(ddof=1) / len(beyond)))
 report.claim("no_gain_beyond_best", gain <= 2 * se,
-             f"asking for 2x the best instead of the best changes the achieved return by {gain:+.0f} (pooled over "
-             f"{len(hi)} episodes; 2 standard errors: {2 * se:.0f})")
+             f"the kept model asked for 2x the best instead of the best: the achieved return changes by {gain:+.0f} "
+             f"(pooled over {len(hi)} episodes; 2 standard errors: {2 * se:.0f})")
 
 report.add("gain_beyond_best", gain)
 report.add("gain_beyond_best_2se", 2 * se)
 
 # %%
-fig, ax = plotting.new_figure(width=7.5)
-xs = np.array(list(TARGETS.values()))
-ys = np.array([achieved[k] for k in TARGETS]).T / bests[:, None]  # (seeds, targets), in units of the data's best
-for i, s in enumerate(SEEDS):
-    ax.plot(xs, ys[i], "o", color=f"C{i}", alpha=0.8, ms=5,
-            label=f"seed {s} (mean of {EVAL_EPISODES} episodes; data's best {best[s]:.0f})")
-ax.plot(xs, ys.mean(0), "-", color="k", lw=1.5, label=f"mean over {len(SEEDS)} seeds")
-ax.plot([0, xs.max()], [0, xs.max()], ls=":", color="gray", label="achieved = requested")
-ax.axhline(1.0, ls="--", color="C3", lw=1.2, label="the data's best return")
-ax.set_xlabel("requested return / the data's best return")
-ax.set_ylabel("achieved return / the data's best return")
-ax.set_ylim(0, max(2.1, float(ys.max()) * 1.05))
-ax.set_title("Requested vs achieved return (each seed's own data)")
-ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-ax.grid(alpha=0.3)
-report.figure(plotting.save(fig, args.out / "return_dial.png"),
-              "whether the black mean line follows the dotted achieved = requested diagonal up to the red line "
-              "(the data's best return) and flattens past it: the dial works inside the data, not beyond")
+dial_png = cartpole.plot_dt_dial(args.out / "return_dial.png", TARGETS, {"kept": achieved, "last": achieved_last},
+                                 best, SEEDS, EVAL_EPISODES)
+report.figure(dial_png,
+              "whether the solid black line (the model kept) and the dashed one (the last model) follow the dotted "
+              "achieved = requested diagonal up to the red line (the data's best return) and flatten past it")
 
 # %% [markdown]
 # ## What this shows, and what it does not
@@ -289,8 +305,25 @@ report.figure(plotting.save(fig, args.out / "return_dial.png"),
 # estimates a value and never queries an action the data does not support, so it has no over-estimation
 # to fight; the price is that it has no mechanism to improve on the data's best trajectory the way a
 # Q-learner can (by stitching good pieces of different trajectories): the claims above say whether this
-# run stayed under that ceiling. Lesson 6 puts it beside BC and the value-based methods on the same data;
-# exercise 3 has you write its four delicate parts.
+# run stayed under that ceiling.
+#
+# Two things the held-out episodes show, in the course's full run (`bench/results/lesson4_full_summary.json`;
+# the claims print this run's numbers):
+# - **The floor is a state-only floor, and the DT is not state-only.** The return-to-go R_t counts the
+#   rewards from step t on, so it carries hindsight about a_t (on CartPole, R_t = 1 says the episode ends
+#   right after this action). On held-out episodes the kept model sat within 0.015 nats of the floor, below it
+#   in two seeds of three: not remembering, but reading a little of the future out of its input.
+# - **The lowest held-out loss is not where the dial is learned.** The action loss is dominated by the
+#   random actions (about 0.63 nats a step, whatever the model), and what the return conditioning adds is a
+#   few hundredths of a nat; the held-out loss bottomed out after 100-550 steps, where two seeds of three
+#   still ignored the requested return (the same return at every target), so `higher_target_higher_return`
+#   fails for the kept model. Trained on to step 1,000, the model pays 0.03-0.04 nats on fresh episodes and
+#   its training loss falls below the floor (some memorising), and it does turn with the dial, still under the
+#   data's best. Which to call "the" DT is a choice this lesson does not hide: the loss picks the first, the
+#   return the second.
+#
+# Lesson 6 puts it beside BC and the value-based methods on the same data; exercise 3 has you write its four
+# delicate parts.
 
 # %% tags=["harness"]
 report.save()

@@ -1,41 +1,59 @@
 # %% [markdown]
-# # Lesson 5 — IQL on the Adroit hand pen: beating the data's average
+# # Lesson 5 — IQL on the Adroit hand pen: when does offline RL beat (filtered) imitation?
 #
 # A 24-joint robot hand must spin a pen to a target orientation (gymnasium-robotics `AdroitHandPen-v1`,
 # MuJoCo). We never touch the robot: we learn from recorded episodes with continuous-action Implicit
 # Q-Learning, following Minari's TorchRL IQL tutorial step by step (its protocol: 50,000 iterations, an
 # evaluation of 20 episodes every 1,000, 100 final episodes), with this package's own from-scratch parts.
 #
-# On expert demonstrations, behavioural cloning (BC) is as good as anything: on the expert stand-in
-# `dapg/pen/expert-25ep-v0` IQL and BC end within each other's seed spread (`bench/results/iql_pen.json`,
-# read in section 5). Offline RL exists for the other case: data of *mixed* quality, where copying every
-# action copies the bad ones too, and a method that prefers the better actions in the same states can do
-# better. `dapg/pen/mixed-v0` is such data: 25 episodes of the DAPG expert among 75 of a "medium" policy
-# that visits the same states and acts worse in them, shuffled, with no label saying which is which.
+# The question of the lesson: when is a value function worth it, against copying the data? Copying comes in
+# two strengths: behavioural cloning (BC) copies every action, and *filtered* BC (%BC, the Decision
+# Transformer paper's control) copies only the best quarter of the episodes by return. Three datasets of
+# 100-step episodes, each recorded with the same DAPG expert and a "medium" policy (the expert's network
+# with perturbed weights: the same states, worse actions), give three answers to test
+# (`../shared/data/README.md`):
+# - **expert** (`dapg/pen/expert-25ep-v0`, 25 expert episodes): imitation is optimal; nothing should beat BC.
+# - **mixed between episodes** (`dapg/pen/mixed-v0`, 25 expert among 75 medium episodes, shuffled, unlabelled):
+#   the return tells the good episodes from the bad ones, so %BC should be enough.
+# - **mixed within episodes** (`dapg/pen/switch-v0`: every episode alternates expert and medium segments of
+#   5-20 steps): every episode's return is middling, so filtering cannot find the good steps; only a
+#   per-step judgement, Q(s, a) against V(s), can. Here IQL should beat %BC.
+# Section 5 reads the 3-seed table of BC, %BC, IQL and the Decision Transformer on all three (the bench
+# record) and checks those three predictions; the claims print what held.
 #
-# 1. the data and the environment it was recorded in,
+# Public data that plays the same roles (Minari, for learners online): `D4RL/pen/expert-v2` (expert
+# demonstrations), `D4RL/pen/cloned-v2` (a BC policy's rollouts mixed with the demonstrations) and
+# `D4RL/pen/human-v2` (25 human demonstrations, the tutorial's data). CORL measured, on the D4RL v1 versions
+# (last score, about 4 seeds; `../shared/references.md` section 1.3): pen-expert BC 109.7, 10%BC 115.0, IQL
+# 128.1, DT 116.4; pen-cloned BC 51.9, 10%BC 46.7, IQL 83.4, DT 64.4; pen-human BC 71.0, 10%BC 27.0, IQL 78.5,
+# DT 67.7. Those are other data, networks and budgets (1M steps): not numbers this lesson reproduces.
+#
+# 1. the data and the environment it was recorded in (this run's data, printed),
 # 2. the replay buffer (float32 tensors, batches sampled without replacement),
 # 3. the three IQL losses and BC's one, as the code runs them,
-# 4. BC and IQL trained side by side (seeds over the cores), and why IQL's losses climb,
-# 5. the scores over seeds (some read from the bench record, said where),
+# 4. BC and IQL trained here side by side (seeds over the cores), and why IQL's losses climb,
+# 5. three datasets, one question: BC, %BC, IQL and the DT over seeds (read from the bench record),
 # 6. what IQL's advantage weights do with the good and the bad episodes,
-# 7. the two knobs the tutorial says to tune: the inverse temperature beta and the expectile tau,
+# 7. the two knobs: the inverse temperature beta and the expectile tau, 3 seeds a cell at the full budget,
 # 8. a rendered episode, and the take-away.
 #
 # Run it as `offline-rl lesson 5 [--minari-path DIR] [--dataset ID]`. The data, in order: `--dataset`; the
 # tutorial's `D4RL/pen/human-v2` (downloaded when online); in the local Minari folder `dapg/pen/mixed-v0`,
 # then `dapg/pen/expert-25ep-v0`. `--quick` with no data generates tiny noise data (the pipeline, not the
-# score). Data folders: a folder of Minari datasets (`--minari-path DIR` or MINARI_DATASETS_PATH); online,
-# `minari download D4RL/pen/human-v2` fetches the tutorial's.
+# score). Sections 1-4 and 6 run on that data (printed in section 1); sections 5 and 7 read records made on
+# the local stand-ins above, whatever data this run trains on. Data folders: a folder of Minari datasets
+# (`--minari-path DIR` or MINARI_DATASETS_PATH); online, `minari download D4RL/pen/human-v2` fetches the
+# tutorial's.
 #
 # Budget. One IQL run of the tutorial's protocol (50,000 iterations, 50 evaluations) on one CPU core takes
 # longer than this whole lesson should (the record's `train_seconds` say how long each took), and the claim
 # needs 3 seeds of each method. So the full lesson trains seed 0
 # of BC and IQL here at a *shortened* protocol, 10,000 iterations and no evaluation during training (the
 # bench's sweep protocol; `--steps 50000 --seeds 0 1 2` trains the whole table here at the tutorial's
-# protocol instead), and reads the 3-seed table at the tutorial's protocol, the DT (when the record has it) and the
-# beta/tau sweep from the bench record (`--from FILE`, default bench/results/pen_mixed.json when it was made
-# on the same data; `--from none` reads nothing), saying which numbers it read.
+# protocol instead), sets them beside the bench record of the same runs (`--from FILE`, default
+# bench/results/pen_mixed.json when it was made on the same data; `--from none` reads nothing), and reads the
+# three-dataset table (bench/results/pen_datasets.json) and the beta/tau sweep (bench/results/pen_sweep.json),
+# saying which numbers it read.
 
 # %%
 import sys
@@ -163,22 +181,12 @@ report.figure(curves_png, "Q and V climbing to the dashed and dotted lines of th
 q_end = pen_lesson.report_curves(report, iql_summary["curves"], refs, PROTOCOL, agent.config.n_critics, args.quick)
 
 # %% [markdown]
-# ## 5. The scores over seeds
+# ## 5. Three datasets, one question
 # One seed says little here: the pen either reaches its goal orientation (about +50 a step) or drops, so
-# the 100 final episodes of one policy spread over thousands, and the policies of two seeds differ. The
-# claim needs at least 3 seeds of each method at the tutorial's protocol. Those not trained here come from
-# the bench record `bench/results/pen_mixed.json` (written by `python bench/bench_iql_pen.py --mixed`),
-# which ran the same command; the record is used only when it was made on the same data. The table is at
-# the record's protocol: this lesson's own runs join it only when they ran that protocol too (`--steps
-# 50000`); at the shortened one they are set beside the record's runs of the same budget (its sweep).
-#
-# What the course's record says (the claims below print the numbers): IQL ends above BC by more than both
-# seed spreads, so the first claim holds; BC lands at the level of the data's medium episodes, as a copy
-# of the mixture should. The second claim, that IQL beats the data's mean episode, does *not* hold: IQL's
-# mean over seeds ends just below it, one seed well above the other two, and far below the expert episodes
-# the data contains. IQL recovers a fraction of the expert part (printed as the share of the way from the
-# rest of the data to the expert); section 6 shows why no more: its critic barely tells the expert's
-# transitions from the others.
+# the 100 final episodes of one policy spread over thousands, and the policies of two seeds differ. First,
+# this lesson's own runs beside the bench record of the same commands (`bench/results/pen_mixed.json`, made
+# by `python bench/bench_iql_pen.py --mixed`, read only when it was made on this run's data): the same command
+# on the same CPU build gives the same numbers.
 
 # %%
 record, record_path = pen_lesson.read_bench_record(report, opts.record, args.quick, NOISE, dataset_id, facts)
@@ -189,15 +197,39 @@ lo = pen_lesson.data_levels(facts)
 
 # %% tags=["harness"]
 pen_lesson.report_scores(report, table, lo, dataset_id, minari_path, NOISE)
-pen_lesson.read_expert_standin(report, args.quick)  # the tutorial's protocol on the expert stand-in
-
-# %%
-if table:
-    scores_png = pen_lesson.plot_scores(args.out / "pen_scores.png", table, dataset_id, TABLE_PROTOCOL["steps"], lo)
-    report.figure(scores_png, "each method's dots against the dotted line (the data's mean episode) and the dashed "
-                              "one (its best quarter): the bars differ only where their dots do not overlap")
 QUICK_NOTE = pen_lesson.quick_note(NOISE, spec, PROTOCOL)
 pen_lesson.warn_quick(args.quick, QUICK_NOTE)
+
+# %% [markdown]
+# Now the question itself, on all three datasets: BC, %BC (the best quarter of the episodes), IQL, each at the
+# tutorial's protocol with one set of hyper-parameters on every dataset (the tutorial's presets), and the
+# Decision Transformer (preset `small`, asked for the best return in its data) at the budget where its loss
+# on held-out episodes was lowest (a fifth of each dataset's episodes held out, `offline-rl train dt
+# --holdout 0.2`; the record names the step). Three seeds of each; seed S evaluates every method on the same
+# 100 episodes. "A beats B" means the one-std bands over seeds do not overlap,
+# $\bar R_A - \sigma_A > \bar R_B + \sigma_B$. How sure this is: 3 seeds a cell, so a difference smaller than
+# about two seed standard deviations is not resolved, and these are two controllers (one expert, one
+# perturbed copy of it): other bad controllers may mix differently. The numbers come from
+# `python bench/bench_pen_datasets.py --minari-path DIR` (bench/results/pen_datasets.json; the lesson reads it).
+
+# %%
+datasets_record = pen_lesson.read_datasets_record(report, opts.datasets_record, args.quick or NOISE)
+
+# %% [markdown]
+# What the course's record says (the claims below print the numbers, from whatever record this run read):
+# on the **expert** data no method beats BC; IQL and the DT tie with it, and %BC, left with 6 of the 25
+# episodes, falls far below. On **mixed-v0** the two filters, %BC and the DT asked for the best return, tie at
+# the top and both beat BC by a wide margin; IQL recovers part of that gap over BC but stays below both. On
+# **switch-v0** the prediction fails: IQL's mean is 4-5 points above BC's and %BC's, well inside the spread
+# of 3 seeds, and the only difference beyond it is the DT above BC. Why the DT does well there is not
+# measured here.
+
+# %% tags=["harness"]
+pen_lesson.report_datasets(report, datasets_record)
+if datasets_record:
+    report.figure(pen_lesson.plot_datasets(args.out / "pen_scores.png", datasets_record),
+                  "in each panel, which bars' dots sit apart from the others' (only those differences are beyond the "
+                  "seed spread), and where the bars stand against the dotted data's mean and the dashed best quarter")
 
 # %% [markdown]
 # ## 6. What the advantage weights do with good and bad episodes
@@ -232,17 +264,25 @@ pen_lesson.report_weights(report, wts, args.quick, NOISE)
 # ## 7. The two knobs: the inverse temperature beta and the expectile tau
 # beta -> 0 makes every weight 1: BC. A large beta copies only the actions with the largest advantage. A
 # larger tau pushes V up towards the best action seen in each state, so fewer actions count as better
-# than V. The bench trains the sweep (beta 0.03, 0.3, 3 x tau 0.7, 0.9, and BC) at a shorter budget (the
-# record's `sweep_protocol`); the lesson reads it. Within one tau and one seed, the runs share their
-# critic exactly (beta only enters L_pi, and the seed fixes the batches), so their differences are beta's.
+# than V. The bench trains beta 0.5 (the IQL paper's Adroit value; its config also has actor dropout 0.1,
+# left out here to change one thing at a time), 3 (the tutorial's) and 10 against tau 0.7 (the tutorial's and
+# the paper's) and 0.9, 3 seeds a cell at the tutorial's 50,000 iterations, on `dapg/pen/mixed-v0`
+# (`python bench/bench_pen_sweep.py`, bench/results/pen_sweep.json; the lesson reads it). Within one tau and
+# one seed the runs share their critic exactly (beta only enters L_pi, and the seed fixes the batches), so
+# their differences are beta's. The claims say which differences are beyond the seed spread. In the course's
+# record beta changes little at either tau, tau 0.9 ends above 0.7 at both betas (beyond the spread at beta
+# 0.5 only), and no cell beats the tutorial's beyond the spread; the earlier one-seed sweep at 10,000
+# iterations had ranked tau 0.9 below 0.7, a ranking its spread could not carry.
 
 # %%
-grid, sp = pen_lesson.report_sweep(report, record, record_path)
+grid, sweep_rec = pen_lesson.read_sweep(report, opts.sweep_record, args.quick or NOISE)
 if grid:
-    report.figure(pen_lesson.plot_sweep(args.out / "beta_tau_sweep.png", grid, record, sp, lo, wts.split),
-                  "which (beta, tau) points rise above the dotted data's-mean line and the dashed BC line on the "
-                  "left, and on the right whether more weight on the best quarter goes with a higher score")
-    pen_lesson.report_sweep_claims(report, grid, record, sp)  # the best cell; beta only moves the actor
+    mixed_levels = (datasets_record or {}).get("summary", {}).get(pen.MIXED_ID)
+    report.figure(pen_lesson.plot_sweep(args.out / "beta_tau_sweep.png", grid, sweep_rec, mixed_levels, lo, wts.split),
+                  "whether any (beta, tau) point's seeds sit apart from the others' on the left (the dashed BC and "
+                  "dash-dotted %BC lines at the same budget), and on the right whether more weight on the best "
+                  "quarter goes with a higher score")
+    pen_lesson.report_sweep_claims(report, grid, sweep_rec)  # which cells differ; beta only moves the actor
 
 # %% [markdown]
 # ## 8. The final score on the field's scale, and one rendered episode
@@ -257,9 +297,11 @@ if grid:
 #
 # > **Where the tutorial misleads.** (1) Its 1872.69 comes from `gym.make("AdroitHandPen-v1")`, 200-step
 # > episodes: put through the 100-step normalization it reads like a score it is not (printed below).
-# > (2) Its advice to tune the temperature among values like 1, 3 and 10 explores little on these rewards:
-# > section 6 shows that with one critic those betas give nearly the same weights (a switch at
-# > A = log(100)/beta); the betas that change the weights are well below 1 (section 7's sweep).
+# > (2) It sets beta = 3 (as TorchRL's IQL does) and says nothing about choosing it; an earlier version of
+# > this lesson said it advised tuning beta among 1, 3 and 10, which it does not, and said that those three
+# > weigh the data alike, which its own claim (section 6) reports false after 10,000 iterations (29-36% of
+# > the weights clipped). The IQL paper's own Adroit setting is beta 0.5 with actor dropout 0.1; section 7
+# > measures what beta and tau change at the full budget.
 # > (3) Read alone, its loss curve (L_Q rising for the whole run) looks like divergence; section 4 shows it
 # > is the value scale.
 
@@ -277,7 +319,21 @@ except (RuntimeError, ValueError) as e:  # no OpenGL (or no MP4 writer) here: sa
     report.add("video_error", str(e))
 
 # %% [markdown]
-# ## Take-away, and back to lesson 3
+# ## Take-away: which method when, and back to lesson 3
+# From the three-dataset record (3 seeds; "ties" = inside the seed spread):
+#
+# | the data's quality | what to use | what the record shows |
+# |---|---|---|
+# | expert throughout | BC | BC, IQL, DT tie; %BC drops 3/4 of good data |
+# | varies *between* episodes | filter: %BC, or the DT at the best return | they tie, far above BC; IQL between |
+# | varies *within* episodes | no winner resolved | all within the spread, but the DT above BC |
+#
+# So the course's answer to "when does offline RL beat imitation?" on these pen sets is: not where the
+# return can find the good episodes (filter instead), and not resolvably where it cannot, at this budget and
+# these seeds. Two controllers made this data (an expert and one perturbed copy of it); other bad controllers
+# may mix differently, and the published pen-cloned numbers (IQL 83 against BC 52 and 10%BC 47 in CORL, at 1M
+# steps) are a case where IQL does win.
+#
 # Lesson 3 ran the same three losses on CartPole. What changed for the pen:
 # - **the policy**: CartPole's categorical actor (a softmax over 2 actions, log pi(a|s) read off a table)
 #   became a tanh-Normal over 24 joints: a Gaussian squashed into (-1, 1), whose log-likelihood needs the
@@ -292,10 +348,11 @@ except (RuntimeError, ValueError) as e:  # no OpenGL (or no MP4 writer) here: sa
 #   the medium one, a worse action than either policy's). IQL only sees the data's actions, so it can never
 #   be better than the *best* of them; how close it gets depends on how well Q(s, a) ranks two actions in
 #   the same state. Section 6 measured that ranking (the weight on the best quarter), section 5 what it buys
-#   against BC and against the expert, section 7 what beta and tau change; the claims say what held.
+#   against BC, %BC and the DT, section 7 what beta and tau change; the claims say what held.
 # - **one new trap**: beta is not scale-free. On CartPole (rewards 1, Q <= 100) the advantages are small
-#   numbers; on the pen's raw rewards they spread over tens, and beta = 1, 3 or 10 are nearly the same switch.
-#   Scale the rewards, or choose beta from the spread of A, before tuning it.
+#   numbers; on the pen's raw rewards they spread over tens, so from beta 1 up the weights are close to a
+#   switch at A = log(100)/beta (section 6 measures how close). Scale the rewards, or choose beta from the
+#   spread of A, before tuning it.
 
 # %% tags=["harness"]
 report.save()

@@ -320,7 +320,7 @@ def _run_config(args) -> "RunConfig":
                      eval_episodes=args.eval_episodes, final_episodes=args.final_episodes, log_every=args.log_every,
                      checkpoint_every=args.checkpoint_every, max_abs_q=args.max_abs_q, device=args.device,
                      compile=args.compile, clip_actions=args.clip_actions, tensorboard=args.tensorboard,
-                     overwrite=args.overwrite)
+                     overwrite=args.overwrite, holdout=args.holdout)
 
 
 def _check_resume(args, run_dir: Path, run: dict) -> None:
@@ -512,6 +512,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-abs-q", type=float_in(0, low_open=True), default=None,
                    help="stop when |Q| on a batch passes this")
     s.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
+    s.add_argument("--holdout", type=float_in(0, 1), default=0.0, metavar="F",
+                   help="hold out the share F of the episodes (drawn with --seed), train on the rest and log the "
+                        "loss on them every --log-every steps (dt; summary.json's 'holdout' names the lowest)")
     s.add_argument("--clip-actions", action="store_true", help="clip dataset actions into the action space")
     s.add_argument("--tensorboard", action="store_true",
                    help="also write the scalars of OUT/metrics.csv as TensorBoard events in OUT/tb/ "

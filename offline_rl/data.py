@@ -322,21 +322,56 @@ class OfflineDataset:
             return cache[fraction]
         returns = self.episode_returns()
         kept, threshold = self.top_episode_mask(fraction)
+        sub = self.episodes_where(kept)
+        sub.metadata["episode_filter"] = {
+            "top_fraction": fraction, "episodes_kept": int(kept.sum()), "episodes_total": self.n_episodes,
+            "transitions_kept": len(sub), "transitions_total": len(self), "return_threshold": float(threshold),
+            "kept_return_mean": float(returns[kept].double().mean()),
+            "return_mean": float(returns.double().mean())}
+        cache[fraction] = sub
+        return sub
+
+    def episodes_where(self, kept: torch.Tensor) -> "OfflineDataset":
+        """The episodes where `kept` (E,) bool is True, in their order, as a dataset of their own (the same
+        spaces and metadata; `recover_environment` still works)."""
+        kept = torch.as_tensor(kept, dtype=torch.bool, device=self.device)
+        if kept.shape != (self.n_episodes,):
+            raise ValueError(f"episodes_where: kept must be one bool per episode, shape ({self.n_episodes},), got "
+                             f"{tuple(kept.shape)}")
         rows = kept[self.episode_ids]  # (N,): the transitions of the kept episodes
         lengths = self.episode_lengths[kept]
         sub = OfflineDataset(self.observations[rows], self.actions[rows], self.rewards[rows],
                              self.next_observations[rows], self.terminations[rows], self.truncations[rows],
                              torch.cumsum(lengths, 0) - lengths, lengths, self.discrete, self.n_actions,
                              self.observation_space, self.action_space, dict(self.metadata))
-        sub.metadata["episode_filter"] = {
-            "top_fraction": fraction, "episodes_kept": int(kept.sum()), "episodes_total": self.n_episodes,
-            "transitions_kept": len(sub), "transitions_total": len(self), "return_threshold": float(threshold),
-            "kept_return_mean": float(returns[kept].double().mean()),
-            "return_mean": float(returns.double().mean())}
         if hasattr(self, "_minari"):
-            sub._minari = self._minari  # recover_environment() still works
-        cache[fraction] = sub
+            sub._minari = self._minari
         return sub
+
+    def split_episodes(self, heldout_fraction: float, seed: int = 0) -> tuple["OfflineDataset", "OfflineDataset"]:
+        """(training part, held-out part): whole episodes, drawn at random (seeded), never a split inside one.
+
+        The held-out part has k = max(1, round(heldout_fraction * E)) of the E episodes, the training part the
+        other E - k (at least one); both keep the episodes' order. A loss on the held-out episodes, which the
+        model never trained on, measures whether it learned the behaviour or remembered its episodes.
+        `metadata["holdout"]` of both records the split (fraction, seed, held-out episode indices).
+        """
+        if not 0.0 < float(heldout_fraction) < 1.0:
+            raise ValueError(f"heldout_fraction must be in (0, 1), the share of the episodes held out; got "
+                             f"{heldout_fraction}")
+        if self.n_episodes < 2:
+            raise ValueError(f"split_episodes needs at least 2 episodes to hold some out; this dataset has "
+                             f"{self.n_episodes}")
+        k = min(self.n_episodes - 1, max(1, round(float(heldout_fraction) * self.n_episodes)))
+        order = torch.randperm(self.n_episodes, generator=torch.Generator().manual_seed(int(seed)))
+        held = torch.zeros(self.n_episodes, dtype=torch.bool)
+        held[order[:k]] = True
+        record = {"heldout_fraction": float(heldout_fraction), "seed": int(seed), "episodes_heldout": k,
+                  "episodes_total": self.n_episodes, "heldout_episodes": torch.nonzero(held).flatten().tolist()}
+        train, heldout = self.episodes_where(~held), self.episodes_where(held)
+        for part in (train, heldout):
+            part.metadata["holdout"] = record
+        return train, heldout
 
     def discounted_returns(self, gamma: float) -> torch.Tensor:
         """Monte-Carlo discounted return from every transition to its episode's end, shape (N,).

@@ -482,8 +482,14 @@ def training_curves(log: Mapping, title: str, path: str | Path, possible: tuple[
     fig, axes = new_figure(ncols=max(n, 1), width=4.2)
     axes = np.atleast_1d(axes)
     for ax, k in zip(axes, loss_keys):
-        ax.plot(log["steps"], log["metrics"][k], color="C0")
-        readable_loss_scale(ax, log["metrics"][k])
+        ax.plot(log["steps"], log["metrics"][k], color="C0", label="training batches")
+        held = log["metrics"].get(f"heldout_{k}")  # the same loss on held-out episodes (train --holdout)
+        if held is not None:
+            i = int(np.nanargmin(held))
+            ax.plot(log["steps"], held, color="C3", label="held-out episodes (dropout off)")
+            ax.plot([log["steps"][i]], [held[i]], "v", color="C3", label=f"lowest, step {log['steps'][i]}")
+            ax.legend(fontsize=7)
+        readable_loss_scale(ax, list(log["metrics"][k]) + list(held or []))
         ax.set_xlabel("training step")
         ax.set_ylabel(k)
         ax.set_title(f"{title}: {k}")

@@ -35,7 +35,7 @@ import numpy as np
 
 # The options of a run that run.json records under "args" (and `resume` restores).
 RUN_ARGS = ("dataset", "minari_path", "preset", "steps", "seed", "eval_every", "eval_episodes", "final_episodes",
-            "checkpoint_every", "max_abs_q", "log_every", "batch")
+            "checkpoint_every", "max_abs_q", "log_every", "batch", "holdout")
 
 
 class RunSetupError(ValueError):
@@ -71,6 +71,8 @@ class RunConfig:
     clip_actions: bool = False         # clip dataset actions into the action space
     tensorboard: bool = False          # also write metrics.csv's scalars as TensorBoard events in OUT/tb/
     overwrite: bool = False            # replace an earlier run in `out`
+    holdout: float = 0.0               # hold out this share of the episodes (seeded by `seed`), train on the
+    #                                    rest, log the agent's loss on them every log window (0: train on all)
 
     def __post_init__(self):
         for name in ("out", "minari_path"):  # paths are kept as text: run.json records them
@@ -90,7 +92,7 @@ class RunConfig:
         words = ["train", self.algo, "--dataset", self.dataset, "--steps", str(self.steps), "--seed", str(self.seed)]
         defaults = RunConfig(self.algo, self.dataset)
         for name in ("preset", "batch", "minari_path", "eval_every", "eval_episodes", "final_episodes", "log_every",
-                     "checkpoint_every", "max_abs_q", "device", "out"):
+                     "checkpoint_every", "max_abs_q", "device", "holdout", "out"):
             value = getattr(self, name)
             if value is not None and value != getattr(defaults, name):
                 words += [f"--{name.replace('_', '-')}", str(value)]
@@ -141,7 +143,8 @@ def read_run(run_dir: str | Path) -> dict[str, Any]:
 def config_from_run(run: dict[str, Any], out: str | Path, steps: int | None = None, **options: Any) -> RunConfig:
     """The RunConfig that continues the run recorded in `run` (run.json) in `out`: its own options, `steps`
     (None: as recorded) and the unrecorded `options` (device, compile, clip_actions, tensorboard)."""
-    recorded = {k: run["args"][k] for k in RUN_ARGS}
+    defaults = RunConfig(run["algo"], run["args"]["dataset"])
+    recorded = {k: run["args"].get(k, getattr(defaults, k)) for k in RUN_ARGS}  # older run.json: fewer fields
     if steps is not None:
         recorded["steps"] = steps
     return RunConfig(algo=run["algo"], out=str(out), overrides=dict(run["config"]), **recorded, **options)
@@ -199,12 +202,21 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
 
     ds = OfflineDataset.from_minari(config.dataset, minari_path=config.minari_path, device=device,
                                     clip_actions=config.clip_actions)
+    heldout = None
+    if config.holdout:
+        try:
+            ds, heldout = ds.split_episodes(config.holdout, seed=config.seed)
+        except ValueError as e:
+            raise RunSetupError(f"--holdout {config.holdout}: {e}") from None
     spec = DatasetSpec.from_dataset(ds)
     if resuming:  # rebuild exactly the agent that was checkpointed
         agent = algo.make_agent(spec, device=device, dataset=ds, **recorded["config"])
     else:
         overrides = {"batch_size": config.batch, **config.overrides} if config.batch else config.overrides
         agent = algo.make_agent(spec, device=device, preset=config.preset, dataset=ds, **overrides)
+    if heldout is not None and not hasattr(agent, "heldout_metrics"):
+        raise RunSetupError(f"--holdout: {config.algo} has no loss to measure on held-out episodes (an agent's "
+                            "`heldout_metrics(dataset)`; the Decision Transformer, `dt`, has one)")
     sampler = algos.sampler_for(algo, ds, agent, config.seed)
     if config.compile:  # torch.compile the loss (forward and backward); eager stays the default
         training.compile_agent(agent)
@@ -215,6 +227,9 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
           f"{config.steps} steps on {device}; writing to {out}")
     if kept:
         print(episode_filter_text(kept))
+    if heldout is not None:
+        print(f"holding out {heldout.n_episodes} of {ds.n_episodes + heldout.n_episodes} episodes ({len(heldout)} "
+              f"transitions, seed {config.seed}); their loss is logged every {config.log_every} steps")
     try:
         res = training.train(agent, sampler, config.steps, out_dir=out, eval_env=spec.make_env,
                              eval_every=config.eval_every, eval_episodes=config.eval_episodes,
@@ -222,17 +237,37 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
                              checkpoint_every=config.checkpoint_every,
                              resume=resuming and (out / "checkpoint.pt").exists(),  # none: stopped before step 1
                              max_abs_q=config.max_abs_q, ref_min_score=spec.ref_min_score,
-                             ref_max_score=spec.ref_max_score, tensorboard=config.tensorboard)
+                             ref_max_score=spec.ref_max_score, tensorboard=config.tensorboard,
+                             window_metrics=None if heldout is None else lambda a: a.heldout_metrics(heldout))
     except training.TrainingDiverged as e:
         print(f"\ntraining diverged: {e}", file=sys.stderr)
         return RunResult(out, None, diverged=str(e))
     final = res["final"] or {}
     summary = summary_record(config, agent.config, spec, device, res, episode_filter=kept)
+    if heldout is not None:
+        summary["holdout"] = heldout_record(heldout, res["log"])
+        h = summary["holdout"]
+        print(f"held-out loss: {h['final_loss']:.4g} at the end, lowest {h['best_loss']:.4g} at step {h['best_step']}")
     utils.write_json(out / "summary.json", summary)
     plot_run(out, res["log"], config.algo, possible=possible_returns(ds, spec.max_episode_steps),
              final_returns=final.get("returns"), final_step=config.steps)
     print(f"done: {training.result_line(res)}\nsummary: {out / 'summary.json'}")
     return RunResult(out, summary)
+
+
+def heldout_record(heldout, log: dict[str, Any]) -> dict[str, Any]:
+    """summary.json's "holdout": the split (`OfflineDataset.split_episodes`) and, of every held-out metric
+    logged, the lowest value and its step and the last value (the first metric: `best_*`, `final_loss`)."""
+    names = [k for k in log["metrics"] if k.startswith("heldout_")]
+    out: dict[str, Any] = {**heldout.metadata["holdout"], "transitions_heldout": len(heldout), "metrics": {}}
+    for name in names:
+        values = np.asarray(log["metrics"][name], dtype=float)
+        i = int(np.nanargmin(values))
+        out["metrics"][name] = {"best_step": int(log["steps"][i]), "best": float(values[i]), "final": float(values[-1])}
+    if names:
+        first = out["metrics"][names[0]]
+        out.update(best_step=first["best_step"], best_loss=first["best"], final_loss=first["final"])
+    return out
 
 
 def possible_returns(ds, max_steps: int | None) -> tuple[float, float] | None:

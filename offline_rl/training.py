@@ -16,6 +16,7 @@ of an uninterrupted run on the CPU. While it runs it appends one row per log win
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import importlib.util
@@ -367,7 +368,8 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
           checkpoint_every: int = 0, resume: bool = False, max_abs_q: float | None = None,
           ref_min_score: float | None = None, ref_max_score: float | None = None,
           extra_checkpoint: dict | None = None, progress: bool = True, tensorboard: bool = False,
-          on_log: Callable[[int, dict[str, float]], None] | None = None) -> dict[str, Any]:
+          on_log: Callable[[int, dict[str, float]], None] | None = None,
+          window_metrics: Callable[[Any], dict[str, float]] | None = None) -> dict[str, Any]:
     """Train `agent` for `steps` updates on batches from `sampler`; return the run's results.
 
     `train_agents` with one agent (the loop is the same for one seed and for K stacked seeds). With
@@ -378,18 +380,43 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
     fields of `TrainClock.rates` (`train_steps_per_s`: steady state; `train_steps_per_s_overall`,
     `warmup_seconds`, `warmup_steps`, `train_seconds`). Raises TrainingDiverged (after keeping the last good
     checkpoint) and TrainingInterrupted (after writing one). `on_log(step, means)` is called after every
-    log window.
+    log window; `window_metrics(agent)` (e.g. the loss on held-out episodes) adds its values to every log
+    window's metrics, computed on the agent's weights at the window's end.
     """
     res = train_agents([agent], [sampler], steps, seeds=[seed], out_dirs=None if out_dir is None else [out_dir],
                        eval_env=eval_env, eval_every=eval_every, eval_episodes=eval_episodes,
                        eval_num_envs=eval_num_envs, final_episodes=final_episodes, log_every=log_every,
                        checkpoint_every=checkpoint_every, resume=resume, max_abs_q=max_abs_q,
                        ref_min_score=ref_min_score, ref_max_score=ref_max_score, extra_checkpoint=extra_checkpoint,
-                       progress=progress, tensorboard=tensorboard, on_log=on_log)[0]
+                       progress=progress, tensorboard=tensorboard, on_log=on_log,
+                       window_metrics=window_metrics)[0]
     if res["diverged"]:
         raise TrainingDiverged(res["diverged"])
     del res["diverged"]
     return res
+
+
+class KeepLowestHeldout:
+    """`window_metrics` for `train`: the agent's loss on held-out episodes every log window
+    (`agent.heldout_metrics(heldout)`), and a copy of the agent's state from the window where `key` was lowest:
+    early stopping on episodes the model never trained on. After training, `restore(agent)` loads that state;
+    `best_step` is its training step (the budget the held-out loss chose), `best_value` the loss there."""
+
+    def __init__(self, heldout: Any, key: str = "heldout_loss_action"):
+        self.heldout, self.key = heldout, key
+        self.best_value, self.best_step, self.state = float("inf"), None, None
+
+    def __call__(self, agent: Any) -> dict[str, float]:
+        metrics = agent.heldout_metrics(self.heldout)
+        if metrics[self.key] < self.best_value:
+            self.best_value, self.best_step = float(metrics[self.key]), int(agent.step)
+            self.state = copy.deepcopy(agent.state_dict())
+        return metrics
+
+    def restore(self, agent: Any) -> None:
+        if self.state is None:
+            raise RuntimeError("KeepLowestHeldout.restore: no log window was measured (train with window_metrics=it)")
+        agent.load_state_dict(self.state)
 
 
 class _OneAgent:
@@ -413,7 +440,8 @@ def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, 
                  max_abs_q: float | None = None, ref_min_score: float | None = None,
                  ref_max_score: float | None = None, extra_checkpoint: dict | None = None, progress: bool = True,
                  tensorboard: bool = False,
-                 on_log: Callable[[int, dict[str, float]], None] | None = None) -> list[dict[str, Any]]:
+                 on_log: Callable[[int, dict[str, float]], None] | None = None,
+                 window_metrics: Callable[[Any], dict[str, float]] | None = None) -> list[dict[str, Any]]:
     """The training loop, for K agents of one kind (K seeds; K = 1 is `train`): K > 1 are trained stacked,
     one vmapped update of all K per step (`offline_rl.stacked`), one agent by its own `train_step`.
 
@@ -423,7 +451,9 @@ def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, 
     window. A seed whose loss or parameters stop being finite (or pass `max_abs_q`) stops there, keeping
     its last good checkpoint (its result's `diverged` is the message, else None); the other seeds go on.
     Returns one result per seed, as `train` returns (the speed fields are those of the steps every seed
-    took); `on_log(step, means of seed 0)` after each log window.
+    took); `on_log(step, means of seed 0)` after each log window. `window_metrics(agent)`, when given, is
+    called on each seed's agent at the end of every log window (after syncing stacked weights back) and its
+    values join that window's metrics (e.g. `heldout_loss_action`); it must not touch the training RNG.
     """
     k_seeds = len(agents)
     if not (len(samplers) == len(seeds) == k_seeds) or (out_dirs is not None and len(out_dirs) != k_seeds):
@@ -488,11 +518,14 @@ def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, 
                     continue
                 names, values = window_values(window)  # (steps, names, K); one agent's metrics have no K
                 values = values.unsqueeze(-1) if k_seeds == 1 else values
+                if window_metrics is not None:
+                    updater.sync_agents()
                 logged = []
                 for k in active():
                     try:
-                        record_window(logs[k], step, check_window(names, values[..., k], window_start, max_abs_q,
-                                                                  ckpts[k]))
+                        means = check_window(names, values[..., k], window_start, max_abs_q, ckpts[k])
+                        record_window(logs[k], step, {**means, **(window_metrics(agents[k]) if window_metrics
+                                                                  else {})})
                         logged.append(k)
                     except TrainingDiverged as e:
                         diverged[k] = str(e)

@@ -36,12 +36,22 @@ def test_lesson4_quick_writes_measured_claims(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["lesson"] == 4 and s["quick"] is True
-    assert set(s["claims"]) == {"data_is_mixed", "loss_falls", "train_loss_below_noise_floor",
-                                "fresh_loss_above_train_loss", "higher_target_higher_return",
-                                "ceiling_below_data_best", "no_gain_beyond_best"}
+    assert set(s["claims"]) == {"data_is_mixed", "loss_falls", "heldout_loss_above_noise_floor",
+                                "last_model_worse_on_fresh_episodes", "higher_target_higher_return",
+                                "last_model_higher_target_higher_return", "ceiling_below_data_best",
+                                "no_gain_beyond_best"}
     n = s["numbers"]  # the held-out measurement, per seed; the floor between 0.5 nats and log 2
-    assert all(0.5 < f < np.log(2) for f in n["loss_floor_fresh_episodes"].values())
-    assert set(n["loss_train_data"]) == set(n["loss_fresh_episodes"]) == set(n["loss_floor_fresh_episodes"])
+    assert all(0.5 < f < np.log(2) for f in n["loss_floor_heldout_episodes"].values())
+    seeds = set(n["loss_floor_heldout_episodes"])
+    assert all(set(v) == seeds for v in n["losses"].values())
+    # the model kept is the one of the lowest held-out loss: its step is where the logged curve is lowest, and
+    # its held-out loss, measured again after restoring its weights, is that lowest value
+    for seed, curve in n["heldout_curves"].items():
+        low = min(curve["heldout_loss_action"])
+        assert n["budget_steps_lowest_heldout_loss"][seed] == curve["steps"][curve["heldout_loss_action"].index(low)]
+        assert abs(n["losses"]["heldout_kept"][seed] - low) < 1e-5
+    assert s["claims"]["heldout_loss_above_noise_floor"] == all(
+        n["losses"]["heldout_kept"][k] >= n["loss_floor_heldout_episodes"][k] for k in seeds)
     assert all(isinstance(v, bool) for v in s["claims"].values())
     per_seed = s["numbers"]["achieved_return_mean_per_seed"]
     low, med, high, beyond = "low", "medium", "high (the data's best)", "beyond (2x best)"
@@ -51,7 +61,7 @@ def test_lesson4_quick_writes_measured_claims(tmp_path):
     m = {k: np.mean(v) for k, v in per_seed.items()}
     rises = m[low] < m[med] < m[high] and all(h > lo for h, lo in zip(per_seed[high], per_seed[low]))
     assert s["claims"]["higher_target_higher_return"] == rises
-    best = s["numbers"]["data_return_max"]
+    best = s["numbers"]["data_best_trained_on"]
     assert max(best.values()) < 500  # the ceiling can fail: the data's best is below CartPole's cap
     assert s["claims"]["ceiling_below_data_best"] == all(a < b for a, b in zip(per_seed[beyond], best.values()))
     # It shows the code it runs.

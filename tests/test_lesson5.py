@@ -62,6 +62,43 @@ def _fake_record(path: Path, ds: OfflineDataset, protocol: dict, sweep_steps: in
                      sweep_protocol={"steps": sweep_steps, "eval_every": 0, "eval_episodes": 2, "final_episodes": 4})
 
 
+def _fake_datasets_record(path: Path) -> dict:
+    """bench/results/pen_datasets.json's format: per dataset and method the scores over 3 seeds, made up so that
+    every prediction of the lesson holds except 'switch-v0: IQL beats %BC' (there the bands overlap)."""
+    from offline_rl.runs import aggregate
+
+    scores = {pen.EXPERT_ID: {"BC": [95, 100, 105], "%BC": [30, 40, 50], "IQL": [96, 101, 106], "DT": [90, 95, 100]},
+              pen.MIXED_ID: {"BC": [10, 14, 18], "%BC": [55, 60, 65], "IQL": [38, 42, 46], "DT": [40, 45, 50]},
+              pen.SWITCH_ID: {"BC": [55, 58, 61], "%BC": [50, 59, 68], "IQL": [55, 64, 73], "DT": [40, 45, 50]}}
+    summary = {d: {m: aggregate([float(x) for x in v]) for m, v in ms.items()} for d, ms in scores.items()}
+    data = {d: {"normalized_mean": 48.0, "top_normalized_mean": 110.0} for d in scores}
+    rec = {"datasets": list(scores), "methods": ["BC", "%BC", "IQL", "DT"], "seeds": [0, 1, 2], "top_fraction": 0.25,
+           "data": data, "protocol": {"steps": 50000, "eval_every": 1000, "eval_episodes": 20, "final_episodes": 100},
+           "dt_protocol": {"steps": 900, "holdout_fraction": 0.2}, "summary": summary, "command": "a test record"}
+    path.write_text(json.dumps(rec))
+    return rec
+
+
+def _fake_sweep_record(path: Path) -> dict:
+    """bench/results/pen_sweep.json's format: 2 betas x 2 taus, 3 seeds; the runs at one tau and seed share their
+    critic (q_mean_final), as real ones do; (10, 0.9) beats the tutorial's (3, 0.7) beyond the spread."""
+    from offline_rl.runs import aggregate
+
+    values = {(3.0, 0.7): [40, 42, 44], (10.0, 0.7): [38, 43, 48], (3.0, 0.9): [35, 41, 47], (10.0, 0.9): [50, 52, 54]}
+    cells, runs = {}, []
+    for (beta, tau), v in values.items():
+        cells[f"beta={beta:g},expectile={tau:g}"] = {"beta": beta, "expectile": tau, **aggregate([float(x) for x in v]),
+                                                     "seeds": [0, 1, 2], "top_weight_share": 0.5}
+        runs += [{"overrides": {"beta": beta, "expectile": tau}, "seed": s, "q_mean_final": 100.0 * tau + s}
+                 for s in (0, 1, 2)]
+    comparisons = {f"{a} beats {b}": cells[a]["mean"] - cells[a]["std"] > cells[b]["mean"] + cells[b]["std"]
+                   for a in cells for b in cells if a != b}
+    rec = {"dataset": pen.MIXED_ID, "protocol": {"steps": 50000, "eval_every": 0, "final_episodes": 100},
+           "cells": cells, "comparisons": comparisons, "runs": runs, "command": "a test sweep"}
+    path.write_text(json.dumps(rec))
+    return rec
+
+
 def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, tiny_minari):
     """As the full lesson: its own runs at a shorter budget than the record's table, which it reads whole
     (and says so); its runs are set beside the record's runs of the same budget and config (the sweep)."""
@@ -71,8 +108,12 @@ def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, 
     _fake_record(record, ds, {"steps": 120, "eval_every": 40, "eval_episodes": 2, "final_episodes": 4},
                  sweep_steps=steps)
     out = tmp_path / "out"
+    _fake_datasets_record(tmp_path / "datasets.json")
+    _fake_sweep_record(tmp_path / "sweep.json")
     proc = subprocess.run([sys.executable, "-m", "offline_rl.cli", "lesson", "5", "--quick", "--out", str(out),
-                           "--steps", str(steps), "--minari-path", str(tiny_minari), "--from", str(record)],
+                           "--steps", str(steps), "--minari-path", str(tiny_minari), "--from", str(record),
+                           "--datasets-from", str(tmp_path / "datasets.json"),
+                           "--sweep-from", str(tmp_path / "sweep.json")],
                           env=_env(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
@@ -92,15 +133,20 @@ def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, 
         assert n["scores"][algo]["seeds"] == [0, 1, 2] and n["scores"][algo]["read_from_record"] == [0, 1, 2]
         assert n["scores"][algo]["steps"] == 120
     assert "read from" in proc.stdout and str(record) in proc.stdout and "are not in it" in proc.stdout
-    name = next(k for k in s["claims"] if k.startswith("IQL's final normalized score exceeds BC's"))
-    assert "3 and 3 seeds, 120 iterations" in name
-    i, b = n["scores"]["iql"], n["scores"]["bc"]
-    assert s["claims"][name] == (i["mean"] - i["std"] > b["mean"] + b["std"])
-    # this lesson's IQL (beta 3, tau 0.7) and BC found their twins in the record's sweep (made up: not the same)
+    # this lesson's IQL (beta 3, tau 0.7) and BC found their twins in the record (made up: not the same)
     assert n["reproduces_record_iql_s0"] is False and n["reproduces_record_bc_s0"] is False
-    # the sweep comes from the record: 3 betas x 2 expectiles, and its claim follows the record's numbers
-    assert len(n["sweep"]) == len(pen.SWEEP_BETAS) * len(pen.SWEEP_EXPECTILES)
-    assert s["claims"]["beta only moves the actor: the sweep's runs at one tau and seed end with the same q_mean"]
+    # section 5: the three-dataset claims follow the record's numbers, the false one included
+    c = s["claims"]
+    assert c["expert-25ep-v0: no method beats BC beyond the seed spread (3 seeds)"]
+    assert c["mixed-v0: %BC beats BC beyond the seed spread"] and c["mixed-v0: IQL does not beat %BC beyond the "
+                                                                     "seed spread"]
+    assert c["switch-v0: IQL beats %BC beyond the seed spread"] is False  # 64 +- 7.3 against 59 +- 7.3
+    assert c["switch-v0: DT does not beat %BC beyond the seed spread"]
+    assert n["best_beyond_spread_mixed-v0"] == "%BC" and n["best_beyond_spread_switch-v0"] is None
+    # section 7: the sweep from its record; (10, 0.9) beats the tutorial's cell, so that claim is false
+    assert len(n["sweep"]) == 4
+    assert c["no (beta, tau) cell beats the tutorial's (3, 0.7) beyond the seed spread"] is False
+    assert c["beta only moves the actor: the sweep's runs at one tau and seed end with the same q_mean"]
     assert (out / "beta_tau_sweep.png").stat().st_size > 1000
     for k in ("the final evaluation replays exactly with its seed", "batches are drawn without replacement"):
         assert s["claims"][k], s["claim_details"][k]
@@ -237,3 +283,59 @@ def test_train_run_is_the_cli_and_reuses_finished_runs(tmp_path, tiny_minari):
     again = pen.train_run("iql", out=str(out), seed=0, overrides={"beta": 1.0}, **kw)  # another setting: retrained
     assert json.loads((out / "summary.json").read_text())["config"]["beta"] == 1.0
     assert again["overrides"] == {"beta": 1.0}
+
+
+def test_the_pen_dt_budget_is_the_records_held_out_choice():
+    """pen.DT_STEPS (the DT budget lesson 5 trains with --with-dt) is the one bench_pen_datasets chose from the
+    held-out losses, and that choice is the rule applied to the record's held-out runs."""
+    record = ROOT / "bench" / "results" / "pen_datasets.json"
+    if not record.exists():
+        pytest.skip("no pen_datasets.json record")
+    rec = json.loads(record.read_text())
+    sys.path.insert(0, str(ROOT / "bench"))
+    from bench_pen_datasets import dt_budget
+
+    assert rec["dt_protocol"]["steps"] == pen.DT_STEPS == dt_budget(rec["dt_holdout_runs"])
+    for row in rec["dt_holdout_runs"]:
+        curve = row["heldout_curve"]
+        low = min(curve["heldout_loss_action"])
+        assert row["holdout"]["best_step"] == curve["steps"][curve["heldout_loss_action"].index(low)]
+
+
+def test_bench_pen_sweep_writes_a_record_the_lesson_reads(tmp_path, tiny_minari):
+    """bench/bench_pen_sweep.py end to end on tiny data (2 betas x 1 tau, 2 stacked seeds, 20 steps): a row per
+    run, a cell per setting with the per-seed values, and the critic the same whatever beta (it only enters
+    the actor's loss): what lesson 5's `beta only moves the actor` claim reads."""
+    out, record = tmp_path / "sweep", tmp_path / "pen_sweep.json"
+    env = {**_env(tmp_path), "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "bench_pen_sweep.py"), "--minari-path",
+                           str(tiny_minari), "--out", str(out), "--json", str(record), "--betas", "0.5", "3",
+                           "--expectiles", "0.7", "--seeds", "0-1", "--steps", "20", "--final-episodes", "2"],
+                          env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    rec = json.loads(record.read_text())
+    assert len(rec["runs"]) == 4 and set(rec["cells"]) == {"beta=0.5,expectile=0.7", "beta=3,expectile=0.7"}
+    for cell in rec["cells"].values():
+        assert cell["n"] == 2 and len(cell["values"]) == 2 and cell["seeds"] == [0, 1]
+        assert cell["mean"] == pytest.approx(float(np.mean(cell["values"])))
+    by_seed: dict[int, list[float]] = {}
+    for r in rec["runs"]:
+        by_seed.setdefault(r["seed"], []).append(r["q_mean_final"])
+    assert all(len(v) == 2 and v[0] == pytest.approx(v[1], rel=1e-6, abs=1e-9) for v in by_seed.values())
+    # the lesson reads it: the same claim, from the record
+    from offline_rl.course import pen_lesson
+
+    class Report:  # what pen_lesson's report_* functions call on a LessonReport
+        def __init__(self):
+            self.claims, self.numbers = {}, {}
+
+        def claim(self, name, holds, detail=""):
+            self.claims[name] = holds
+
+        def add(self, name, value):
+            self.numbers[name] = value
+
+    report = Report()
+    grid, sweep = pen_lesson.read_sweep(report, str(record), quick=True)
+    pen_lesson.report_sweep_claims(report, grid, sweep)
+    assert report.claims["beta only moves the actor: the sweep's runs at one tau and seed end with the same q_mean"]

@@ -436,6 +436,11 @@ class DecisionTransformerAgent:
         self.step += 1
         return {**metrics, "grad_norm": grad_norm.detach()}
 
+    def heldout_metrics(self, dataset: OfflineDataset) -> dict[str, float]:
+        """The action loss on every window of `dataset` (dropout off; `dataset_loss`): with episodes held out of
+        training (`offline-rl train dt --holdout 0.2`), the number that says when more steps only memorise."""
+        return {"heldout_loss_action": dataset_loss(self, dataset)}
+
     def policy(self, target_return: float | None = None) -> "DTPolicy":
         """The acting policy, conditioned on `target_return` (default: config.target_return)."""
         target = self.config.target_return if target_return is None else target_return

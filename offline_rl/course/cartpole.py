@@ -109,16 +109,20 @@ def mixed_quality_dataset(episodes_per_fraction: int = 10, random_fractions=MIXE
 
 
 def mixed_quality_loss_floor(ds: OfflineDataset, episodes_per_fraction: int,
-                             random_fractions=MIXED_RANDOM_FRACTIONS) -> float:
+                             random_fractions=MIXED_RANDOM_FRACTIONS,
+                             episode_indices: Sequence[int] | None = None) -> float:
     """The lowest cross-entropy (nats per step) with which anything can predict the actions of
     `mixed_quality_dataset`'s fresh episodes from the state and the episode's random fraction f: a random action
     is the heuristic's one with probability 1/2, so the logged action is the heuristic's with probability
     1 - f/2; per step that costs the binary entropy H(f/2), here averaged over the steps of `ds` (episode i has
     the fraction random_fractions[i // episodes_per_fraction]). A model that also reads the returns-to-go
     can know a little more (a low return-to-go says the episode ends soon, after bad actions), so this bounds
-    an honest state-only predictor; a training loss far below it is the model remembering the episodes."""
+    an honest state-only predictor; a training loss far below it is the model remembering the episodes.
+    `episode_indices`: the indices in the collection of `ds`'s episodes, when it holds some of them only (the
+    held-out part of `OfflineDataset.split_episodes`: its metadata["holdout"]["heldout_episodes"])."""
     lengths = ds.episode_lengths.double().cpu().numpy()
-    f = np.repeat(np.asarray(random_fractions, dtype=np.float64), episodes_per_fraction)[: len(lengths)] / 2
+    idx = np.arange(len(lengths)) if episode_indices is None else np.asarray(episode_indices, dtype=np.int64)
+    f = np.asarray(random_fractions, dtype=np.float64)[idx // episodes_per_fraction] / 2
     with np.errstate(divide="ignore", invalid="ignore"):
         h = np.nan_to_num(-(f * np.log(f) + (1 - f) * np.log(1 - f)))  # H(0) = 0 (the heuristic alone)
     return float((h * lengths).sum() / lengths.sum())
@@ -372,24 +376,94 @@ def plot_q_curves(ax, runs: dict[str, Sequence[RunResult]], metric: str = "q_max
     ax.grid(alpha=0.3)
 
 
-def plot_dt_losses(logs: dict[int, dict], floor: dict[int, float], loss_fresh: dict[int, float], path) -> Any:
-    """Lesson 4's training-loss figure: each seed's logged action loss (smoothed over 3 windows), log 2, the
-    floor on fresh episodes (`mixed_quality_loss_floor`, mean over seeds) and each seed's final loss on them."""
+def dt_dial(models: dict[int, Any], datasets: dict[int, OfflineDataset], best: dict[int, float],
+            targets: dict[str, float], seeds: Sequence[int], episodes: int) -> tuple[dict[str, list[float]],
+                                                                                 dict[str, list[list[float]]]]:
+    """Lesson 4's return dial: each seed's DT asked for f x its data's best return, for every (name, f) of
+    `targets`, on the same `episodes` evaluation episodes per seed (seed 50,000 + seed). Returns (per target
+    each seed's mean achieved return, per target each seed's episode returns)."""
+    from offline_rl.data import DatasetSpec
+    from offline_rl.evaluation import evaluate
+
+    means: dict[str, list[float]] = {name: [] for name in targets}
+    returns: dict[str, list[list[float]]] = {name: [] for name in targets}
+    for seed in seeds:
+        env_fn = DatasetSpec.from_dataset(datasets[seed]).make_env
+        for name, f in targets.items():
+            r = evaluate(models[seed].policy(target_return=f * best[seed]), env_fn, episodes=episodes,
+                         num_envs=episodes, seed=50_000 + seed).returns
+            means[name].append(float(r.mean()))
+            returns[name].append(r.tolist())
+    return means, returns
+
+
+def dial_rises(means: dict[str, list[float]], names: Sequence[str]) -> tuple[bool, str]:
+    """Whether the mean achieved return rises over the first three targets (low < medium < at the best) and is
+    higher at the best than at the low target in every seed; and the numbers, as a sentence."""
+    mean = {k: float(np.mean(v)) for k, v in means.items()}
+    per_seed = np.array([means[k] for k in names[:3]])  # (3 targets up to the best, seeds)
+    ok = bool(mean[names[0]] < mean[names[1]] < mean[names[2]] and (per_seed[2] > per_seed[0]).all())
+    return ok, (f"mean achieved over {per_seed.shape[1]} seeds: low {mean[names[0]]:.0f}, medium "
+                f"{mean[names[1]]:.0f}, at the best {mean[names[2]]:.0f}; at the best vs low per seed "
+                f"{per_seed[2].round(0)} vs {per_seed[0].round(0)}")
+
+
+def plot_dt_dial(path, targets: dict[str, float], means: dict[str, dict[str, list[float]]], best: dict[int, float],
+                 seeds: Sequence[int], episodes: int) -> Any:
+    """Lesson 4's return dial: achieved against requested return, both in units of each seed's data best, a
+    point per seed and a mean line per model (`means`: {"kept": dt_dial's means, "last": ...})."""
+    from offline_rl import plotting
+
+    fig, ax = plotting.new_figure(width=7.5)
+    xs = np.array(list(targets.values()))
+    bests = np.array([best[s] for s in seeds])
+    for model, per_target in means.items():
+        ys = np.array([per_target[k] for k in targets]).T / bests[:, None]  # (seeds, targets)
+        for i, s in enumerate(seeds):
+            ax.plot(xs, ys[i], "o" if model == "kept" else "x", color=f"C{i}", alpha=0.8, ms=5,
+                    label=f"seed {s}, the {model} model (data's best {best[s]:.0f})")
+        ax.plot(xs, ys.mean(0), "-" if model == "kept" else "--", color="k", lw=1.5,
+                label=f"the {model} model: mean over {len(seeds)} seeds")
+    ax.plot([0, xs.max()], [0, xs.max()], ls=":", color="gray", label="achieved = requested")
+    ax.axhline(1.0, ls="--", color="C3", lw=1.2, label="the data's best return")
+    ax.set_xlabel("requested return / the data's best return")
+    ax.set_ylabel("achieved return / the data's best return")
+    ax.set_ylim(0, 2.1)
+    ax.set_title(f"Requested vs achieved ({episodes} episodes a point)")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax.grid(alpha=0.3)
+    return plotting.save(fig, path)
+
+
+def plot_dt_losses(logs: dict[int, dict], floor: dict[int, float], chosen: dict[int, int],
+                   loss_fresh: dict[str, dict[int, float]], path) -> Any:
+    """Lesson 4's loss figure: each seed's training-batch loss (smoothed over 3 windows, solid) and its loss on
+    the held-out episodes (dashed, dropout off), the step where that was lowest (a triangle: the model kept),
+    log 2, the floor of the held-out episodes (`mixed_quality_loss_floor`, mean over seeds), and the loss on
+    fresh episodes of the kept model and of the last one (`loss_fresh["kept"]`, `["last"]`: circles, crosses)."""
     from offline_rl import plotting
     from offline_rl.training import smooth
 
-    fig, ax = plotting.new_figure(width=6.5)
+    fig, ax = plotting.new_figure(width=7.0)
     seeds = list(logs)
     steps = logs[seeds[0]]["steps"]
     for i, s in enumerate(seeds):
-        ax.plot(steps, smooth(logs[s]["metrics"]["loss_action"], 3), color=f"C{i}", lw=1.2, label=f"seed {s}")
+        m = logs[s]["metrics"]
+        ax.plot(steps, smooth(m["loss_action"], 3), color=f"C{i}", lw=1.2, label=f"seed {s}: training batches")
+        ax.plot(steps, m["heldout_loss_action"], color=f"C{i}", lw=1.2, ls="--", label=f"seed {s}: held-out episodes")
+        k = steps.index(chosen[s])
+        ax.plot([chosen[s]], [m["heldout_loss_action"][k]], "v", color=f"C{i}", ms=8)
+    ax.plot([], [], "v", color="gray", label="lowest held-out loss: the model kept")
     ax.axhline(float(np.log(2)), ls="--", lw=1, color="gray", label="log 2 (a coin flip)")
-    ax.axhline(float(np.mean(list(floor.values()))), ls=":", lw=1.2, color="k", label="floor on fresh episodes")
-    ax.scatter([steps[-1]] * len(seeds), [loss_fresh[s] for s in seeds], color=[f"C{i}" for i in range(len(seeds))],
-               marker="x", zorder=4, label="loss on fresh episodes (end)")
+    ax.axhline(float(np.mean(list(floor.values()))), ls=":", lw=1.2, color="k", label="floor on held-out episodes")
+    colors = [f"C{i}" for i in range(len(seeds))]
+    ax.scatter([chosen[s] for s in seeds], [loss_fresh["kept"][s] for s in seeds], color=colors, marker="o",
+               facecolors="none", zorder=4, label="fresh episodes, the model kept")
+    ax.scatter([steps[-1]] * len(seeds), [loss_fresh["last"][s] for s in seeds], color=colors, marker="x", zorder=4,
+               label="fresh episodes, the last model")
     ax.set_xlabel("training step")
     ax.set_ylabel("action loss (cross-entropy, nats)")
-    ax.set_title(f"Decision Transformer training loss ({steps[-1]} steps)")
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax.set_title(f"DT loss: training vs held out ({steps[-1]} steps)")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     ax.grid(alpha=0.3)
     return plotting.save(fig, path)

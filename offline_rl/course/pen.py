@@ -34,6 +34,7 @@ from offline_rl.runs import RunConfig
 HUMAN_ID = "D4RL/pen/human-v2"        # the reference tutorial's data (downloadable when online)
 MIXED_ID = "dapg/pen/mixed-v0"        # 25 expert + 75 medium episodes, shuffled (a local stand-in set)
 EXPERT_ID = "dapg/pen/expert-25ep-v0"  # 25 expert episodes, the size of pen-human (a local stand-in set)
+SWITCH_ID = "dapg/pen/switch-v0"       # every episode alternates expert and medium segments (a local stand-in set)
 TUTORIAL_SCORE = 1872.69               # the tutorial's result: a raw return over 200-step episodes
 # The tutorial's protocol: 50k iterations, 20 evaluation episodes every 1,000, 100 final episodes.
 PROTOCOL: dict[str, int] = {"steps": 50_000, "eval_every": 1000, "eval_episodes": 20, "final_episodes": 100}
@@ -46,7 +47,10 @@ SWEEP_BETAS: tuple[float, ...] = (0.03, 0.3, 3.0)
 WEIGHT_BETAS: tuple[float, ...] = (0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
 SWEEP_EXPECTILES: tuple[float, ...] = (0.7, 0.9)
 SWEEP_PROTOCOL: dict[str, int] = {"steps": 10_000, "eval_every": 0, "eval_episodes": 20, "final_episodes": 100}
-DT_PRESET, DT_STEPS = "small", 3000  # the DT on the pen (embedding 64, 2 layers: a third of the default's cost)
+# The DT on the pen: preset small (embedding 64, 2 layers: a third of the default's cost), 700 steps: the median
+# over the three pen sets of the step where its loss on held-out episodes was lowest (bench/bench_pen_datasets.py,
+# bench/results/pen_datasets.json's dt_protocol; tests/test_lesson5.py checks that the two agree).
+DT_PRESET, DT_STEPS = "small", 700
 TOP_FRACTION = 0.25  # the "best quarter" of the episodes by return (mixed-v0: 25 of its 100 are the expert's)
 
 ROW_KEYS = ("algo", "preset", "overrides", "seed", "final_normalized_score", "final_return_mean",
@@ -58,11 +62,12 @@ def run_config(algo: str, dataset: str, out: str | os.PathLike, seed: int = 0, p
                minari_path: str | os.PathLike | None = None, steps: int = PROTOCOL["steps"],
                eval_every: int = PROTOCOL["eval_every"], eval_episodes: int = PROTOCOL["eval_episodes"],
                final_episodes: int = PROTOCOL["final_episodes"], overrides: dict[str, Any] | None = None,
-               device: str = "cpu", checkpoint_every: int = 5000) -> RunConfig:
+               device: str = "cpu", checkpoint_every: int = 5000, holdout: float = 0.0) -> RunConfig:
     """One run of the lesson (what `train_run` trains; `.argv()` is the `offline-rl train` command of it)."""
     return RunConfig(algo, dataset, out=str(out), steps=steps, seed=seed, preset=preset, overrides=overrides or {},
                      minari_path=minari_path, eval_every=eval_every, eval_episodes=eval_episodes,
-                     final_episodes=final_episodes, device=device, checkpoint_every=min(checkpoint_every, steps))
+                     final_episodes=final_episodes, device=device, checkpoint_every=min(checkpoint_every, steps),
+                     holdout=holdout)
 
 
 def train_argv(*args: Any, **kwargs: Any) -> list[str]:
@@ -72,13 +77,15 @@ def train_argv(*args: Any, **kwargs: Any) -> list[str]:
 
 def _same_run(run_args: dict, argv_args: dict) -> bool:
     keys = ("dataset", "preset", "steps", "seed", "eval_every", "eval_episodes", "final_episodes")
-    return all(run_args.get(k) == argv_args.get(k) for k in keys)
+    return (all(run_args.get(k) == argv_args.get(k) for k in keys)
+            and run_args.get("holdout", 0.0) == argv_args.get("holdout", 0.0))  # older run.json: none held out
 
 
 def train_run(algo: str, dataset: str, out: str, seed: int = 0, preset: str | None = None,
               minari_path: str | None = None, steps: int = PROTOCOL["steps"], eval_every: int = PROTOCOL["eval_every"],
               eval_episodes: int = PROTOCOL["eval_episodes"], final_episodes: int = PROTOCOL["final_episodes"],
-              overrides: dict[str, Any] | None = None, device: str = "cpu", reuse: bool = True) -> dict[str, Any]:
+              overrides: dict[str, Any] | None = None, device: str = "cpu", reuse: bool = True,
+              holdout: float = 0.0) -> dict[str, Any]:
     """Train one run (`offline_rl.runs.train_run`, what `offline-rl train` runs) into `out` and return its
     `record_row`.
 
@@ -89,10 +96,10 @@ def train_run(algo: str, dataset: str, out: str, seed: int = 0, preset: str | No
     """
     out_path = Path(out)
     config = run_config(algo, dataset, out, seed, preset, minari_path, steps, eval_every, eval_episodes,
-                        final_episodes, overrides, device)
+                        final_episodes, overrides, device, holdout=holdout)
     config.overwrite = True
     wanted = {"dataset": dataset, "preset": preset, "steps": steps, "seed": seed, "eval_every": eval_every,
-              "eval_episodes": eval_episodes, "final_episodes": final_episodes}
+              "eval_episodes": eval_episodes, "final_episodes": final_episodes, "holdout": holdout}
     summary, run_file = out_path / "summary.json", out_path / "run.json"
     done = False
     if reuse and summary.exists():
@@ -145,6 +152,11 @@ def record_row(run_dir: str | os.PathLike, algo: str, preset: str | None = None,
            "q_mean_final": (s["curves"]["metrics"].get("q_mean") or [None])[-1],
            "wall_seconds": json.loads(wall_file.read_text())["wall_seconds"] if wall_file.exists() else None,
            "dir": str(run_dir)}
+    if s.get("holdout"):  # trained with episodes held out (`train --holdout`): the split and the lowest loss
+        row["holdout"] = {k: v for k, v in s["holdout"].items() if k != "heldout_episodes"}
+        curves = s["curves"]["metrics"]
+        row["heldout_curve"] = {"steps": s["curves"]["steps"],
+                                **{k: v for k, v in curves.items() if k.startswith(("heldout_", "loss"))}}
     return row
 
 
@@ -388,8 +400,8 @@ def sweep_grid(rows: Sequence[dict], steps: int | None) -> dict[tuple[float, flo
     return grid
 
 
-__all__ = ["HUMAN_ID", "MIXED_ID", "EXPERT_ID", "TUTORIAL_SCORE", "PROTOCOL", "SWEEP_PROTOCOL", "SWEEP_BETAS",
-           "SWEEP_EXPECTILES", "WEIGHT_BETAS", "TOP_FRACTION", "NO_DATA_MESSAGE", "choose_dataset", "train_argv",
-           "train_run", "record_row", "load_agent", "top_episodes", "normalized", "value_references",
+__all__ = ["HUMAN_ID", "MIXED_ID", "EXPERT_ID", "SWITCH_ID", "TUTORIAL_SCORE", "PROTOCOL", "SWEEP_PROTOCOL",
+           "SWEEP_BETAS", "SWEEP_EXPECTILES", "WEIGHT_BETAS", "TOP_FRACTION", "NO_DATA_MESSAGE", "choose_dataset",
+           "train_argv", "train_run", "record_row", "load_agent", "top_episodes", "normalized", "value_references",
            "advantage_weights_on_data", "weight_split", "weights_at_betas", "weight_stats_of_run", "dataset_facts",
            "write_record", "read_record", "select", "merge_seeds", "select_all", "sweep_grid", "mean_std"]

@@ -40,6 +40,12 @@ def lesson_options(dataset: str | None = None, minari_path: str | None = None) -
     extra.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds trained here (default: --seed)")
     extra.add_argument("--from", dest="record", default="auto", metavar="FILE",
                        help="bench record to read the seeds, DT and sweep not run here from ('none': read nothing)")
+    extra.add_argument("--datasets-from", dest="datasets_record", default="auto", metavar="FILE",
+                       help="the three-dataset record (auto: bench/results/pen_datasets.json, not read when quick; "
+                            "'none': read nothing)")
+    extra.add_argument("--sweep-from", dest="sweep_record", default="auto", metavar="FILE",
+                       help="the beta x tau sweep record (auto: bench/results/pen_sweep.json, not read when quick; "
+                            "'none': read nothing)")
     extra.add_argument("--with-dt", action="store_true", help="also train the Decision Transformer here (slow)")
     extra.add_argument("--fresh", action="store_true", help="retrain runs already finished in OUT/runs")
     extra.add_argument("--workers", type=int, default=None, help="runs trained at once (default: one per core)")
@@ -348,8 +354,8 @@ def data_levels(facts: dict[str, Any]) -> dict[str, float]:
 
 def report_scores(report: LessonReport, table: dict[str, dict], lo: dict[str, float], dataset_id: str,
                   minari_path: str | None, noise: bool) -> None:
-    """How much of the expert part each method recovers, and (3 seeds of each) the two claims: IQL beats BC
-    by more than the seed spread, and IQL beats the data's mean episode."""
+    """How much of the expert part each method recovers (0: like the rest of the data, 1: like the expert); the
+    claims about which method wins are the three-dataset table's (`report_datasets`)."""
     if not ("iql" in table and "bc" in table and not noise):
         return
     i, b = table["iql"], table["bc"]
@@ -371,43 +377,117 @@ def report_scores(report: LessonReport, table: dict[str, dict], lo: dict[str, fl
     print(f"the data's levels (normalized): the rest {lo['rest']:.1f}, its mean episode {lo['data']:.1f}, its best "
           f"quarter {lo['top']:.1f}, the expert {expert_level:.1f} ({expert_src}). Share of the way from the rest to "
           "the expert: " + ", ".join(f"{table[k]['name']} {100 * g:.1f}%" for k, g in recovered.items()))
-    if n >= 3:
-        report.claim(f"IQL's final normalized score exceeds BC's by more than the seed spread (mean - std of IQL > "
-                     f"mean + std of BC, {len(i['scores'])} and {len(b['scores'])} seeds, {i['steps']} iterations)",
-                     i["mean"] - i["std"] > b["mean"] + b["std"],
-                     f"IQL {i['mean']:.1f} +- {i['std']:.1f}, BC {b['mean']:.1f} +- {b['std']:.1f}")
-        report.claim(f"IQL beats the data's mean episode (mean over {len(i['scores'])} seeds > "
-                     f"{lo['data']:.1f}, {i['steps']} iterations)", i["mean"] > lo["data"],
-                     f"IQL {i['mean']:.1f} +- {i['std']:.1f}; the best quarter's episodes score {lo['top']:.1f}")
-    else:
-        print(f"(the IQL-versus-BC claim needs 3 seeds of each; {n} here. Train more with --seeds 0 1 2, or read "
-              "them from a record with --from FILE)")
+    if n < 3:
+        print(f"({n} seed(s) of each here: section 5's three-dataset table has 3 of each)")
 
 
-def read_expert_standin(report: LessonReport, quick: bool) -> None:
-    """The reproduction of the tutorial's protocol on expert data: the expert stand-in record
-    bench/results/iql_pen.json, printed and recorded when it is there (not `quick`)."""
-    expert_rec = REPO_ROOT / "bench" / "results" / "iql_pen.json"
-    if quick or not expert_rec.exists():
+# ---------------------------------------------------------------------- section 5: three datasets, one question
+DATASETS_RECORD = REPO_ROOT / "bench" / "results" / "pen_datasets.json"
+METHOD_ORDER = ("BC", "%BC", "IQL", "DT")
+# The lesson's rule, as claims fixed before the numbers: per dataset, the method it predicts no other beats,
+# and the pairs it predicts (A, B, A beats B?). expert: imitation is optimal; mixed-v0: filtering whole episodes
+# by return finds the good ones; switch-v0: only per-step credit assignment (a value function) can tell the
+# good steps of an episode from its bad ones. The DT, asked for the best return, is a filter too.
+PREDICTIONS = {
+    pen.EXPERT_ID: {"unbeaten": "BC", "pairs": [("IQL", "BC", False), ("DT", "%BC", False)]},
+    pen.MIXED_ID: {"unbeaten": "%BC", "pairs": [("%BC", "BC", True), ("IQL", "%BC", False), ("DT", "%BC", False)]},
+    pen.SWITCH_ID: {"unbeaten": "IQL", "pairs": [("IQL", "%BC", True), ("DT", "%BC", False)]},
+}
+
+
+def beats(a: dict, b: dict) -> bool:
+    """A beats B beyond the seed spread: mean(A) - std(A) > mean(B) + std(B) (the record's rule)."""
+    return a["mean"] - a["std"] > b["mean"] + b["std"]
+
+
+def _scores_text(ms: dict[str, dict], names: Sequence[str]) -> str:
+    return ", ".join(f"{m} {ms[m]['mean']:.1f} +- {ms[m]['std']:.1f}" for m in names)
+
+
+def record_path(option: str, default: Path, quick: bool) -> Path | None:
+    """The record an option names: a file; "auto": `default` when it exists and the run is not quick; "none"."""
+    if option == "none":
+        return None
+    if option == "auto":
+        return default if not quick and default.exists() else None
+    return Path(option)
+
+
+def read_datasets_record(report: LessonReport, option: str, quick: bool) -> dict | None:
+    """The three-dataset record (`--datasets-from`; bench/results/pen_datasets.json, written by
+    bench/bench_pen_datasets.py), printed as a table; None when there is none to read (said, with how to make it)."""
+    path = record_path(option, DATASETS_RECORD, quick)
+    if path is None:
+        print("(quick run: the three-dataset record is not read)" if quick and option == "auto" else
+              f"no three-dataset record read ({DATASETS_RECORD} is made by `python bench/bench_pen_datasets.py "
+              "--minari-path DIR`)")
+        report.add("datasets_record", None)
+        return None
+    rec = json.loads(path.read_text())
+    p, dp = rec["protocol"], rec.get("dt_protocol") or {}
+    print(f"read from {path} (`{rec['command']}`): final normalized score, {p['final_episodes']} episodes after "
+          f"{p['steps']} iterations (the DT: {dp.get('steps')} steps, the budget of its lowest held-out loss), mean "
+          f"+- std over seeds {rec['seeds']}; %BC clones the best {rec['top_fraction']:g} of the episodes")
+    for d, ms in rec["summary"].items():
+        levels = rec.get("data", {}).get(d, {})
+        print(f"  {d:<26}" + "".join(f" {m} {ms[m]['mean']:5.1f} +- {ms[m]['std']:4.1f} |" for m in METHOD_ORDER
+                                     if m in ms)
+              + (f" data mean {levels['normalized_mean']:.1f}, best quarter {levels['top_normalized_mean']:.1f}"
+                 if levels else ""))
+    report.add("datasets_record", {"file": str(path), "command": rec["command"], "summary": rec["summary"],
+                                   "protocol": p, "dt_protocol": dp, "data": rec.get("data")})
+    return rec
+
+
+def report_datasets(report: LessonReport, rec: dict | None) -> None:
+    """Per dataset: the method no other beats (the best beyond the spread, when there is one) and the claims of
+    `PREDICTIONS`, each with its numbers."""
+    if rec is None:
         return
-    er = json.loads(expert_rec.read_text())
-    q = er.get("quality", {})
-    if "iql/tutorial" in q and "bc/tutorial" in q:
-        ei, eb = q["iql/tutorial"]["final_normalized_score"], q["bc/tutorial"]["final_normalized_score"]
-        print(f"the tutorial's protocol on the expert stand-in {er['dataset']} (read from {expert_rec}): IQL "
-              f"{ei['mean']:.1f} +- {ei['std']:.1f}, BC {eb['mean']:.1f} +- {eb['std']:.1f} ({ei['n']} seeds): on "
-              "expert data copying is as good as anything")
-        report.add("expert_standin_record", {"dataset": er["dataset"], "iql": ei, "bc": eb, "file": str(expert_rec)})
+    for d, ms in rec["summary"].items():
+        name = d.split("/")[-1]
+        unbeaten = [m for m in ms if not any(beats(ms[o], ms[m]) for o in ms if o != m)]
+        best = [m for m in ms if all(beats(ms[m], ms[o]) for o in ms if o != m)]
+        print(f"{name}: not beaten by any other: {', '.join(unbeaten)}; best beyond the seed spread: "
+              f"{best[0] if best else 'none'}")
+        report.add(f"best_beyond_spread_{name}", best[0] if best else None)
+        pred = PREDICTIONS.get(d)
+        if pred is None:
+            continue
+        u = pred["unbeaten"]
+        if u in ms:
+            report.claim(f"{name}: no method beats {u} beyond the seed spread ({ms[u]['n']} seeds)", u in unbeaten,
+                         _scores_text(ms, [m for m in METHOD_ORDER if m in ms]))
+        for a, b, expected in pred["pairs"]:
+            if a in ms and b in ms:
+                verb = "beats" if expected else "does not beat"
+                report.claim(f"{name}: {a} {verb} {b} beyond the seed spread", beats(ms[a], ms[b]) == expected,
+                             _scores_text(ms, [a, b]))
 
 
-def plot_scores(path: Path, table: dict[str, dict], dataset_id: str, steps: int, lo: dict[str, float]) -> Path:
-    """Each method's final scores over seeds (a bar and a dot per seed) against the data's levels."""
-    fig, ax = plotting.new_figure(width=6.0)
-    plotting.bars(ax, {f"{v['name']}\n(n={len(v['scores'])})": v["scores"] for v in table.values()},
-                  ylabel="final normalized score (x100)",
-                  title=f"{dataset_id}: final score over seeds ({steps} iterations)",
-                  hlines={"data's mean episode": lo["data"], "best quarter of the episodes": lo["top"]})
-    ax.set_xlabel("method (n = seeds; dots: one seed each)")
+def plot_datasets(path: Path, rec: dict) -> Path:
+    """One panel per dataset: each method's final scores (a bar, a dot per seed) against the data's mean episode
+    and its best quarter; the title names every bar's budget."""
+    datasets = list(rec["summary"])
+    fig, axes = plotting.new_figure(ncols=len(datasets), width=4.0)
+    axes = np.atleast_1d(axes)
+    for ax, d in zip(axes, datasets):
+        ms, levels = rec["summary"][d], rec.get("data", {}).get(d, {})
+        plotting.bars(ax, {m: ms[m]["values"] for m in METHOD_ORDER if m in ms}, ylabel="final normalized score",
+                      title=d.split("/")[-1],
+                      hlines={"data's mean episode": levels["normalized_mean"],
+                              "its best quarter": levels["top_normalized_mean"]} if levels else None)
+    dp = rec.get("dt_protocol") or {}
+    fig.suptitle(f"The pen, three datasets: BC, %BC, IQL after {rec['protocol']['steps']} iterations, the DT after "
+                 f"{dp.get('steps')} steps; {len(rec['seeds'])} seeds (dots), bars at the mean +- std; one y range "
+                 "for every panel", fontsize=9)
+    levels = [v for d in datasets for k, v in rec.get("data", {}).get(d, {}).items()
+              if k in ("normalized_mean", "top_normalized_mean")]
+    top = max([max(max(v["values"]) for v in ms.values()) for ms in rec["summary"].values()] + levels)
+    for ax in axes:
+        ax.set_ylim(min(0.0, ax.get_ylim()[0]), top * 1.35)  # headroom for the legend above the lines
+        if ax.get_legend() is not None:  # each panel's own levels, inside it: the panels sit side by side
+            ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
     return plotting.save(fig, path)
 
 
@@ -517,73 +597,90 @@ def report_weights(report: LessonReport, wts: Weights, quick: bool, noise: bool)
 
 
 # ---------------------------------------------------------------------- section 7: the beta x tau sweep
-def report_sweep(report: LessonReport, record: dict | None,
-                 record_path: Path | None) -> tuple[dict[tuple[float, float], dict[str, Any]], dict[str, Any]]:
-    """The record's sweep by (beta, tau), printed and recorded. Returns (the grid, the sweep's protocol)."""
-    sp = (record or {}).get("sweep_protocol", {})
-    grid = pen.sweep_grid((record or {}).get("runs", []), sp.get("steps"))
-    if not grid:
-        print("no sweep to read (give --from bench/results/pen_mixed.json, made by `python bench/bench_iql_pen.py "
-              "--mixed`)")
-        return grid, sp
-    print(f"the sweep, read from {record_path} ({sp}):")
-    for (beta, tau), g in grid.items():
-        w = g["top_weight_share"]
-        share = "" if w is None else f"; best quarter's weight share {100 * w:.0f}%"
-        print(f"  beta {beta:>4g}, tau {tau:g}: normalized {g['mean']:6.1f} +- {g['std']:4.1f} ({len(g['scores'])} "
-              f"seed(s)){share}")
-    report.add("sweep", {f"beta={b:g},tau={t:g}": g for (b, t), g in grid.items()})
-    report.add("sweep_protocol", sp)
-    return grid, sp
+SWEEP_RECORD = REPO_ROOT / "bench" / "results" / "pen_sweep.json"
+TUTORIAL_CELL = (3.0, 0.7)  # the tutorial's (beta, tau)
 
 
-def plot_sweep(path: Path, grid: dict[tuple[float, float], dict[str, Any]], record: dict, sp: dict[str, Any],
-               lo: dict[str, float], split: dict[str, float]) -> Path:
-    """The sweep's final scores by beta for each tau (with BC at the same budget and the data's mean), and
-    the best quarter's share of the actor's weight."""
+def read_sweep(report: LessonReport, option: str, quick: bool
+               ) -> tuple[dict[tuple[float, float], dict[str, Any]], dict | None]:
+    """The sweep record (`--sweep-from`; bench/results/pen_sweep.json, written by bench/bench_pen_sweep.py): the
+    grid {(beta, tau): cell} printed and recorded, and the record; ({}, None) when there is none to read."""
+    path = record_path(option, SWEEP_RECORD, quick)
+    if path is None:
+        print("(quick run: the sweep record is not read)" if quick and option == "auto" else
+              f"no sweep record read ({SWEEP_RECORD} is made by `python bench/bench_pen_sweep.py --minari-path DIR`)")
+        return {}, None
+    rec = json.loads(path.read_text())
+    grid = {(c["beta"], c["expectile"]): c for c in rec["cells"].values()}
+    p = rec["protocol"]
+    print(f"the sweep, read from {path} (`{rec['command']}`): {rec['dataset']}, {p['steps']} iterations, "
+          f"{p['final_episodes']} final episodes, the seeds of a cell stacked in one process:")
+    for (beta, tau), c in sorted(grid.items()):
+        print(f"  beta {beta:>4g}, tau {tau:g}: normalized {c['mean']:6.1f} +- {c['std']:4.1f} (seeds "
+              f"{', '.join(f'{v:.1f}' for v in c['values'])}); best quarter's weight share "
+              f"{100 * c['top_weight_share']:.0f}%")
+    report.add("sweep", {f"beta={b:g},tau={t:g}": c for (b, t), c in grid.items()})
+    report.add("sweep_protocol", {**p, "file": str(path), "command": rec["command"]})
+    return grid, rec
+
+
+def plot_sweep(path: Path, grid: dict[tuple[float, float], dict[str, Any]], rec: dict,
+               bc_levels: dict[str, dict] | None, lo: dict[str, float], split: dict[str, float]) -> Path:
+    """The sweep's final scores by beta for each tau, with BC and %BC at the same budget (the three-dataset
+    record's, when given) and the data's mean; and the best quarter's share of the actor's weight."""
+    betas, taus = sorted({b for b, _ in grid}), sorted({t for _, t in grid})
     fig, axes = plotting.new_figure(ncols=2, width=5.0)
-    for j, tau in enumerate(pen.SWEEP_EXPECTILES):
-        cells = [(b, grid[(b, tau)]) for b in pen.SWEEP_BETAS if (b, tau) in grid]
-        axes[0].errorbar([b for b, _ in cells], [g["mean"] for _, g in cells], yerr=[g["std"] for _, g in cells],
-                         marker="o", capsize=3, color=f"C{j}", label=f"IQL, tau {tau:g}")
-        shares = [(b, g["top_weight_share"]) for b, g in cells if g["top_weight_share"] is not None]
-        axes[1].plot([b for b, _ in shares], [100 * x for _, x in shares], marker="o", color=f"C{j}",
-                     label=f"tau {tau:g}")
-    sweep_bc = pen.select(record["runs"], "bc", {}, steps=sp.get("steps"))
-    if sweep_bc:
-        axes[0].axhline(pen.mean_std([r["final_normalized_score"] for r in sweep_bc])[0], ls="--", color="gray",
-                        label="BC, same budget")
+    for j, tau in enumerate(taus):
+        cells = [(b, grid[(b, tau)]) for b in betas if (b, tau) in grid]
+        axes[0].errorbar([b for b, _ in cells], [c["mean"] for _, c in cells], yerr=[c["std"] for _, c in cells],
+                         marker="o", capsize=3, color=f"C{j}", label=f"IQL, tau {tau:g} (mean +- std)")
+        for b, c in cells:
+            axes[0].scatter([b] * len(c["values"]), c["values"], color=f"C{j}", s=8, alpha=0.6)
+        axes[1].plot([b for b, _ in cells], [100 * c["top_weight_share"] for _, c in cells], marker="o",
+                     color=f"C{j}", label=f"tau {tau:g}")
+    for (name, style) in (("BC", "--"), ("%BC", "-.")):
+        if bc_levels and name in bc_levels:
+            axes[0].axhline(bc_levels[name]["mean"], ls=style, color="gray", label=f"{name}, same budget")
     axes[0].axhline(lo["data"], ls=":", color="k", label="data's mean episode")
     axes[1].axhline(100 * split["top_fraction_of_data"], ls=":", color="k", label="its share of the transitions")
-    for ax, ylabel, title in ((axes[0], "final normalized score (x100)", f"IQL after {sp.get('steps')} iterations"),
+    steps = rec["protocol"]["steps"]
+    for ax, ylabel, title in ((axes[0], "final normalized score", f"IQL after {steps} iterations, 3 seeds a cell"),
                               (axes[1], "% of the actor's total weight", "weight on the best quarter")):
         ax.set_xscale("log")
-        ax.set_xticks(list(pen.SWEEP_BETAS), [f"{b:g}" for b in pen.SWEEP_BETAS])
+        ax.set_xticks(betas, [f"{b:g}" for b in betas])
         ax.minorticks_off()
         ax.set(xlabel="beta (inverse temperature, log scale)", ylabel=ylabel, title=title)
         ax.legend(fontsize=7)
     return plotting.save(fig, path)
 
 
-def report_sweep_claims(report: LessonReport, grid: dict[tuple[float, float], dict[str, Any]], record: dict,
-                        sp: dict[str, Any]) -> None:
-    """The sweep's best cell, and the claim that beta only moves the actor: at one tau and seed the critic
-    ends the same whatever beta (it can fail: a loss that let the actor's weights reach Q or V would show)."""
+def report_sweep_claims(report: LessonReport, grid: dict[tuple[float, float], dict[str, Any]], rec: dict) -> None:
+    """Which cells differ beyond the seed spread; the claim that no cell beats the tutorial's; and the claim
+    that beta only moves the actor (at one tau and seed the critic ends the same whatever beta; it can fail: a
+    loss that let the actor's weights reach Q or V would show)."""
+    apart = [k for k, v in rec["comparisons"].items() if v]
+    print("cells apart beyond the seed spread: " + (", ".join(apart) if apart else "none: every difference is "
+                                                   "inside the spread of 3 seeds"))
+    report.add("sweep_apart", apart)
     best = max(grid, key=lambda k: grid[k]["mean"])
     report.add("sweep_best", {"beta": best[0], "expectile": best[1], **grid[best]})
-    print(f"best of the sweep: beta {best[0]:g}, tau {best[1]:g} ({grid[best]['mean']:.1f}); with "
-          f"{min(len(g['scores']) for g in grid.values())} seed(s) a cell, differences smaller than the table's "
-          "seed spread are noise")
-    q_ends = {}
-    for r in pen.select_all(record["runs"], "iql", steps=sp.get("steps")):
-        if "beta" in (r.get("overrides") or {}) and r.get("q_mean_final") is not None:
+    if TUTORIAL_CELL in grid:
+        t = grid[TUTORIAL_CELL]
+        beaten = [k for k, c in grid.items() if k != TUTORIAL_CELL and beats(c, t)]
+        report.claim("no (beta, tau) cell beats the tutorial's (3, 0.7) beyond the seed spread", not beaten,
+                     f"tutorial {t['mean']:.1f} +- {t['std']:.1f}; best cell beta {best[0]:g}, tau {best[1]:g}: "
+                     f"{grid[best]['mean']:.1f} +- {grid[best]['std']:.1f}"
+                     + (f"; beating it: {beaten}" if beaten else ""))
+    q_ends: dict[tuple[float, int], list[float]] = {}
+    for r in rec["runs"]:
+        if r.get("q_mean_final") is not None:
             q_ends.setdefault((r["overrides"]["expectile"], r["seed"]), []).append(r["q_mean_final"])
     groups = {k: v for k, v in q_ends.items() if len(v) > 1}
     if groups:
         same = all(max(v) - min(v) <= 1e-6 * max(1.0, abs(max(v))) for v in groups.values())
         report.claim("beta only moves the actor: the sweep's runs at one tau and seed end with the same q_mean",
                      same, "; ".join(f"tau {t:g} seed {s_}: q_mean {', '.join(f'{x:.4f}' for x in v)}"
-                                     for (t, s_), v in groups.items()))
+                                     for (t, s_), v in sorted(groups.items())))
 
 
 # ---------------------------------------------------------------------- section 8: the final score

@@ -1,0 +1,98 @@
+"""Held-out episodes: `OfflineDataset.split_episodes`, `train --holdout F` and the held-out loss it logs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+import torch
+
+from offline_rl import runs
+from offline_rl.algos import decision_transformer as dt
+from offline_rl.cli import build_parser, main
+from offline_rl.collect import collect
+from offline_rl.data import DatasetSpec, OfflineDataset, write_minari
+from offline_rl.runs import RunConfig, RunSetupError
+
+
+@pytest.fixture(scope="module")
+def minari_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("minari")
+    c = collect("CartPole-v1", episodes=10, seed=0, env_kwargs={"max_episode_steps": 40})
+    env = gym.make("CartPole-v1", max_episode_steps=40)
+    write_minari("tiny/holdout-v0", c.episodes, env=env.spec, minari_path=root,
+                 observation_space=env.observation_space, action_space=env.action_space)
+    return root
+
+
+def _dataset(minari_root) -> OfflineDataset:
+    return OfflineDataset.from_minari("tiny/holdout-v0", minari_path=minari_root)
+
+
+def test_split_keeps_whole_episodes_disjoint_and_depends_on_the_seed(minari_root):
+    ds = _dataset(minari_root)
+    train, held = ds.split_episodes(0.3, seed=1)
+    assert (train.n_episodes, held.n_episodes) == (7, 3)
+    assert len(train) + len(held) == len(ds)
+    picked = held.metadata["holdout"]["heldout_episodes"]
+    # every held-out episode is one of the data's, whole: its transitions in order
+    for j, i in enumerate(picked):
+        a, b = ds.episode(i), held.episode(j)
+        assert torch.equal(a["observations"], b["observations"]) and torch.equal(a["actions"], b["actions"])
+    others = [i for i in range(ds.n_episodes) if i not in picked]
+    assert torch.equal(train.episode_returns(), ds.episode_returns()[others])
+    assert ds.split_episodes(0.3, seed=1)[1].metadata["holdout"]["heldout_episodes"] == picked
+    assert any(ds.split_episodes(0.3, seed=s)[1].metadata["holdout"]["heldout_episodes"] != picked
+               for s in range(2, 6))
+    # returns-to-go still run to the end of each (whole) episode
+    assert torch.allclose(held.returns_to_go[held.episode_starts], held.episode_returns())
+
+
+@pytest.mark.parametrize("fraction", [0.0, 1.0, -0.1, 1.5])
+def test_split_refuses_a_fraction_outside_zero_one(minari_root, fraction):
+    with pytest.raises(ValueError, match="heldout_fraction must be in"):
+        _dataset(minari_root).split_episodes(fraction)
+
+
+def test_split_always_leaves_one_episode_on_each_side(minari_root):
+    ds = _dataset(minari_root)
+    assert ds.split_episodes(0.01)[1].n_episodes == 1
+    assert ds.split_episodes(0.99)[0].n_episodes == 1
+
+
+def test_heldout_loss_is_the_dataset_loss_and_leaves_training_unchanged(minari_root):
+    ds = _dataset(minari_root)
+    train, held = ds.split_episodes(0.2)
+    agent = dt.make_agent(DatasetSpec.from_dataset(train), preset="tiny", dataset=train)
+    assert agent.heldout_metrics(held) == {"heldout_loss_action": dt.dataset_loss(agent, held)}
+    assert agent.model.training  # measuring with dropout off gives the model back in training mode
+
+
+def test_train_holdout_logs_the_heldout_loss_and_names_its_lowest(minari_root, tmp_path):
+    out = tmp_path / "dt"
+    config = RunConfig("dt", "tiny/holdout-v0", out=str(out), steps=40, preset="tiny", minari_path=str(minari_root),
+                       eval_every=0, final_episodes=0, log_every=10, checkpoint_every=0, holdout=0.2)
+    result = runs.train_run(config)
+    assert result.ok
+    log, h = result.summary["curves"], result.summary["holdout"]
+    held = log["metrics"]["heldout_loss_action"]
+    assert len(held) == len(log["steps"]) == 4
+    assert h["episodes_heldout"] == 2 and h["best_loss"] == min(held) and h["final_loss"] == held[-1]
+    assert h["best_step"] == log["steps"][held.index(min(held))]
+    # the logged value is the loss of the final weights on the held-out episodes, recomputed from the folder
+    agent, _, run = runs.load_run(out)
+    _, heldout = _dataset(minari_root).split_episodes(0.2, seed=0)
+    assert dt.dataset_loss(agent, heldout) == pytest.approx(held[-1], rel=1e-5)
+    assert run["args"]["holdout"] == 0.2
+    # the command line trains the same run, and argv() names the option
+    assert "--holdout" in config.argv()
+    assert build_parser().parse_args(config.argv()).holdout == 0.2
+
+
+def test_holdout_with_an_agent_that_has_no_heldout_loss_is_a_setup_error(minari_root, tmp_path):
+    config = RunConfig("cql", "tiny/holdout-v0", out=str(tmp_path / "cql"), steps=5, minari_path=str(minari_root),
+                       holdout=0.2)
+    with pytest.raises(RunSetupError, match="held-out"):
+        runs.train_run(config)
+    assert not (tmp_path / "cql").exists()
+    with pytest.raises(SystemExit):
+        main(["train", "dt", "--dataset", "tiny/holdout-v0", "--minari-path", str(minari_root), "--holdout", "1.5"])
