@@ -147,13 +147,10 @@ def main(argv=None) -> int:
     if args.markdown:
         record = json.loads(Path(args.json).read_text())
         text = markdown(record) + f"\n\nRecord: `bench/results/pen_datasets.json` (`{record['command']}`)."
-        print(text)
-        if args.update_readme:
-            sys.path.insert(0, str(HERE))
-            from bench_speed import update_readmes
+        sys.path.insert(0, str(HERE))
+        from bench_speed import print_markdown
 
-            update_readmes(text, START, END)  # wherever the markers are
-        return 0
+        return print_markdown(text, args.update_readme, START, END)  # into every README holding the markers
     if not args.minari_path:
         p.error("--minari-path DIR (a folder of Minari datasets holding the pen sets) is required")
     from offline_rl.course import pen

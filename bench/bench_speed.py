@@ -472,6 +472,14 @@ def readme_rows(r: dict) -> str:
     return "\n".join(rows)
 
 
+def print_markdown(text: str, update: bool, start: str, end: str) -> int:
+    """A record's markdown: printed, and with `update` written between the markers (`update_readmes`); 0."""
+    print(text)
+    if update:
+        update_readmes(text, start, end)
+    return 0
+
+
 def update_readmes(text: str, start: str, end: str) -> None:
     """`update_readme` in each of bench/README.md and the repository's README.md that holds the markers."""
     for readme in (HERE / "README.md", HERE.parent / "README.md"):
