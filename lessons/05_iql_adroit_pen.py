@@ -10,8 +10,8 @@
 # two strengths: behavioural cloning (BC) copies every action, and *filtered* BC (%BC, the Decision
 # Transformer paper's control) copies only the best quarter of the episodes by return. Three datasets of
 # 100-step episodes, each recorded with the same DAPG expert and a "medium" policy (the expert's network
-# with perturbed weights: the same states, worse actions), give three answers to test
-# (`../shared/data/README.md`):
+# with perturbed weights: the same states, worse actions), give three answers to test (local stand-ins,
+# rolled out with the DAPG pen policy of aravindr93/hand_dapg; a learner online uses the public sets below):
 # - **expert** (`dapg/pen/expert-25ep-v0`, 25 expert episodes): imitation is optimal; nothing should beat BC.
 # - **mixed between episodes** (`dapg/pen/mixed-v0`, 25 expert among 75 medium episodes, shuffled, unlabelled):
 #   the return tells the good episodes from the bad ones, so %BC should be enough.
@@ -24,7 +24,7 @@
 # Public data that plays the same roles (Minari, for learners online): `D4RL/pen/expert-v2` (expert
 # demonstrations), `D4RL/pen/cloned-v2` (a BC policy's rollouts mixed with the demonstrations) and
 # `D4RL/pen/human-v2` (25 human demonstrations, the tutorial's data). CORL measured, on the D4RL v1 versions
-# (last score, about 4 seeds; `../shared/references.md` section 1.3): pen-expert BC 109.7, 10%BC 115.0, IQL
+# (last score, about 4 seeds; the corl-team/CORL README's Adroit table): pen-expert BC 109.7, 10%BC 115.0, IQL
 # 128.1, DT 116.4; pen-cloned BC 51.9, 10%BC 46.7, IQL 83.4, DT 64.4; pen-human BC 71.0, 10%BC 27.0, IQL 78.5,
 # DT 67.7. Those are other data, networks and budgets (1M steps): not numbers this lesson reproduces.
 #
@@ -265,9 +265,10 @@ pen_lesson.report_weights(report, wts, args.quick, NOISE)
 # beta -> 0 makes every weight 1: BC. A large beta copies only the actions with the largest advantage. A
 # larger tau pushes V up towards the best action seen in each state, so fewer actions count as better
 # than V. The bench trains beta 0.5 (the IQL paper's Adroit value; its config also has actor dropout 0.1,
-# left out here to change one thing at a time), 3 (the tutorial's) and 10 against tau 0.7 (the tutorial's and
-# the paper's) and 0.9, 3 seeds a cell at the tutorial's 50,000 iterations, on `dapg/pen/mixed-v0`
-# (`python bench/bench_pen_sweep.py`, bench/results/pen_sweep.json; the lesson reads it). Within one tau and
+# left out here to change one thing at a time) and 3 (the tutorial's) against tau 0.7 (the tutorial's and the
+# paper's) and 0.9, 3 seeds a cell at the tutorial's 50,000 iterations, on `dapg/pen/mixed-v0`
+# (`python bench/bench_pen_sweep.py`, bench/results/pen_sweep.json; the lesson reads whatever cells it holds:
+# `--betas 0.5 3 10` adds beta 10, about 20 minutes a cell on one core). Within one tau and
 # one seed the runs share their critic exactly (beta only enters L_pi, and the seed fixes the batches), so
 # their differences are beta's. The claims say which differences are beyond the seed spread. In the course's
 # record beta changes little at either tau, tau 0.9 ends above 0.7 at both betas (beyond the spread at beta

@@ -644,8 +644,9 @@ def plot_sweep(path: Path, grid: dict[tuple[float, float], dict[str, Any]], rec:
     axes[0].axhline(lo["data"], ls=":", color="k", label="data's mean episode")
     axes[1].axhline(100 * split["top_fraction_of_data"], ls=":", color="k", label="its share of the transitions")
     steps = rec["protocol"]["steps"]
+    axes[1].set_ylim(0, 100)  # the whole scale: the shares differ by points, and a zoom would make them look large
     for ax, ylabel, title in ((axes[0], "final normalized score", f"IQL after {steps} iterations, 3 seeds a cell"),
-                              (axes[1], "% of the actor's total weight", "weight on the best quarter")):
+                              (axes[1], "% of the actor's total weight", "weight on the best quarter (0-100%)")):
         ax.set_xscale("log")
         ax.set_xticks(betas, [f"{b:g}" for b in betas])
         ax.minorticks_off()
