@@ -407,6 +407,8 @@ def _train_seeds(config: RunConfig, seeds: list[int], recorded: dict[int, dict] 
     reason = None
     if config.compile:
         reason = "--compile: compiled runs one after another (the eager stacked step is faster than a compiled vmap)"
+    if reason is None and config.holdout:  # each seed holds out its own episodes: train_run splits and checks
+        reason = "--holdout: each seed holds out its own episodes"
     if reason is None and recorded is not None and len(recorded) < len(seeds):
         reason = f"seed(s) {[s for s in seeds if s not in recorded]} never started: they train from step 0"
     agents = samplers = spec = device = None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import pytest
 import torch
@@ -10,6 +12,7 @@ from offline_rl import runs
 from offline_rl.algos import decision_transformer as dt
 from offline_rl.cli import build_parser, main
 from offline_rl.collect import collect
+from offline_rl.course import cartpole
 from offline_rl.data import DatasetSpec, OfflineDataset, write_minari
 from offline_rl.runs import RunConfig, RunSetupError
 
@@ -96,3 +99,36 @@ def test_holdout_with_an_agent_that_has_no_heldout_loss_is_a_setup_error(minari_
     assert not (tmp_path / "cql").exists()
     with pytest.raises(SystemExit):
         main(["train", "dt", "--dataset", "tiny/holdout-v0", "--minari-path", str(minari_root), "--holdout", "1.5"])
+
+
+def test_several_seeds_each_hold_out_their_own_episodes(minari_root, tmp_path):
+    """`train --seeds ... --holdout F` never drops the held-out episodes silently: every seed trains through
+    train_run (its own split, its held-out loss logged), and an agent without a held-out loss is refused even
+    where the seeds would otherwise train stacked."""
+    config = RunConfig("dt", "tiny/holdout-v0", out=str(tmp_path / "dt"), steps=10, preset="tiny",
+                       minari_path=str(minari_root), eval_every=0, final_episodes=0, log_every=5,
+                       checkpoint_every=0, holdout=0.2)
+    assert runs.train_seeds(config, [0, 1]).ok
+    picked = [runs.load_run(tmp_path / "dt" / f"seed_{s}")[2]["args"]["holdout"] for s in (0, 1)]
+    assert picked == [0.2, 0.2]
+    held = [json.loads((tmp_path / "dt" / f"seed_{s}" / "summary.json").read_text())["holdout"] for s in (0, 1)]
+    assert all(len(h["metrics"]["heldout_loss_action"]) for h in held)
+    assert held[0]["heldout_episodes"] != held[1]["heldout_episodes"]
+    bc = RunConfig("bc", "tiny/holdout-v0", out=str(tmp_path / "bc"), steps=5, minari_path=str(minari_root),
+                   eval_every=0, final_episodes=0, holdout=0.2)
+    with pytest.raises(RunSetupError, match="held-out"):
+        runs.train_seeds(bc, [0, 1])
+
+
+def test_the_loss_floor_of_a_heldout_part_follows_its_episodes_fractions():
+    """mixed_quality_loss_floor on the held-out part of a split: each episode keeps its collection index, so
+    its random fraction (index // episodes per fraction), and the floor is the step-weighted H(f/2)."""
+    fractions, per = (1.0, 0.6), 3
+    ds = cartpole.mixed_quality_dataset(per, fractions, seed=0)
+    _, held = ds.split_episodes(0.5, seed=3)
+    idx = held.metadata["holdout"]["heldout_episodes"]
+    f = torch.tensor([fractions[i // per] / 2 for i in idx], dtype=torch.float64)
+    h = -(f * f.log() + (1 - f) * (1 - f).log())
+    lengths = held.episode_lengths.double()
+    expected = float((h * lengths).sum() / lengths.sum())
+    assert cartpole.mixed_quality_loss_floor(held, per, fractions, idx) == pytest.approx(expected)
