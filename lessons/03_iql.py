@@ -225,5 +225,5 @@ report.save()
 #   100 that CartPole can pay. A target slow enough to hide that (Polyak 0.005) hid it in earlier records.
 # - On the misleading data, where imitation is wrong (BC returns 9), IQL returns 86-352 at every tau:
 #   beyond BC in every seed, and the expectile makes no difference beyond the seed spread (tau 0.9 above
-#   tau 0.5 in 3 of 5 seeds, by 7 +- 81). Data where it should (trajectories whose good parts must be
-#   stitched) is not in the course yet.
+#   tau 0.5 in 3 of 5 seeds, by 7 +- 81). There, one step of improvement over the behaviour is enough. Data
+#   where it is not, a path whose good parts were logged in different episodes, is lesson 3b's.

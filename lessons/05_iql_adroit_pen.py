@@ -265,15 +265,16 @@ pen_lesson.report_weights(report, wts, args.quick, NOISE)
 # beta -> 0 makes every weight 1: BC. A large beta copies only the actions with the largest advantage. A
 # larger tau pushes V up towards the best action seen in each state, so fewer actions count as better
 # than V. The bench trains beta 0.5 (the IQL paper's Adroit value; its config also has actor dropout 0.1,
-# left out here to change one thing at a time) and 3 (the tutorial's) against tau 0.7 (the tutorial's and the
-# paper's) and 0.9, 3 seeds a cell at the tutorial's 50,000 iterations, on `dapg/pen/mixed-v0`
-# (`python bench/bench_pen_sweep.py`, bench/results/pen_sweep.json; the lesson reads whatever cells it holds:
-# `--betas 0.5 3 10` adds beta 10, about 20 minutes a cell on one core). Within one tau and
-# one seed the runs share their critic exactly (beta only enters L_pi, and the seed fixes the batches), so
-# their differences are beta's. The claims say which differences are beyond the seed spread. In the course's
-# record beta changes little at either tau, tau 0.9 ends above 0.7 at both betas (beyond the spread at beta
-# 0.5 only), and no cell beats the tutorial's beyond the spread; the earlier one-seed sweep at 10,000
-# iterations had ranked tau 0.9 below 0.7, a ranking its spread could not carry.
+# left out here to change one thing at a time), 3 (the tutorial's) and 10 against tau 0.7 (the tutorial's and
+# the paper's) and 0.9, 3 seeds a cell at the tutorial's 50,000 iterations, on `dapg/pen/mixed-v0`
+# (`python bench/bench_pen_sweep.py`, bench/results/pen_sweep.json, about 20 minutes a cell on one core; the
+# lesson reads whatever cells it holds). Within one tau and one seed the runs share their critic exactly (beta
+# only enters L_pi, and the seed fixes the batches), so their differences are beta's. The claims say which
+# differences are beyond the seed spread. In the course's record beta changes little at either tau (at tau
+# 0.7 the mean falls from 45.6 to 39.9 between beta 0.5 and 10, inside spreads of 3-14 points), tau 0.9 ends
+# above 0.7 at every beta (beyond the spread at beta 0.5 only), and no cell beats the tutorial's beyond the
+# spread; the earlier one-seed sweep at 10,000 iterations had ranked tau 0.9 below 0.7, a ranking its spread
+# could not carry.
 
 # %%
 grid, sweep_rec = pen_lesson.read_sweep(report, opts.sweep_record, args.quick or NOISE)

@@ -1,4 +1,5 @@
 """The 5x5 gridworld of the episode: 4 moves, walls by clipping, a reward per cell, value iteration.
+Also lesson 0b's slippery corridor and lesson 3b's chain (`ChainEnv`, where good pieces must be stitched).
 
 Cells are numbered row-major, `s = row * size + col`; cell (4, 4) = 24 is the bottom-right corner.
 Actions: 0 up, 1 down, 2 left, 3 right. Moving into a wall leaves you where you are.
@@ -162,6 +163,51 @@ class GridWorldEnv(gym.Env):
 
 
 gym.register(id="offline_rl/GridWorld-v0", entry_point="offline_rl.gridworld:GridWorldEnv")
+
+
+class ChainEnv(gym.Env):
+    """A sure small reward now, or a long corridor to a large one: lesson 3b's world for stitching.
+
+    States 0 (the start) .. length - 1; observation: the one-hot of the state (float32). Action 1 moves on:
+    from the start into the corridor (state 1), along it, and from its last state to the goal (reward
+    `goal_reward`, the episode ends). Action 0 ends the episode: at the start it takes the exit (reward
+    `exit_reward`); in the corridor it steps off it (reward 0). The best return from the start is the
+    goal's, through length - 1 moves on; the exit pays less but at once. `start`: the state every episode
+    begins in (0: the task), or None for a state drawn uniformly (how a log gathered from anywhere in the
+    corridor was recorded). Deterministic: each action leads to one known next state.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, length: int = 10, exit_reward: float = 3.0, goal_reward: float = 10.0, start: int | None = 0):
+        if length < 2:
+            raise ValueError(f"the chain needs length >= 2 (the start and one corridor state), got {length}")
+        if start is not None and not 0 <= start < length:
+            raise ValueError(f"start must be a state 0..{length - 1} or None (uniform), got {start}")
+        self.length, self.exit_reward, self.goal_reward, self.start = length, exit_reward, goal_reward, start
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(length,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self._s = 0
+
+    def _obs(self) -> np.ndarray:
+        return np.eye(self.length, dtype=np.float32)[self._s]
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._s = int(self.np_random.integers(self.length)) if self.start is None else int(self.start)
+        return self._obs(), {"state": self._s}
+
+    def step(self, action):
+        if int(action) == 0:  # the exit at the start; off the corridor anywhere else
+            reward = self.exit_reward if self._s == 0 else 0.0
+            return self._obs(), reward, True, False, {"state": self._s}
+        if self._s == self.length - 1:  # the corridor's end: the goal
+            return self._obs(), self.goal_reward, True, False, {"state": self._s}
+        self._s += 1
+        return self._obs(), 0.0, False, False, {"state": self._s}
+
+
+gym.register(id="offline_rl/Chain-v0", entry_point="offline_rl.gridworld:ChainEnv", max_episode_steps=100)
 
 
 class SlipperyCorridor:

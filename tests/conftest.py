@@ -15,7 +15,7 @@ torch.set_num_threads(1)
 SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
 
 # The lessons the notebook and book tests run as notebooks (all of them), once per session (--quick, two side by side).
-NOTEBOOK_LESSONS = [0, "0b", 1, 2, 3, 4, 5, 6]
+NOTEBOOK_LESSONS = [0, "0b", 1, 2, 3, "3b", 4, 5, 6]
 BOOK_MODULES = ("jupytext", "nbclient", "nbformat", "ipykernel", "markdown_it")
 
 

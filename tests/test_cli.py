@@ -21,11 +21,11 @@ def test_help_and_lessons_list():
     r = run("lessons")
     assert r.returncode == 0 and r.stderr == ""  # no gymnasium-robotics registration warnings (issue 12)
     lines = r.stdout.strip().splitlines()
-    assert [line.split()[0] for line in lines] == ["0", "0b"] + [str(n) for n in range(1, 7)]
+    assert [line.split()[0] for line in lines] == ["0", "0b", "1", "2", "3", "3b", "4", "5", "6"]
 
 
 @pytest.mark.parametrize("args,expect", [
-    (["lesson", "9"], "there is no lesson 9; lessons: 0, 0b, 1, 2, 3, 4, 5, 6"),
+    (["lesson", "9"], "there is no lesson 9; lessons: 0, 0b, 1, 2, 3, 3b, 4, 5, 6"),
     (["exercise", "7"], "there is no exercise 7; exercises: 1, 2, 3"),
     (["check", "0"], "there is no exercise 0"),
     (["lessons", "--bogus"], "offline-rl lessons: error: no option --bogus"),

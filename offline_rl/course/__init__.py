@@ -64,9 +64,10 @@ LESSONS = [
     Lesson(1, "01_distribution_shift.py", "Distribution shift: naive offline DQN overestimates and fails"),
     Lesson(2, "02_cql.py", "Conservative Q-learning: the penalty that grounds Q, and what it costs"),
     Lesson(3, "03_iql.py", "Implicit Q-learning: expectiles, never querying unseen actions"),
+    Lesson("3b", "03b_stitching.py", "Where the expectile matters: stitching a path no episode walked"),
     Lesson(4, "04_decision_transformer.py", "The Decision Transformer: RL as sequence modelling"),
     Lesson(5, "05_iql_adroit_pen.py", "IQL on the Adroit hand pen (continuous control, Minari)", own_options=True),
-    Lesson(6, "06_which_method.py", "Which method when: BC, naive DQN, CQL, IQL and DT on the same data",
+    Lesson(6, "06_which_method.py", "Which method when: BC, %BC, naive DQN, CQL, IQL and DT on the same data",
            own_options=True),
 ]
 
