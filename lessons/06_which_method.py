@@ -269,10 +269,11 @@ report.save()
 #   so the newsletter's statement holds on 1 of the 6 datasets: false.
 #
 # The rule these rows support, as far as 3 seeds and these budgets carry it: **expert data: BC. Whole good
-# episodes among poor ones: filter (%BC, or the DT asked for the best return); offline RL ties. Data whose good
-# actions are scattered over mediocre episodes, so that no episode is worth copying: a value-based method
-# (here CQL or IQL), at a budget where its curve has not fallen; the DT stays at the best episode, and %BC in
-# between.** Lesson 3b's chain is the extreme case of the last.
+# episodes among poor ones: filter (%BC, or the DT asked for the best return); offline RL ties on few_expert
+# and falls below on the pen's `mixed-v0`. Data whose good actions are scattered over mediocre episodes, so
+# that no episode is worth copying: a value-based method (here CQL or IQL), at a budget where its curve has
+# not fallen; the DT stays at the best episode, and %BC in between.** Lesson 3b's chain is the extreme case
+# of the last.
 
 # %%
 report.table(which_headers, which_rows)

@@ -47,8 +47,11 @@ What your functions receive (B = batch size, A = 2 actions for CartPole):
                                              0.0 otherwise, also at the 500-step time limit (s' had a future)
 Everything else (data, network, target network, training loop, evaluation) comes from the package. `main`
 also trains behavioral cloning on the same data and budget, the control every "beats" needs: here it returns
-about as much as the conservative run, because the data's frequent action is the good heuristic's (lesson 2
-has data where imitation is wrong).
+more than the conservative run, because the data's frequent action is the good heuristic's (lesson 2 has data
+where imitation is wrong). The full run, 5 seeds (2026-12-18): naive 9.6 +- 0.3 with peak q_max 8.6e4-1.3e5;
+conservative 375.3 +- 184.8 with peak q_max 57-61 in four seeds and 120.6 in the fifth (past 100: alpha = 1
+does not hold Q down in every seed, as lesson 2 finds at convergence); BC 499.8 +- 0.5. So "conservative
+saves naive" holds; "conservative beats imitation" does not, on this data.
 Run:   python exercises/ex1_naive_vs_conservative.py [--quick]
 Check: offline-rl check 1
 """
@@ -103,7 +106,7 @@ def main(argv=None) -> None:
     p.add_argument("--out", default="results/exercise_01")
     a, _ = p.parse_known_args(argv)
     steps, batch, episodes = (600, 128, 4) if a.quick else (1500, 256, 20)
-    seeds = [a.seed + i for i in range(3)]
+    seeds = [a.seed + i for i in range(3 if a.quick else 5)]  # 5 seeds as lessons 1-3; --quick: 3
     runs = {name: [train(seed=s, steps=steps, batch_size=batch, eval_episodes=episodes,
                          log_every=max(steps // 30, 1), **cfg) for s in seeds]
             for name, cfg in (("naive", NAIVE), ("conservative", CONSERVATIVE))}
@@ -134,6 +137,14 @@ def main(argv=None) -> None:
     print(f"figure: {path}")
     print(f"mean return: naive {np.mean([r.final_return for r in runs['naive']]):.1f}, "
           f"conservative {np.mean([r.final_return for r in runs['conservative']]):.1f}")
+    from offline_rl.utils import write_json
+
+    record = Path(a.out) / "summary.json"
+    write_json(record, {
+        "quick": a.quick, "seeds": seeds, "steps": steps, "batch_size": batch, "eval_episodes": episodes,
+        "returns": returns, "peak_q_max": {k: [r.peak("q_max") for r in v] for k, v in runs.items()},
+        "q_possible_max": cartpole.Q_POSSIBLE_MAX})
+    print(f"numbers: {record}")
 
 
 if __name__ == "__main__":
