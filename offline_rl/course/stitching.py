@@ -200,7 +200,7 @@ def optimal_values(length: int = LENGTH, gamma: float = GAMMA) -> np.ndarray:
 
 def plot_values(ax, learned: Mapping[float, Sequence[Sequence[float]]], tabular: Mapping[float, np.ndarray]) -> None:
     """IQL's V(s) along the chain per tau (mean over seeds, dots per seed), the exact tabular backup as a
-    line, V* dashed and the exit's reward dotted: how far back along the corridor the goal's value travels."""
+    line, V* dotted and the exit's reward dashed: how far back along the corridor the goal's value travels."""
     x = np.arange(LENGTH)
     for tau in learned:
         v = np.asarray(learned[tau], dtype=np.float64)
@@ -208,8 +208,9 @@ def plot_values(ax, learned: Mapping[float, Sequence[Sequence[float]]], tabular:
         ax.plot(x, tabular[tau], color=color, lw=1.0, label=f"tau={tau}: exact backup on the log")
         ax.scatter(np.repeat(x[None, :], len(v), axis=0).ravel(), v.ravel(), color=color, s=8, alpha=0.6,
                    label=f"tau={tau}: trained IQL (each seed)")
-    ax.plot(x, optimal_values(), "k--", lw=0.8, label="V* (the goal's value)")
-    ax.axhline(EXIT_REWARD, color="k", ls=":", lw=0.8, label=f"the exit's reward ({EXIT_REWARD:g})")
+    # the same line styles as the return panel's levels: the goal dotted, the exit dashed
+    ax.plot(x, optimal_values(), "k:", lw=1.0, label="V* (the goal's value)")
+    ax.axhline(EXIT_REWARD, color="dimgray", ls="--", lw=1.0, label=f"the exit's reward ({EXIT_REWARD:g})")
     ax.set_xlabel("state (0 = the start; 1-9 the corridor)")
     ax.set_ylabel("V(s)")
     ax.set_title("how far the goal's value travels back", fontsize=9)
