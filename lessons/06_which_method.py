@@ -54,7 +54,7 @@ import argparse
 
 import numpy as np
 
-from offline_rl.course import LessonReport, lesson_args, show_source
+from offline_rl.course import LessonReport, lesson_args, record_path, show_source
 from offline_rl.course import which_method as wm
 from offline_rl.parallel import run_parallel
 
@@ -135,8 +135,7 @@ print("mean training time per run at the largest budget (s): "
 # have no pen runs.
 
 # %%
-pen_path = {"none": None, "auto": None if args.quick or not wm.PEN_RECORD.exists() else wm.PEN_RECORD}.get(
-    opts.pen_from, opts.pen_from)
+pen_path = record_path(opts.pen_from, wm.PEN_RECORD, args.quick)  # "auto": the record, unless --quick
 pen = wm.read_pen_record(pen_path) if pen_path else None
 print("\n".join(wm.pen_lines(pen)))
 

@@ -214,6 +214,16 @@ def lesson_args(number: int | str, argv: list[str] | None = None, quick: bool = 
     return LessonArgs(number=number, quick=a.quick, seed=a.seed, device=a.device, out=out, options=a)
 
 
+def record_path(option: str, default: Path, quick: bool) -> Path | None:
+    """The bench record a lesson option names (lessons 5 and 6 read multi-seed tables from bench/results/): a
+    file; "auto": `default` when it exists and the run is not quick (a quick run reads none); "none": none."""
+    if option == "none":
+        return None
+    if option == "auto":
+        return default if not quick and default.exists() else None
+    return Path(option)
+
+
 def show_source(*objects: Any) -> str:
     """Print the source code of functions, methods or classes, each headed by its file and line numbers.
 

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from offline_rl import plotting
-from offline_rl.course import REPO_ROOT, LessonReport, pen
+from offline_rl.course import REPO_ROOT, LessonReport, pen, record_path
 from offline_rl.data import DatasetNotFoundError, EpochSampler, OfflineDataset
 from offline_rl.evaluation import evaluate
 from offline_rl.training import eval_seed
@@ -254,13 +254,10 @@ def read_bench_record(report: LessonReport, option: str, quick: bool, noise: boo
     """The bench record to read (`--from` `option`: a file, "auto" for bench/results/pen_mixed.json when it
     exists and the run is not quick, "none"), used only when it was made on the same data (id, size, mean
     return). Returns (the record or None, its path or None)."""
-    record, record_path = None, None
-    if option != "none" and not noise:
-        record_path = Path(option) if option != "auto" else REPO_ROOT / "bench" / "results" / "pen_mixed.json"
-        if option == "auto" and (quick or not record_path.exists()):
-            record_path = None
-    if record_path is not None:
-        rec = pen.read_record(record_path)
+    record = None
+    path = None if noise else record_path(option, REPO_ROOT / "bench" / "results" / "pen_mixed.json", quick)
+    if path is not None:
+        rec = pen.read_record(path)
         rf = rec.get("dataset_facts", {})
         same_data = (rec["dataset"] == dataset_id and rf.get("episodes") == facts["episodes"]
                      and rf.get("steps") == facts["steps"]
@@ -268,11 +265,11 @@ def read_bench_record(report: LessonReport, option: str, quick: bool, noise: boo
                                       abs_tol=1e-6))
         if same_data:
             record = rec
-            print(f"reading the bench record {record_path} ({rec['dataset']}, command: {rec['command']})")
+            print(f"reading the bench record {path} ({rec['dataset']}, command: {rec['command']})")
         else:
-            print(f"not reading {record_path}: it was made on {rec['dataset']} ({rf}), not on this data ({facts})")
-    report.add("record", str(record_path) if record else None)
-    return record, record_path
+            print(f"not reading {path}: it was made on {rec['dataset']} ({rf}), not on this data ({facts})")
+    report.add("record", str(path) if record else None)
+    return record, path
 
 
 def score_table(report: LessonReport, rows_here: Sequence[dict], record: dict | None, record_path: Path | None,
@@ -402,15 +399,6 @@ def beats(a: dict, b: dict) -> bool:
 
 def _scores_text(ms: dict[str, dict], names: Sequence[str]) -> str:
     return ", ".join(f"{m} {ms[m]['mean']:.1f} +- {ms[m]['std']:.1f}" for m in names)
-
-
-def record_path(option: str, default: Path, quick: bool) -> Path | None:
-    """The record an option names: a file; "auto": `default` when it exists and the run is not quick; "none"."""
-    if option == "none":
-        return None
-    if option == "auto":
-        return default if not quick and default.exists() else None
-    return Path(option)
 
 
 def read_datasets_record(report: LessonReport, option: str, quick: bool) -> dict | None:

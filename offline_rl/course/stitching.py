@@ -125,10 +125,9 @@ def tabular_iql(ds: OfflineDataset, tau: float, gamma: float = GAMMA, beta: floa
     n = ds.observations.shape[1]
     counts = np.zeros((n, 2))
     np.add.at(counts, (s, a), 1.0)
-    # the chain is deterministic: the first logged transition of each (s, a) is its model
+    # the chain is deterministic: every logged transition of an (s, a) is the same, so any one is its model
     reward, nxt, done = np.zeros((n, 2)), np.zeros((n, 2), dtype=int), np.ones((n, 2), dtype=bool)
-    for i in range(len(s) - 1, -1, -1):
-        reward[s[i], a[i]], nxt[s[i], a[i]], done[s[i], a[i]] = r[i], s2[i], d[i]
+    reward[s, a], nxt[s, a], done[s, a] = r, s2, d
     v = np.zeros(n)
     for _ in range(sweeps):
         q = np.where(counts > 0, reward + gamma * np.where(done, 0.0, v[nxt]), np.nan)
