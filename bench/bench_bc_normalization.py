@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from offline_rl.course import which_method as wm
     from offline_rl.course.claims import mean_std
-    from offline_rl.utils import versions, write_json
+    from offline_rl.utils import versions, write_record
 
     returns: dict[str, dict[str, list[float]]] = {}
     for normalize in (False, True):
@@ -37,7 +37,7 @@ def main(argv=None) -> int:
                 returns.setdefault(f"normalize_obs={normalize}", {}).setdefault(dataset, []).append(r["final_return"])
                 print(f"normalize_obs={normalize} {dataset} seed {seed}: {r['final_return']:.1f}", flush=True)
     summary = {k: {d: dict(zip(("mean", "std"), mean_std(v))) for d, v in by.items()} for k, by in returns.items()}
-    write_json(args.json, {"seeds": args.seeds, "steps": args.steps, "returns": returns, "summary": summary,
+    write_record(args.json, {"seeds": args.seeds, "steps": args.steps, "returns": returns, "summary": summary,
                            "command": "python bench/bench_bc_normalization.py " + " ".join(argv or sys.argv[1:]),
                            "versions": versions()})
     for k, by in summary.items():

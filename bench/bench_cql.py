@@ -133,7 +133,7 @@ def main(argv=None) -> int:
 
     os.environ["OFFLINE_RL_THREADS"] = str(a.threads)
     from offline_rl.collect import collect_dataset
-    from offline_rl.utils import configure_threads, get_device, versions, write_json
+    from offline_rl.utils import configure_threads, get_device, versions, write_record
 
     configure_threads(a.threads)
     device = str(get_device(a.device))
@@ -192,7 +192,7 @@ def main(argv=None) -> int:
         print(f"ratio: {result['ratio_ours_over_d3rlpy']:.2f}x against d3rlpy's bare update loop, "
               f"{result['ratio_ours_over_d3rlpy_fit']:.2f}x against its fit() (per round: "
               f"{', '.join(f'{x:.2f}' for x in result['ratio_per_round'])})")
-    write_json(a.out, result)
+    write_record(a.out, result)
     print(f"written to {a.out}")
     return 0
 

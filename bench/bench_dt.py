@@ -126,7 +126,7 @@ PEN_COMMAND = ("offline-rl train dt --dataset dapg/pen/expert-25ep-v0 --minari-p
 
 def record_pen(run_dir: Path, out: Path) -> None:
     """The final normalized score of a DT run on the Adroit pen stand-in, next to what produced it."""
-    from offline_rl.utils import read_json, write_json
+    from offline_rl.utils import read_json, write_record
 
     s = read_json(run_dir / "summary.json")
     keys = ("algo", "dataset", "seed", "device", "steps", "config", "train_steps_per_s", "train_seconds",
@@ -136,7 +136,7 @@ def record_pen(run_dir: Path, out: Path) -> None:
     rec["command"] = PEN_COMMAND.replace("RUN_DIR", str(run_dir))
     rec["note"] = ("CPU, one torch thread, machine shared with other jobs (train_steps_per_s is noisy). "
                    "Reference: CORL's DT reached ~68 normalized on D4RL pen-human (a different, human dataset).")
-    write_json(out, rec)
+    write_record(out, rec)
     print(f"normalized score {rec['final_normalized_score']:.1f} +- {rec['final_normalized_std']:.1f} over "
           f"{rec['final_episodes']} episodes; written {out}")
 
@@ -156,7 +156,7 @@ def main() -> None:
         d3rlpy_worker(Path(a.d3rlpy_worker[0]), Path(a.d3rlpy_worker[1]), a.warmup, a.steps)
         return
     os.environ.setdefault("OFFLINE_RL_THREADS", "1")
-    from offline_rl.utils import versions, write_json
+    from offline_rl.utils import versions, write_record
 
     if a.record_pen:
         record_pen(Path(a.record_pen), Path(__file__).parent / "results" / "dt_pen.json")
@@ -187,7 +187,7 @@ def main() -> None:
                 print(f"ratio ours({ours['precision']}) / d3rlpy = {ratio:.2f}x wall, {cpu_ratio:.2f}x per CPU-second "
                       f"({'meets' if min(ratio, cpu_ratio) >= 2 else 'BELOW'} the 2x target)")
     result["command"] = " ".join(["python", *sys.argv])
-    write_json(a.out, result)
+    write_record(a.out, result)
     print(f"written {a.out}")
 
 

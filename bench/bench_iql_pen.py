@@ -472,10 +472,10 @@ def main(argv=None) -> int:
             result["torchrl_protocol"] = torchrl_protocol(args)
     result["load_average_end"] = os.getloadavg()
     result["bench_seconds"] = time.perf_counter() - t_start
-    from offline_rl.utils import versions, write_json
+    from offline_rl.utils import versions, write_record
 
     result["versions"] = versions()
-    write_json(args.json, result)
+    write_record(args.json, result)
     print_table(result)
     print(f"\nwritten to {args.json}")
     return 0

@@ -23,7 +23,11 @@ networks, losses and optimizer (the official IQL is JAX):
    - `jax_scan10`: 10 updates per call with `lax.scan` over 10 rows of pre-generated indices;
    - `eager`: our `agent.train_step(sampler.sample())`, the sampler `offline-rl train iql` uses (a gather of the
      five fields by an epoch permutation, a new `randperm` every epoch), one metric read at the block's end;
-   - `compiled`: the same after `offline_rl.training.compile_agent` (what `train --compile` applies);
+   - `compiled`: the same after `offline_rl.training.compile_agent(agent, whole_step=False)`: the loss compiled
+     (forward and backward), the fused Adam and Polyak eager (what `train --compile` applied before issue 30);
+   - `functional`: after `compile_agent(agent)` (what `train --compile` applies): `offline_rl.functional_step.
+     FunctionalStep`, the whole update (the agent's own loss, torch.func.grad, Adam and Polyak in `_foreach` ops)
+     as one pure function under torch.compile(fullgraph=True);
    - `matmul_floor`: the eager step's matrix products alone (bench/bench_speed.py's `MatmulReplay`, shapes and
      strides recorded with torch.profiler), the fp32 floor of a step on this core;
    - `xla_matmul_floor`: the same products (shapes) in one jitted JAX function: whether XLA's kernels are faster;
@@ -31,7 +35,15 @@ networks, losses and optimizer (the official IQL is JAX):
    The JAX indices come from the same EpochSampler (the first `--index-pool` batches, cycled): generating
    them is timed for neither JAX row, gathering by them is timed in both JAX rows as in ours.
 
-    python bench/bench_jax_iql.py --minari-path ../shared/data/minari --update-readme
+   The cold compile of each form (its first call, wall seconds: Inductor's FX graph cache warm or not, as the
+   record's `inductor_cache` says) is recorded beside the steady rates.
+3. `--mkl-shim` (a measured ceiling, never a default): the same run with oneMKL's CPU-vendor check answered
+   "Intel" by a one-function shared library, `int mkl_serv_intel_cpu_true(void) { return 1; }`, compiled with
+   gcc into a temporary folder at run time and loaded with LD_PRELOAD, so oneMKL runs its AVX-512 sgemm on an
+   AMD CPU that has AVX-512 (issue 30). Written to bench/results/jax_iql_mkl_shim.json.
+
+    python bench/bench_jax_iql.py                  # about 12 minutes on an idle 2-core machine
+    python bench/bench_jax_iql.py --mkl-shim       # the same with oneMKL's AVX-512 sgemm forced on
 Writes bench/results/jax_iql.json; `--update-readme` rewrites the section between the jax-iql markers of
 bench/README.md from it (`--table-only` does that from an existing JSON, running nothing).
 """
@@ -51,10 +63,13 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 START = "<!-- jax-iql:start (bench/bench_jax_iql.py --update-readme writes this) -->"
 END = "<!-- jax-iql:end -->"
-TARGETS = {"compiled": 1.0, "eager": 0.8}  # issue 18: per CPU-second on one core, x JAX's jitted update
+# issues 18 and 30: per CPU-second on one core, x JAX's jitted update
+TARGETS = {"functional": 1.0, "eager": 0.8}
 XLA_SINGLE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 NAMES = {"jax_jit": "JAX, one jitted update per call", "jax_scan10": "JAX, 10 updates per call (`lax.scan`)",
-         "eager": "offline-rl `train_step`, eager", "compiled": "offline-rl `train_step`, `compile_agent`",
+         "eager": "offline-rl `train_step`, eager",
+         "compiled": "offline-rl, the loss compiled (`compile_agent(agent, whole_step=False)`)",
+         "functional": "offline-rl, the whole update compiled (`compile_agent`, `--compile`: `FunctionalStep`)",
          "matmul_floor": "the eager step's matmuls alone (the floor)",
          "xla_matmul_floor": "the same matmuls in one jitted JAX call (XLA's floor)",
          "sampler": "our sampler alone (batches)"}
@@ -73,6 +88,53 @@ def pin_to_one_core(core: int) -> dict[str, str]:
            "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {XLA_SINGLE_THREAD}".strip()}
     os.environ.update(env)
     return {**env, "sched_setaffinity": str(sorted(os.sched_getaffinity(0)))}
+
+
+def relaunch_with_mkl_shim(argv: list[str]) -> None:
+    """Run this script again with bench/bench_matmul_path.py's one-function shim in LD_PRELOAD (built with gcc
+    into a temporary folder; oneMKL then takes its AVX-512 sgemm on an AMD CPU). A measured ceiling for bench/
+    only: it replaces a function of the vendor's library, which no package default may do."""
+    import tempfile
+
+    sys.path.insert(0, str(HERE))
+    from bench_matmul_path import build_shim
+
+    shim = build_shim(Path(tempfile.mkdtemp(prefix="mkl_shim_")))
+    env = {**os.environ, "LD_PRELOAD": f"{shim} {os.environ.get('LD_PRELOAD', '')}".strip(), "OFFLINE_RL_MKL_SHIM": "1"}
+    os.execve(sys.executable, [sys.executable, str(Path(__file__).resolve()), *argv], env)
+
+
+def use_fresh_inductor_cache() -> str:
+    """Point Inductor's caches (FX graph, AOTAutograd) at an empty temporary folder, so the recorded compile
+    times are cold ones (call before torch is imported). Returns the folder's name (not its path)."""
+    import tempfile
+
+    folder = tempfile.mkdtemp(prefix="inductor_cold_")
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = folder
+    return Path(folder).name
+
+
+def inductor_cache_state() -> str:
+    """How the compile times were measured: with a fresh (cold) Inductor cache, or the user's (maybe warm)."""
+    name = Path(os.environ.get("TORCHINDUCTOR_CACHE_DIR", "")).name
+    return "cold (a fresh cache folder)" if name.startswith("inductor_cold_") else "the user's cache (maybe warm)"
+
+
+def compile_times(r: dict[str, Any]) -> str:
+    """The cold compiles of the record, in words (older records have fewer of them)."""
+    if "functional_compile_seconds" in r:
+        parts = [f"the loss-only compile {r['torch_compile_seconds']:.0f} s ({r['torch_compile_cpu_seconds']:.0f} "
+                 f"CPU-s)", f"the whole update (`FunctionalStep`) {r['functional_compile_seconds']:.0f} s "
+                 f"({r['functional_compile_cpu_seconds']:.0f} CPU-s)"]
+    else:
+        parts = [f"`compile_agent` {r['torch_compile_seconds']:.0f} s"]
+    if "jax_jit_compile_seconds" in r:
+        parts.append(f"JAX's jit {r['jax_jit_compile_seconds']:.1f} s and its `lax.scan` of 10 "
+                     f"{r['jax_scan10_compile_seconds']:.1f} s")
+    else:
+        parts.append(f"the two JAX jits {r['jax_compile_seconds']:.1f} s")
+    return (f"First-call compile times (wall seconds, not in the rates; Inductor cache: "
+            f"{r.get('inductor_cache', 'not recorded')}): {', '.join(parts)}.")
 
 
 # ---------------------------------------------------------------------------------------------------- the JAX IQL
@@ -368,6 +430,7 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
 
     from offline_rl.algos.iql_continuous import make_agent, make_sampler
     from offline_rl.data import DatasetSpec, OfflineDataset
+    from offline_rl.functional_step import FunctionalStep
     from offline_rl.training import compile_agent
     from offline_rl.utils import configure_threads, seed_everything, versions
 
@@ -380,6 +443,7 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
         "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "cpu": cpu_model(), "threads": thread_settings,
         "torch_threads": torch.get_num_threads(), "jax_devices": [str(d) for d in jax.devices()],
         "versions": {**versions(), **{m: metadata.version(m) for m in ("jax", "jaxlib", "optax")}},
+        "matmul_path": "mkl_shim" if args.mkl_shim else "native", "inductor_cache": inductor_cache_state(),
         "load_average_start": os.getloadavg()}
     ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path)
     spec = DatasetSpec.from_dataset(ds)
@@ -402,10 +466,19 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
     # ---- 2. the variants: block(n) runs n updates (or batches) and waits for their results
     eager, eager_sampler = agent_and_sampler()
     comp, comp_sampler = agent_and_sampler()
-    compile_agent(comp)
-    t0 = time.perf_counter()
+    compile_agent(comp, whole_step=False)
+    t0, c0 = time.perf_counter(), time.process_time()
     comp.train_step(comp_sampler.sample())
-    result["torch_compile_seconds"] = time.perf_counter() - t0
+    result["torch_compile_seconds"], result["torch_compile_cpu_seconds"] = time.perf_counter() - t0, \
+        time.process_time() - c0
+    functional_agent, functional_sampler = agent_and_sampler()
+    functional = compile_agent(functional_agent).train_step
+    if not isinstance(functional, FunctionalStep):
+        raise SystemExit("compile_agent no longer compiles IQL's whole update (FunctionalStep): fix the bench")
+    t0, c0 = time.perf_counter(), time.process_time()
+    functional(functional_sampler.sample())
+    result["functional_compile_seconds"], result["functional_compile_cpu_seconds"] = time.perf_counter() - t0, \
+        time.process_time() - c0
 
     fields = ("observations", "actions", "rewards", "next_observations", "terminations")
     data = {k: jnp.asarray(getattr(ds, k).numpy()) for k in fields}
@@ -417,8 +490,10 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
     jax_state = {"jit": init_state(eager), "scan": init_state(eager)}
     t0 = time.perf_counter()
     jax.block_until_ready(one(init_state(eager), data, idx_one[0]))
+    t1 = time.perf_counter()
     jax.block_until_ready(scan(init_state(eager), data, idx_ten[0]))
     result["jax_compile_seconds"] = time.perf_counter() - t0
+    result["jax_jit_compile_seconds"], result["jax_scan10_compile_seconds"] = t1 - t0, time.perf_counter() - t1
     counter = {"jit": 0, "scan": 0}
 
     def jax_block(kind: str, fn, rows: list, per_call: int) -> Callable[[int], None]:
@@ -431,11 +506,11 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
             jax.block_until_ready(metrics)
         return block
 
-    def torch_block(agent, sampler) -> Callable[[int], None]:
+    def torch_block(train_step: Callable, sampler) -> Callable[[int], None]:
         def block(n: int) -> None:
             metrics = None
             for _ in range(n):
-                metrics = agent.train_step(sampler.sample())
+                metrics = train_step(sampler.sample())
             metrics["loss_q"].item()  # metrics stay on the device until read, as in the loop's log window
         return block
 
@@ -447,7 +522,8 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
             sampler_alone.sample()
     blocks: dict[str, Callable[[int], None]] = {
         "jax_jit": jax_block("jit", one, idx_one, 1), "jax_scan10": jax_block("scan", scan, idx_ten, 10),
-        "eager": torch_block(eager, eager_sampler), "compiled": torch_block(comp, comp_sampler),
+        "eager": torch_block(eager.train_step, eager_sampler), "compiled": torch_block(comp.train_step, comp_sampler),
+        "functional": torch_block(functional, functional_sampler),
         "matmul_floor": replay.cpu_seconds_per_step,  # (2 untimed warm-up replays, then n timed)
         "xla_matmul_floor": xla_matmul_replay(replay.calls),
         "sampler": sampler_block}
@@ -494,7 +570,7 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
         "ratio_to_jax_jit_wall": {k: statistics.median(ratio(wall, k)) for k in timed_wall},
         # floor time per step / a variant's time per step = its rate / the floor's rate, in the same round
         "fraction_of_matmul_floor_cpu": {k: statistics.median(a / f for a, f in zip(cpu[k], cpu["matmul_floor"]))
-                                         for k in ("jax_jit", "jax_scan10", "eager", "compiled")},
+                                         for k in ("jax_jit", "jax_scan10", "eager", "compiled", "functional")},
         "matmul_calls_per_step": len(replay.calls)})
     # ---- where the torch step's time goes (the issue asks for it when a target is not met)
     result["profile"] = {
@@ -505,13 +581,13 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------------- the README
-ROOT_README = ROOT / "README.md"
+ROOT_README = ROOT / "docs" / "benchmarks.md"  # the speed page the README links
 ROOT_START = "<!-- jax-iql-readme:start (bench/bench_jax_iql.py --update-readme writes this) -->"
 ROOT_END = "<!-- jax-iql-readme:end -->"
 
 
 def readme_rows(r: dict[str, Any]) -> str:
-    """The README's JAX comparison (its own table, after the speed table), every number from the record `r`."""
+    """docs/benchmarks.md's JAX comparison (its own table, after the speed table), every number from the record `r`."""
     med, ratio, floor = r["median_steps_per_cpu_s"], r["ratio_to_jax_jit_cpu"], r["fraction_of_matmul_floor_cpu"]
     load = [x[0] for x in r["load_average_per_round"]]
     cpu = r["cpu"]
@@ -519,8 +595,9 @@ def readme_rows(r: dict[str, Any]) -> str:
                f"{'AVX-512' if cpu.get('avx512f') else 'AVX2, no AVX-512'}")
     rows = ["| pen IQL update per CPU-second on one pinned core | ours | JAX + optax, jitted | ratio | target |",
             "|---|---|---|---|---|"]
-    variants = (("eager", "eager `train_step`", 0.8), ("compiled", "`compile_agent` (`--compile`)", 1.0))
-    for key, label, target in variants:
+    variants = (("eager", "eager `train_step`", 0.8), ("compiled", "the loss compiled (before issue 30)", 1.0),
+                ("functional", "the whole update compiled (`--compile`)", 1.0))
+    for key, label, target in [v for v in variants if v[0] in ratio]:
         met = "met" if ratio[key] >= target else "not met"
         rows.append(f"| {label} | {med[key]:.0f} | {med['jax_jit']:.0f} | {ratio[key]:.2f}x | {target:.1f}x ({met}) |")
     return "\n".join(rows + [
@@ -537,8 +614,11 @@ def table(r: dict[str, Any]) -> str:
     med_c, med_w = r["median_steps_per_cpu_s"], r["median_steps_per_s"]
     loads = [load[0] for load in r["load_average_per_round"]]
     eq, v = r["equality"], r["versions"]
+    path = {"native": "the native oneMKL sgemm", "mkl_shim": "oneMKL's AVX-512 sgemm forced on by the LD_PRELOAD "
+            "shim (`--mkl-shim`, a ceiling, not a default)"}[r.get("matmul_path", "native")]
     lines = [f"Measured {r['started']} on {r['cpu']['model']} ({r['cpu']['logical_cpus']} logical CPUs, AVX-512 "
-             f"{'on' if r['cpu']['avx512f'] else 'off'}), pinned to core {r['threads']['sched_setaffinity']}, "
+             f"{'on' if r['cpu']['avx512f'] else 'off'}), matmuls by {path}, pinned to core "
+             f"{r['threads']['sched_setaffinity']}, "
              f"{r['rounds']} interleaved rounds of about {r['block_seconds']:.0f} CPU-seconds per variant, "
              f"**under load**: the 1-minute load average was {r['load_average_start'][0]:.1f} at the start and "
              f"{min(loads):.1f}-{max(loads):.1f} during the rounds (other jobs shared the 2 cores); torch "
@@ -555,7 +635,7 @@ def table(r: dict[str, Any]) -> str:
     def span(xs: list[float], fmt: str) -> str:
         return f"{fmt.format(min(xs))}-{fmt.format(max(xs))}"
 
-    for k in ("jax_jit", "jax_scan10", "eager", "compiled", "matmul_floor", "xla_matmul_floor"):
+    for k in [k for k in NAMES if k in med_c and k != "sampler"]:
         per_wall = (f"{med_w[k]:.0f} | {r['ratio_to_jax_jit_wall'][k]:.2f}x" if k in med_w else
                     "(CPU time only) | ")
         floor = r["fraction_of_matmul_floor_cpu"].get(k)
@@ -568,15 +648,14 @@ def table(r: dict[str, Any]) -> str:
               "shapes, bias included, in one jitted JAX function). "
               f"Our sampler alone makes {med_c['sampler']:.0f} batches per "
               f"CPU-second, {share:.0%} of the eager row's time; the JAX rows gather their batch inside the jitted "
-              f"update by indices drawn beforehand. Cold compiles (not in the rates): torch.compile "
-              f"{r['torch_compile_seconds']:.0f} s, the two JAX jits {r['jax_compile_seconds']:.1f} s.", "",
-              "Targets of issue 18 (medians over the rounds, per CPU-second on one core):"]
-    for k, target in TARGETS.items():
+              f"update by indices drawn beforehand. {compile_times(r)}", "",
+              "Targets of issues 18 and 30 (medians over the rounds, per CPU-second on one core):"]
+    for k, target in [(k, t) for k, t in TARGETS.items() if k in r["ratio_to_jax_jit_cpu"]]:
         x = r["ratio_to_jax_jit_cpu"][k]
         lines.append(f"- {NAMES[k]} >= {target:.1f}x JAX's jitted update: **{'met' if x >= target else 'not met'}**, "
                      f"{x:.2f}x ({med_c[k]:.0f} against {med_c['jax_jit']:.0f} steps per CPU-second; rounds "
                      f"{span(ratios[k], '{:.2f}')}).")
-    if any(r["ratio_to_jax_jit_cpu"][k] < t for k, t in TARGETS.items()):
+    if any(r["ratio_to_jax_jit_cpu"].get(k, 0.0) < t for k, t in TARGETS.items()):
         pe, pc = r["profile"]["eager"], r["profile"]["compiled"]
         lines += ["", f"Where the torch step's time goes (torch.profiler over {r['profile_steps']} steps; each op's "
                   "share of the profiled self time, and that share of the CPU time the profiled steps took, the "
@@ -611,29 +690,39 @@ def main(argv=None) -> int:
     p.add_argument("--block-seconds", type=float, default=10.0, help="CPU-seconds per update block and round")
     p.add_argument("--index-pool", type=int, default=200, help="pre-generated batches the JAX rows cycle through")
     p.add_argument("--profile-steps", type=int, default=30)
-    p.add_argument("--json", default=str(HERE / "results" / "jax_iql.json"))
+    p.add_argument("--json", default=None, help="the record (default bench/results/jax_iql.json; with "
+                   "--mkl-shim bench/results/jax_iql_mkl_shim.json)")
+    p.add_argument("--mkl-shim", action="store_true", help="run with oneMKL's AVX-512 sgemm forced on by an "
+                   "LD_PRELOAD shim built with gcc at run time (a measured ceiling)")
+    p.add_argument("--warm-cache", action="store_true", help="compile with the user's Inductor cache instead of "
+                   "a fresh one (the recorded compile times are then warm ones)")
     p.add_argument("--update-readme", action="store_true", help="rewrite the jax-iql section of bench/README.md")
     p.add_argument("--table-only", action="store_true", help="print (and with --update-readme write) the section "
                    "of an existing --json; run nothing")
     args = p.parse_args(argv)
+    args.json = args.json or str(HERE / "results" / ("jax_iql_mkl_shim.json" if args.mkl_shim else "jax_iql.json"))
+    if args.mkl_shim and not args.table_only and not os.environ.get("OFFLINE_RL_MKL_SHIM"):
+        relaunch_with_mkl_shim(sys.argv[1:] if argv is None else list(argv))
+    if not args.table_only and not args.warm_cache:
+        use_fresh_inductor_cache()
     settings = {} if args.table_only else pin_to_one_core(args.core)
     sys.path.insert(0, str(HERE))
     from bench_speed import update_readme
 
-    from offline_rl.utils import read_json, write_json
+    from offline_rl.utils import read_json, write_record
 
     if args.table_only:
         r = read_json(args.json)
     else:
         r = run(args, settings)
-        write_json(args.json, r)
+        write_record(args.json, r)
         print(f"written to {args.json}")
     text = table(r)
     print("\n" + text)
     if args.update_readme:
         update_readme(text, start=START, end=END)
         update_readme(readme_rows(r), path=ROOT_README, start=ROOT_START, end=ROOT_END)
-        print(f"\nbench/README.md and README.md updated from {args.json}")
+        print(f"\nbench/README.md and docs/benchmarks.md updated from {args.json}")
     return 0
 
 

@@ -13,7 +13,7 @@ Runs whose summary.json exists are reused, interrupted ones resume, so the scrip
     python bench/bench_pen_datasets.py --minari-path ../shared/data/minari    # -> bench/results/pen_datasets.json
     python bench/bench_pen_datasets.py --minari-path DIR --steps 2000 --seeds 0 --runs /tmp/pd --json /tmp/pd.json
     python bench/bench_pen_datasets.py --markdown          # the table of the record, nothing trained
-    python bench/bench_pen_datasets.py --markdown --update-readme   # ... and into bench/README.md and README.md
+    python bench/bench_pen_datasets.py --markdown --update-readme   # ... and into bench/README.md and docs/results.md
 
 The record holds every run's row (`pen.record_row`, read from its summary.json) and, per dataset and method,
 the final normalized score's mean +- std over seeds (ddof 0) with the per-seed values.
@@ -142,7 +142,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=str(HERE / "results" / "pen_datasets.json"))
     p.add_argument("--markdown", action="store_true", help="print the record's table; train nothing")
     p.add_argument("--update-readme", action="store_true",
-                   help="also write the table between its markers in bench/README.md, README.md")
+                   help="also write the table between its markers in bench/README.md, docs/results.md")
     args = p.parse_args(argv)
     if args.markdown:
         record = json.loads(Path(args.json).read_text())
@@ -156,7 +156,7 @@ def main(argv=None) -> int:
     from offline_rl.course import pen
     from offline_rl.data import OfflineDataset
     from offline_rl.parallel import run_parallel
-    from offline_rl.utils import versions, write_json
+    from offline_rl.utils import versions, write_record
 
     t0, load_start = time.perf_counter(), os.getloadavg()
     holdout_rows = []
@@ -187,7 +187,7 @@ def main(argv=None) -> int:
               "load_average_end": os.getloadavg(), "versions": versions(),
               "command": "python bench/bench_pen_datasets.py " + " ".join(sys.argv[1:] if argv is None else argv)}
     record["comparisons"] = comparisons(record["summary"])
-    write_json(args.json, record)
+    write_record(args.json, record)
     print(markdown(record))
     print(f"record: {args.json}")
     return 0

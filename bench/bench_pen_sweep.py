@@ -40,7 +40,8 @@ def cell_label(beta: float, expectile: float) -> str:
 def sweep_command(args, beta: float, expectile: float) -> list[str]:
     return [sys.executable, "-m", "offline_rl.cli", "sweep", "iql", "--dataset", args.dataset, "--minari-path",
             args.minari_path, "--seeds", args.seeds, "--stack", "--workers", "1", "--steps", str(args.steps),
-            "--eval-every", "0", "--final-episodes", str(args.final_episodes), "--preset", "tutorial", "--out",
+            "--eval-every", "0", "--checkpoint-every", "0",  # (sweep's default was 0: the record's protocol)
+            "--final-episodes", str(args.final_episodes), "--preset", "tutorial", "--out",
             args.out, "--resume", "--set", f"beta={beta:g}", "--set", f"expectile={expectile:g}"]  # --resume: keep
     # the finished runs of --out (a cell at a time, so the folder holds the other cells' runs)
 
@@ -128,7 +129,7 @@ def main(argv=None) -> int:
     p.add_argument("--collect-only", action="store_true", help="train nothing; write the record of the runs done")
     p.add_argument("--markdown", action="store_true", help="print the record's table; train nothing")
     p.add_argument("--update-readme", action="store_true",
-                   help="--markdown: also write it between its markers in bench/README.md, README.md")
+                   help="--markdown: also write it between its markers in bench/README.md, docs/results.md")
     args = p.parse_args(argv)
     if args.markdown:
         text = markdown(json.loads(Path(args.json).read_text()))
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
         return print_markdown(text, args.update_readme, START, END)  # into every README holding the markers
     if not args.minari_path:
         p.error("--minari-path DIR (a folder of Minari datasets holding the pen sets) is required")
-    from offline_rl.utils import versions, write_json
+    from offline_rl.utils import versions, write_record
 
     t0, load_start = time.perf_counter(), os.getloadavg()
     env = {**os.environ, "OFFLINE_RL_THREADS": os.environ.get("OFFLINE_RL_THREADS", "1"),
@@ -156,7 +157,7 @@ def main(argv=None) -> int:
               "comparisons": comparisons(grid), "runs": rows, "bench_seconds": time.perf_counter() - t0,
               "load_average_start": load_start, "load_average_end": os.getloadavg(), "versions": versions(),
               "command": "python bench/bench_pen_sweep.py " + " ".join(sys.argv[1:] if argv is None else argv)}
-    write_json(args.json, record)
+    write_record(args.json, record)
     for label, c in grid.items():
         print(f"{label:<26} {c['mean']:6.1f} +- {c['std']:4.1f} (n={c['n']}: "
               f"{', '.join(f'{v:.1f}' for v in c['values'])}); best quarter's weight share {c['top_weight_share']:.2f}")

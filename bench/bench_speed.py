@@ -27,7 +27,7 @@ from the same weights on the same batches and records the largest parameter diff
 (`--old-rev REV` also times the continuous IQL of an older revision; dd6f272, the one the 2026-12-15 table
 used, no longer imports since the refactor removed its PackedSampler.)
 Writes bench/results/speed.json; `--update-readme` rewrites the table between the speed markers in
-bench/README.md, and the pen rows between the pen-speed-readme markers of README.md, from that file
+bench/README.md, and the pen rows between the pen-speed-readme markers of docs/benchmarks.md, from that file
 (`--table-only` does that from an existing speed.json, running nothing).
 """
 
@@ -453,7 +453,7 @@ README_END = "<!-- pen-speed-readme:end -->"
 
 
 def readme_rows(r: dict) -> str:
-    """The pen rows of the top-level README's speed table (medians per CPU-second, from the same record)."""
+    """The pen rows of docs/benchmarks.md's speed table (medians per CPU-second, from the same record)."""
     med = statistics.median
     cpu, ratio, e = r["seed_steps_per_cpu_s"], r["ratio_to_torchrl_cpu"], r["evaluation"]
     trl = med(cpu["torchrl"])
@@ -481,8 +481,8 @@ def print_markdown(text: str, update: bool, start: str, end: str) -> int:
 
 
 def update_readmes(text: str, start: str, end: str) -> None:
-    """`update_readme` in each of bench/README.md and the repository's README.md that holds the markers."""
-    for readme in (HERE / "README.md", HERE.parent / "README.md"):
+    """`update_readme` in each of bench/README.md, the repository's README.md and docs/*.md that holds the markers."""
+    for readme in (HERE / "README.md", HERE.parent / "README.md", *sorted((HERE.parent / "docs").glob("*.md"))):
         if start in readme.read_text():
             update_readme(text, path=readme, start=start, end=end)
             print(f"{readme} updated")
@@ -516,21 +516,21 @@ def main(argv=None) -> int:
     p.add_argument("--table-only", action="store_true", help="print (and with --update-readme write) the table "
                    "of an existing --json; run nothing")
     args = p.parse_args(argv)
-    from offline_rl.utils import read_json, write_json
+    from offline_rl.utils import read_json, write_record
 
     if args.table_only:
         r = read_json(args.json)
     else:
         os.environ.setdefault("OFFLINE_RL_THREADS", "1")
         r = run(args)
-        write_json(args.json, r)
+        write_record(args.json, r)
         print(f"written to {args.json}")
     text = table(r)
     print("\n" + text)
     if args.update_readme:
         update_readme(text)
-        update_readme(readme_rows(r), ROOT / "README.md", README_START, README_END)
-        print(f"\nbench/README.md and README.md updated from {args.json}")
+        update_readme(readme_rows(r), ROOT / "docs" / "benchmarks.md", README_START, README_END)
+        print(f"\nbench/README.md and docs/benchmarks.md updated from {args.json}")
     return 0
 
 

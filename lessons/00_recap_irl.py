@@ -173,7 +173,7 @@ corr_rounds, corr = recap_claims.maxent_correlations(full_runs, SEEDS)  # corr: 
 # reward (mean pairwise Pearson across seeds), above the line and below it? And does the reward below the
 # line still point at the goal (Pearson with the true reward on the never-seen cells)?
 #
-# > **Read `maxent_blind_spot_loses_goal` for what it is: it holds by construction.** The top-rows mask
+# > **`maxent_blind_spot_loses_goal` is a demonstration, not a claim: it holds by construction.** The top-rows mask
 # > hides the goal itself, and below the line the true reward is 0 everywhere but there, so the Pearson on
 # > the never-seen cells asks whether the network can single out a cell that the data never shows; no
 # > reward learned from that data can. The fair version, run at the end of this section, keeps the goal's

@@ -27,7 +27,9 @@ args = lesson_args("0b", quick=QUICK)
 report = LessonReport(args)
 SEEDS = [args.seed + i for i in range(3 if args.quick else 5)]  # --seed shifts every seed
 NEED = claims.seeds_needed(len(SEEDS))  # "in at least NEED of the seeds": 4 of 5 (3 of 3 with --quick)
-print(f"lesson 0b ({'quick' if args.quick else 'full'}), seeds {SEEDS}, writing to {args.out}")
+print(f"lesson 0b ({'quick' if args.quick else 'full'}), seeds {SEEDS}"
+      + (f" (section 1, the cliff, runs the first {len(SEEDS[:2])})" if args.quick else "")
+      + f", writing to {args.out}")
 
 # %% [markdown]
 # ## 1. The newsletter's cliff: clones of a CartPole expert from jolted starts
@@ -126,7 +128,7 @@ recap_claims.report_observation_jolt(report, state_drop, obs_drop, JOLTS[-1])
 # numbers of this run. None falls off a cliff: with 5 or 25 demonstrations the excess drop is a few
 # hundredths of the episode, and where so small an excess is consistent across seeds the claim can still be
 # `true` (the 25-demonstration clone's 0.02-0.03 at jolts 0.1-0.2 in the 2026-12-18 record,
-# `bench/results/lesson_00_summary.json`; `false` on another CPU's record): a real but small effect, not
+# `bench/results/lesson_00b_summary.json`; `false` on another CPU's record): a real but small effect, not
 # compounding error.
 
 # %%
@@ -180,8 +182,9 @@ control = run_parallel(compounding.corridor_seed, [dict(design, seed=s, slip=0.0
 # - `clone_errs_more_on_its_own_states`: at the longest L, on the states BC itself visits, it disagrees more
 #   than twice as often as on the expert's, in at least 4 of 5 seeds (the covariate shift).
 # - `clone_error_compounds`: BC's excess failure per column, longest L minus shortest, is beyond the seed
-#   spread (mean over seeds minus std > 0). `control_no_slip_no_compounding`: the same statistic is *not*
-#   beyond the spread with the slip at 0.
+#   spread (mean over seeds minus std > 0). Beside it, as a demonstration (not a claim: it is 0 by
+#   construction), `control_no_slip_no_compounding`: the same statistic with the slip at 0, where a clone that
+#   matches the expert on its path never leaves it.
 # - `dagger_beats_bc_same_labels`: at the longest L, DAgger's success minus BC's is beyond the seed spread
 #   and positive in at least 4 of 5 seeds. `dagger_errs_less_on_its_own_states`: DAgger disagrees less than
 #   BC on its own states there, in at least 4 of 5 seeds.

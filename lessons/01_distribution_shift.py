@@ -199,13 +199,17 @@ report.claim("naive_policy_worse_than_behaviour", claims.in_at_least(flags, NEED
              f"{fmt(behaviour['narrow'])} on the same seed's data in {claims.k_of_n(flags)}")
 flags = claims.exceeds(per_seed(TARGET, "narrow", "peak"), MAX)
 report.claim("unseen_actions_alone_inflate_q", claims.in_at_least(flags, NEED),
-             f"with a target network (no deadly triad) on the narrow data: peak q_max "
+             f"with a target network on the narrow data: peak q_max "
              f"{fmt(per_seed(TARGET, 'narrow', 'peak'))} > {MAX:.0f} in {claims.k_of_n(flags)}")
-flags = claims.paired_greater(per_seed(TARGET, "narrow", "q_other"), per_seed(TARGET, "narrow", "q_data"))
+# An effect, not a rounding: the rarely taken action's Q must exceed the data action's by RARE_Q_MARGIN of it
+# (a 0.15% gap, as an earlier version of this claim passed on, says nothing about where the max looks).
+RARE_Q_MARGIN = 0.10
+q_other, q_data = np.array(per_seed(TARGET, "narrow", "q_other")), np.array(per_seed(TARGET, "narrow", "q_data"))
+flags = claims.exceeds(q_other, q_data * (1 + RARE_Q_MARGIN))
 report.claim("rarely_taken_actions_valued_above_data_actions", claims.in_at_least(flags, NEED),
              f"with a target network on the narrow data, mean Q at the action the data did not take "
-             f"{fmt(per_seed(TARGET, 'narrow', 'q_other'))} > mean Q at the data's action "
-             f"{fmt(per_seed(TARGET, 'narrow', 'q_data'))} in {claims.k_of_n(flags)}")
+             f"{fmt(list(q_other))} vs at the data's action {fmt(list(q_data))}: relative gap "
+             f"{fmt(list(q_other / q_data - 1))}, above {RARE_Q_MARGIN:.0%} in {claims.k_of_n(flags)}")
 rare_share = per_seed(TARGET, "narrow", "data_rare_fraction")
 flags = claims.exceeds(per_seed(TARGET, "narrow", "greedy_rare_fraction"), 0.5)
 report.claim("greedy_prefers_rarely_taken_actions", claims.in_at_least(flags, NEED),

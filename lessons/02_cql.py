@@ -230,3 +230,12 @@ report.save()
 #   little to press down, and a max over noisy estimates from 3,000 transitions still inflates.
 #
 # How much pessimism is right depends on the data: exercise 2 sweeps alpha.
+
+# %% [markdown]
+# ## Now try exercises 1 and 2
+# **Exercise 1** (`offline-rl exercise 1`, then `offline-rl check 1`): write this lesson's TD target,
+# conservative penalty and loss yourself, and train the same Q-network naive ($\alpha = 0$) and conservative
+# ($\alpha = 1$) on the narrow log, beside BC. **Exercise 2** (`offline-rl exercise 2`, then
+# `offline-rl check 2`): sweep `cql_alpha` from 0 to 100 on a weak behaviour's data and test whether the return
+# against $\alpha$ is a U beyond the seed spread. Your files, `exercises/ex1_naive_vs_conservative.py` and
+# `exercises/ex2_cql_alpha_sweep.py`, hold only the functions you write; the experiment around them is provided.

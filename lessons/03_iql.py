@@ -93,7 +93,7 @@ ax[0].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2
 report.add("toy_expectiles", {str(k): v for k, v in toy.items()})
 
 # %% [markdown]
-# ## IQL with tau = 0.5, 0.7, 0.9, five seeds each
+# ## IQL with tau = 0.5, 0.7, 0.9, five seeds each (three with `--quick`)
 # After training we measure, over every state of the dataset, V(s) and what V regresses onto: the
 # target Q at the data's action (its mean is what tau = 0.5 aims at) and max_a Q_target(s, a) (with 70%
 # random actions both actions occur all over the data, so this max is over in-data actions). The plot
@@ -186,7 +186,8 @@ report.claim("toy_expectile_moves_to_max", toy[0.5] < toy[0.7] < toy[0.9] <= flo
 
 
 def beats_claim(name: str, table: dict, a: str, b: str, where: str) -> None:
-    """`a` beats `b`: higher in every seed (3 of 3) and the mean difference beyond its spread (`claims.beats`)."""
+    """`a` beats `b`: higher in at least NEED seeds (4 of 5; quick: 3 of 3) and the mean difference beyond its
+    spread (`claims.beats`)."""
     diff = np.subtract(table[a], table[b])
     report.claim(name, claims.beats(table[a], table[b], NEED),
                  f"{where} data, {len(SEEDS)} seeds: {a} {cartpole.mean_pm_std(table[a])} vs {b} "

@@ -33,8 +33,10 @@
 #   $10\, c^9 \gamma^8$: 0.09 at $\tau = 0.5$, 0.96 at $\tau = 0.7$, 4.85 at $\tau = 0.9$. Only at 0.9 does
 #   entering beat the exit's 3. The value leaks away at every state where the log also steps off, and a higher
 #   expectile lets less of it leak.
-# - **CQL** backs up $\max_a Q(s', a)$, the full max, and should enter (its penalty pulls Q towards the
-#   logged actions but does not forbid a logged one).
+# - **Naive DQN** backs up $\max_a Q(s', a)$, the full max, with nothing else: the control. Both actions are
+#   logged in every state of the chain, so the max never reaches an action the data lacks, and it should enter.
+# - **CQL** backs up the same full max and should enter too (its penalty pulls Q towards the logged actions but
+#   does not forbid a logged one).
 # - **The DT**, asked for the log's best return (10) at the start, has never seen that return there. Whether it
 #   enters depends on how it generalizes from the corridor, where a return-to-go of 10 always goes with moving on.
 
@@ -83,8 +85,8 @@ report.table(["tau", "closed form Q(start, enter)", "exact backup on the log: Q(
              title=f"the exit pays {st.EXIT_REWARD:g}: entering wins where Q(start, enter) is above it")
 
 # %% [markdown]
-# ## Seven methods, five seeds
-# BC, %BC, CQL, IQL at $\tau$ = 0.5, 0.7, 0.9 and the DT on each seed's log, each from the package
+# ## Eight methods, five seeds (three in a quick run)
+# BC, %BC, naive DQN, CQL, IQL at $\tau$ = 0.5, 0.7, 0.9 and the DT on each seed's log, each from the package
 # (`offline-rl train ALGO` with these settings), every Q-learner with the Polyak rate 0.1 of lessons 1-3. All
 # are evaluated from the start; the chain is deterministic, so each policy has one return.
 
@@ -165,17 +167,23 @@ beats_claim("high_expectile_beats_mean", top, "iql_0.5")
 beats_claim("high_expectile_beats_bc", top, "bc")
 beats_claim("high_expectile_beats_filtered_bc", top, "filtered_bc")
 beats_claim("cql_beats_bc", "cql", "bc")
+beats_claim("naive_dqn_beats_bc", "naive_dqn", "bc")
 beats_claim("dt_beats_filtered_bc", "dt", "filtered_bc")
 report.save()
 
 # %% [markdown]
 # ## Take-away
-# The expectile is IQL's way to take a max without asking Q about actions the data lacks, and on this chain
-# it is the whole story. At $\tau = 0.5$ the goal's value leaks away at every corridor state where the log
-# also stepped off, and the start sees a corridor worth less than the exit. At 0.9 the expectile sits close
-# to the better logged action, enough of the goal's value reaches the start, and the advantage-weighted policy
-# enters a corridor that no logged episode walked from the start. The exact backup predicted the threshold
-# before any training, and the trained networks are checked against it state by state.
+# Stitching here needs a backup that carries the goal's value past the states where the log stepped off. Any
+# full-max backup does that: naive DQN and CQL back up $\max_a Q(s', a)$, and on this chain, where both
+# actions are logged in every state, the max is safe. The expectile is IQL's way to approach that max without
+# asking Q about actions the data lacks, and it stitches only when $\tau$ is high enough for the log's
+# branching: at $\tau = 0.5$ (and at the standard 0.7) the goal's value leaks away at every corridor state
+# where the log also stepped off, and the start sees a corridor worth less than the exit. At 0.9 the expectile
+# sits close to the better logged action, enough of the goal's value reaches the start, and the
+# advantage-weighted policy enters a corridor that no logged episode walked from the start. The exact backup
+# predicted the threshold before any training, from the log alone, and the trained networks are checked
+# against it state by state: its closed form, $10\,c^9\gamma^8$ with $c$ from $\tau$ and the log's
+# moving-on rate, is how to choose $\tau$ from a log without trying policies in the environment.
 #
 # Two limits are worth keeping next to lesson 3's CartPole result. The expectile never reaches the max:
 # with a longer corridor, or with moving on rarer in the log, 0.9 would not be enough either (the closed form

@@ -45,10 +45,12 @@
 #    episodes (`n_episodes // batch_size` batches); here windows are drawn per step. Test:
 #    `test_batch_larger_than_the_episode_count`.
 # 6. **It trained the discrete actions with a mean-squared error**, as if CartPole's actions 0 and 1 were
-#    numbers on a line. A categorical head outputs logits, and its loss is the negative log-likelihood of the
-#    data's action, $-\log \mathrm{softmax}(z_t)[a_t]$ (the cross-entropy); an MSE to the one-hot of $a_t$
-#    gives another value and even punishes a confident, right prediction (a logit above 1). Here: `action_loss`
-#    (cross-entropy for discrete actions, MSE only for continuous ones). Test:
+#    numbers on a line. For the sketch's own continuous actions an MSE is right (the Gaussian likelihood with
+#    a fixed variance); it is wrong only once the actions are categorical, as here. A categorical head outputs
+#    logits, and its loss is the negative log-likelihood of the data's action,
+#    $-\log \mathrm{softmax}(z_t)[a_t]$ (the cross-entropy); an MSE to the one-hot of $a_t$ gives another value
+#    and even punishes a confident, right prediction (a logit above 1). Here: `action_loss` (cross-entropy for
+#    discrete actions, MSE only for continuous ones). Test:
 #    `test_discrete_action_loss_is_the_cross_entropy_at_the_data_action_not_an_mse`.
 #
 # Exercise 3 has you write items 1 (as the causal mask) to 4 yourself, with a check for each.
@@ -61,7 +63,7 @@ import torch
 
 from offline_rl import plotting
 from offline_rl.algos import decision_transformer as dt
-from offline_rl.course import LessonReport, cartpole, lesson_args, show_source
+from offline_rl.course import LessonReport, cartpole, claims, lesson_args, show_source
 from offline_rl.data import DatasetSpec
 from offline_rl.training import KeepLowestHeldout, train
 
@@ -269,27 +271,45 @@ ok, text = cartpole.dial_rises(achieved, names)
 report.claim("higher_target_higher_return", ok, "the kept model: " + text)
 ok, text = cartpole.dial_rises(achieved_last, names)
 report.claim("last_model_higher_target_higher_return", ok, "the last model: " + text)
-# The ceiling, stated so that it can fail: the data's best is below CartPole's 500, so a model that did
-# better than its data could show it.
-top = np.array(achieved[names[-1]])
-bests = np.array([best[s] for s in SEEDS])
-report.add("achieved_at_2x_best_minus_data_best", (top - bests).tolist())
-report.claim("ceiling_below_data_best", bool((top < bests).all()),
-             f"the kept model asked for 2x the data's best: the mean achieved return stays below that seed's data "
-             f"best in {int((top < bests).sum())} of {len(SEEDS)} seeds (achieved {top.round(0)} vs best "
-             f"{bests.round(0)})")
-# And asking beyond the best buys nothing: two standard errors of the difference, pooled over all seeds'
-# episodes (CartPole returns vary by ~100 between episodes).
-hi = np.array(episode_returns[names[-2]]).ravel()
-beyond = np.array(episode_returns[names[-1]]).ravel()
-gain = float(beyond.mean() - hi.mean())
-se = float(np.sqrt(hi.var(ddof=1) / len(hi) + beyond.var(ddof=1) / len(beyond)))
-report.claim("no_gain_beyond_best", gain <= 2 * se,
-             f"the kept model asked for 2x the best instead of the best: the achieved return changes by {gain:+.0f} "
-             f"(pooled over {len(hi)} episodes; 2 standard errors: {2 * se:.0f})")
-
-report.add("gain_beyond_best", gain)
-report.add("gain_beyond_best_2se", 2 * se)
+report.add("last_model_achieved_episode_returns", episode_returns_last)
+# The ceiling, stated so that it can fail: the data's best is below CartPole's 500, so a model that did better
+# than its data could show it. It is decided on a model whose dial rises: one that ignores the requested return
+# stays under the best trivially. Per seed, the return achieved when asking for 2x the best, with two standard
+# errors over its episodes, against that seed's best: below it beyond the interval in every seed holds; above it
+# beyond the interval in one seed fails; otherwise the interval is too wide (not resolved).
+dial_model = "last" if report.claims["last_model_higher_target_higher_return"] else (
+    "kept" if report.claims["higher_target_higher_return"] else None)
+report.add("ceiling_decided_on", dial_model)
+if dial_model is None:
+    no_dial = claims.Verdict(claims.NOT_RESOLVED, detectable_gap=float("inf"))
+    report.claim("ceiling_below_data_best", no_dial, "neither model's dial rises: a model that ignores the requested "
+                 "return stays under the data's best trivially, so the ceiling cannot be tested on it")
+    report.claim("no_gain_beyond_best", no_dial, "neither model's dial rises (see ceiling_below_data_best)")
+else:
+    per_episode = episode_returns_last if dial_model == "last" else episode_returns
+    top_eps = np.array(per_episode[names[-1]], dtype=np.float64)  # (seeds, episodes) asked for 2x the best
+    bests = np.array([best[s] for s in SEEDS])
+    top, top_2se = top_eps.mean(1), 2 * top_eps.std(1, ddof=1) / np.sqrt(top_eps.shape[1])
+    report.add("achieved_at_2x_best_minus_data_best", (top - bests).tolist())
+    below, above = top + top_2se < bests, top - top_2se > bests
+    ceiling = (claims.Verdict(claims.FAILS) if above.any() else claims.Verdict(claims.HOLDS) if below.all()
+               else claims.Verdict(claims.NOT_RESOLVED, detectable_gap=float(top_2se.max())))
+    report.claim("ceiling_below_data_best", ceiling,
+                 f"the {dial_model} model (its dial rises) asked for 2x the data's best: achieved {top.round(0)} "
+                 f"+- {top_2se.round(0)} (2 standard errors over {top_eps.shape[1]} episodes) vs that seed's best "
+                 f"{bests.round(0)}: below beyond the interval in {int(below.sum())} of {len(SEEDS)} seeds, above "
+                 f"in {int(above.sum())}")
+    # And asking beyond the best buys nothing: two standard errors of the difference, pooled over all seeds'
+    # episodes (CartPole returns vary by ~100 between episodes).
+    hi = np.array(per_episode[names[-2]]).ravel()
+    beyond = np.array(per_episode[names[-1]]).ravel()
+    gain = float(beyond.mean() - hi.mean())
+    se = float(np.sqrt(hi.var(ddof=1) / len(hi) + beyond.var(ddof=1) / len(beyond)))
+    report.claim("no_gain_beyond_best", gain <= 2 * se,
+                 f"the {dial_model} model asked for 2x the best instead of the best: the achieved return changes by "
+                 f"{gain:+.0f} (pooled over {len(hi)} episodes; 2 standard errors: {2 * se:.0f})")
+    report.add("gain_beyond_best", gain)
+    report.add("gain_beyond_best_2se", 2 * se)
 
 # %%
 dial_png = cartpole.plot_dt_dial(args.out / "return_dial.png", TARGETS, {"kept": achieved, "last": achieved_last},
@@ -304,8 +324,10 @@ report.figure(dial_png,
 # The Decision Transformer turns "which behaviour in the data should I imitate?" into an input. It never
 # estimates a value and never queries an action the data does not support, so it has no over-estimation
 # to fight; the price is that it has no mechanism to improve on the data's best trajectory the way a
-# Q-learner can (by stitching good pieces of different trajectories): the claims above say whether this
-# run stayed under that ceiling.
+# Q-learner can (by stitching good pieces of different trajectories). Whether it stays under that ceiling is
+# decided on a model whose dial rises: a model that ignores the requested return stays under the best
+# trivially, so the claims test the ceiling on the model that does follow the dial, seed by seed with two
+# standard errors over its episodes, and say "not resolved" where that interval straddles the data's best.
 #
 # Two things the held-out episodes show, in the course's full run (`bench/results/lesson4_full_summary.json`;
 # the claims print this run's numbers):
@@ -318,12 +340,21 @@ report.figure(dial_png,
 #   few hundredths of a nat; the held-out loss bottomed out after 100-550 steps, where two seeds of three
 #   still ignored the requested return (the same return at every target), so `higher_target_higher_return`
 #   fails for the kept model. Trained on to step 1,000, the model pays 0.03-0.04 nats on fresh episodes and
-#   its training loss falls below the floor (some memorising), and it does turn with the dial, still under the
-#   data's best. Which to call "the" DT is a choice this lesson does not hide: the loss picks the first, the
-#   return the second.
+#   its training loss falls below the floor (some memorising), and it does turn with the dial; asked for twice
+#   the best, it reached about its seed's best (183 against 178 in seed 0 of the record), not clearly under it.
+#   Which to call "the" DT is a choice this lesson does not hide: the loss picks the first, the return the
+#   second.
 #
 # Lesson 6 puts it beside BC and the value-based methods on the same data; exercise 3 has you write its four
 # delicate parts.
 
 # %% tags=["harness"]
 report.save()
+
+# %% [markdown]
+# ## Now try exercise 3
+# **Exercise 3** (`offline-rl exercise 3`, then `offline-rl check 3`): write the four delicate parts of this
+# lesson's Decision Transformer (the returns-to-go of a window, which output is scored against which action, the
+# requested return while acting, the causal mask); the package's DT is then trained and run with yours in place
+# of its own, and you turn its return dial. Your file, `exercises/ex3_return_dial.py`, holds only the four
+# functions.

@@ -39,11 +39,12 @@
 #
 # Run it as `offline-rl lesson 5 [--minari-path DIR] [--dataset ID]`. The data, in order: `--dataset`; the
 # tutorial's `D4RL/pen/human-v2` (downloaded when online); in the local Minari folder `dapg/pen/mixed-v0`,
-# then `dapg/pen/expert-25ep-v0`. `--quick` with no data generates tiny noise data (the pipeline, not the
-# score). Sections 1-4 and 6 run on that data (printed in section 1); sections 5 and 7 read records made on
-# the local stand-ins above, whatever data this run trains on. Data folders: a folder of Minari datasets
-# (`--minari-path DIR` or MINARI_DATASETS_PATH); online, `minari download D4RL/pen/human-v2` fetches the
-# tutorial's.
+# then `dapg/pen/expert-25ep-v0`; with none of these, the lesson builds `dapg/pen/mixed-v0` (and the expert
+# set) from the DAPG expert's weights, which ship with the package, into a cache folder, once (about 15 s; the
+# command `offline-rl dataset build-pen --out DIR` builds all four local sets). Sections 1-4 and 6 run on that
+# data (printed in section 1); sections 5 and 7 read records made on the local stand-ins above, whatever data
+# this run trains on. Data folders: a folder of Minari datasets (`--minari-path DIR` or MINARI_DATASETS_PATH);
+# online, `minari download D4RL/pen/human-v2` fetches the tutorial's.
 #
 # Budget. One IQL run of the tutorial's protocol (50,000 iterations, 50 evaluations) on one CPU core takes
 # longer than this whole lesson should (the record's `train_seconds` say how long each took), and the claim
@@ -61,7 +62,7 @@ import sys
 from offline_rl.algos.bc import BehavioralCloning
 from offline_rl.algos.iql_continuous import IQLContinuousAgent, make_agent, make_sampler
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
-from offline_rl.course import LessonReport, lesson_args, pen, pen_lesson, show_source
+from offline_rl.course import LessonReport, lesson_args, lesson_options, pen, pen_lesson, show_source
 from offline_rl.data import DatasetSpec, EpochSampler
 from offline_rl.networks import TanhNormalActor
 from offline_rl.parallel import run_parallel
@@ -69,8 +70,9 @@ from offline_rl.parallel import run_parallel
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 DATASET = None  # a Minari dataset id (None: the order in the introduction); `--dataset ID` sets it too
 MINARI_PATH = None  # a folder of local Minari datasets; `--minari-path DIR` sets it too
-ARGS = ""  # any other option, as on the command line: e.g. "--preset corl --steps 50000 --workers 1"
-args = lesson_args(5, quick=QUICK, options=pen_lesson.lesson_options(DATASET, MINARI_PATH), first_cell=ARGS)
+ARGS = ""  # any other option, as on the command line: e.g. "--preset corl --steps 50000 --workers 1" (all of them:
+# offline-rl lesson 5 --help)
+args = lesson_args(5, quick=QUICK, options=lesson_options.pen_options(DATASET, MINARI_PATH), first_cell=ARGS)
 report = LessonReport(args)
 opts = args.options
 pen_lesson.headless_rendering()  # MUJOCO_GL=egl: no display needed
@@ -185,8 +187,12 @@ q_end = pen_lesson.report_curves(report, iql_summary["curves"], refs, PROTOCOL, 
 # One seed says little here: the pen either reaches its goal orientation (about +50 a step) or drops, so
 # the 100 final episodes of one policy spread over thousands, and the policies of two seeds differ. First,
 # this lesson's own runs beside the bench record of the same commands (`bench/results/pen_mixed.json`, made
-# by `python bench/bench_iql_pen.py --mixed`, read only when it was made on this run's data): the same command
-# on the same CPU build gives the same numbers.
+# by `python bench/bench_iql_pen.py --mixed`, read only when it was made on this run's data). The same command
+# with the same versions on the same kind of CPU gives the same numbers; where they differ the run prints what
+# differs. The course's rerun of 2026-12-25 trained the same critic (q_mean 801.3 in both) and evaluated it to
+# other returns (IQL seed 0: 43.0 against the record's 33.2), under MuJoCo 4.2.0 instead of 4.0.1 and on an
+# AVX-512 CPU instead of an AVX2 one: the pen's contacts turn a difference in the last bits into other
+# episodes, so across machines a seed's score moves by about one seed spread.
 
 # %%
 record, record_path = pen_lesson.read_bench_record(report, opts.record, args.quick, NOISE, dataset_id, facts)
@@ -207,9 +213,14 @@ pen_lesson.warn_quick(args.quick, QUICK_NOTE)
 # on held-out episodes was lowest (a fifth of each dataset's episodes held out, `offline-rl train dt
 # --holdout 0.2`; the record names the step). Three seeds of each; seed S evaluates every method on the same
 # 100 episodes. "A beats B" means the one-std bands over seeds do not overlap,
-# $\bar R_A - \sigma_A > \bar R_B + \sigma_B$. How sure this is: 3 seeds a cell, so a difference smaller than
-# about two seed standard deviations is not resolved, and these are two controllers (one expert, one
-# perturbed copy of it): other bad controllers may mix differently. The numbers come from
+# $\bar R_A - \sigma_A > \bar R_B + \sigma_B$. A claim that A does *not* beat B needs more than an absence of
+# evidence: it holds only when even the edge of the bands leaves A less than 10 normalized points ahead,
+# $\bar R_A - \bar R_B + \sigma_A + \sigma_B < 10$, and fails when A beats B. In between the spread is too
+# wide for either answer, and the claim says **not resolved** with the smallest gap its 3 seeds could have
+# detected, $\sigma_A + \sigma_B$ (often 15-20 points here). These are also two controllers (one expert, one
+# perturbed copy of it): other bad controllers may mix differently; and %BC keeps few episodes, so its score
+# moves with the seed and the machine (on another CPU, seed 0 of switch-v0 gave %BC 37.2 against the record's
+# 59.0 ± 9.3). The numbers come from
 # `python bench/bench_pen_datasets.py --minari-path DIR` (bench/results/pen_datasets.json; the lesson reads it).
 
 # %%
@@ -217,12 +228,14 @@ datasets_record = pen_lesson.read_datasets_record(report, opts.datasets_record, 
 
 # %% [markdown]
 # What the course's record says (the claims below print the numbers, from whatever record this run read):
-# on the **expert** data no method beats BC; IQL and the DT tie with it, and %BC, left with 6 of the 25
-# episodes, falls far below. On **mixed-v0** the two filters, %BC and the DT asked for the best return, tie at
-# the top and both beat BC by a wide margin; IQL recovers part of that gap over BC but stays below both. On
-# **switch-v0** the prediction fails: IQL's mean is 4-5 points above BC's and %BC's, well inside the spread
-# of 3 seeds, and the only difference beyond it is the DT above BC. Why the DT does well there is not
-# measured here.
+# on the **expert** data IQL and the DT are within a few points of BC, but the spreads (up to 19 points) are too
+# wide to say that no method beats BC by 10 points: not resolved; %BC, left with 6 of the 25 episodes, falls far
+# below; the DT beats %BC, so "the DT does not beat %BC" fails there. On **mixed-v0** the two filters, %BC and
+# the DT asked for the best return, lead, and %BC beats BC by a wide margin; IQL recovers part of that gap over
+# BC and stays below %BC (that it does not beat %BC by 10 points holds). Whether the DT leads %BC by 10 points
+# there is not resolved. On **switch-v0** the prediction that IQL beats %BC is not resolved: IQL's mean is 4-5
+# points above BC's and %BC's, inside a spread of 18 points; nor is whether the DT leads %BC by 10, and the only
+# difference beyond the spread is the DT above BC. Why the DT does well there is not measured here.
 
 # %% tags=["harness"]
 pen_lesson.report_datasets(report, datasets_record)
@@ -273,8 +286,10 @@ pen_lesson.report_weights(report, wts, args.quick, NOISE)
 # differences are beyond the seed spread. In the course's record beta changes little at either tau (at tau
 # 0.7 the mean falls from 45.6 to 39.9 between beta 0.5 and 10, inside spreads of 3-14 points), tau 0.9 ends
 # above 0.7 at every beta (beyond the spread at beta 0.5 only), and no cell beats the tutorial's beyond the
-# spread; the earlier one-seed sweep at 10,000 iterations had ranked tau 0.9 below 0.7, a ranking its spread
-# could not carry.
+# spread. That is not evidence that none is 10 points better: the tutorial's cell has a spread of 14 points, so
+# the test could detect only gaps above 16-30 points, and "no cell beats the tutorial's by 10 points" is not
+# resolved (tau 0.9 is 10-18 points above it in mean at every beta). The earlier one-seed sweep at 10,000
+# iterations had ranked tau 0.9 below 0.7, a ranking its spread could not carry.
 
 # %%
 grid, sweep_rec = pen_lesson.read_sweep(report, opts.sweep_record, args.quick or NOISE)
@@ -299,8 +314,8 @@ if grid:
 #
 # > **Where the tutorial misleads.** (1) Its 1872.69 comes from `gym.make("AdroitHandPen-v1")`, 200-step
 # > episodes: put through the 100-step normalization it reads like a score it is not (printed below).
-# > (2) It sets beta = 3 (as TorchRL's IQL does) and says nothing about choosing it; an earlier version of
-# > this lesson said it advised tuning beta among 1, 3 and 10, which it does not, and said that those three
+# > (2) It sets beta = 3 (as TorchRL's IQL does) and suggests tuning beta and tau, without values; an earlier
+# > version of this lesson said it advised tuning beta among 1, 3 and 10, which it does not, and said that those three
 # > weigh the data alike, which its own claim (section 6) reports false after 10,000 iterations (29-36% of
 # > the weights clipped). The IQL paper's own Adroit setting is beta 0.5 with actor dropout 0.1; section 7
 # > measures what beta and tau change at the full budget.

@@ -50,23 +50,18 @@
 # it means $\bar R_A - \sigma_A > \bar R_B + \sigma_B$, with $\bar R$ the mean and $\sigma$ the std over seeds.
 
 # %%
-import argparse
-
 import numpy as np
 
-from offline_rl.course import LessonReport, lesson_args, record_path, show_source
+from offline_rl.course import LessonReport, claims, lesson_args, lesson_options, record_path, show_source
 from offline_rl.course import which_method as wm
+from offline_rl.course.pen import SCORE_EFFECT  # the gap in normalized score a pen claim counts
 from offline_rl.parallel import run_parallel
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 PEN_FROM = "auto"  # the pen record: "auto" (bench/results/pen_datasets.json, not read under --quick), a file, "none"
-extra = argparse.ArgumentParser(add_help=False)  # the lesson's own options, beside --quick/--seed/--out
-extra.add_argument("--pen-from", default=PEN_FROM,
-                   help="the pen datasets record to read BC, %%BC, IQL and DT from: 'auto' (bench/results/"
-                        "pen_datasets.json when it exists and the run is not --quick), a file, or 'none'")
-extra.add_argument("--workers", type=int, default=None, help="processes for the runs (default: every core)")
-ARGS = ""  # any other option, as on the command line: e.g. "--workers 1"
-args = lesson_args(6, quick=QUICK, options=extra, first_cell=ARGS)
+ARGS = ""  # any other option, as on the command line: e.g. "--workers 1" (all of them: offline-rl lesson 6 --help)
+# the lesson's own options, beside --quick/--seed/--out: --pen-from, --workers
+args = lesson_args(6, quick=QUICK, options=lesson_options.which_method_options(PEN_FROM), first_cell=ARGS)
 report = LessonReport(args)
 opts = args.options
 BUDGET = wm.QUICK if args.quick else wm.FULL
@@ -201,10 +196,10 @@ def paired_claim(name: str, d: str, a: str, b: str) -> bool:
     return holds
 
 
-dt_wins_on = []
+dt_wins_on = []  # the verdict of "the DT beats the best value-based method" per dataset
 for d in wm.DATASETS:
     best_v = max(wm.VALUE_BASED, key=lambda m: np.mean(results[d][m]))
-    dt_wins_on.append(paired_claim(f"dt_beats_best_value_based_on_{d}", d, "dt", best_v))
+    dt_wins_on.append(claims.Verdict.of(paired_claim(f"dt_beats_best_value_based_on_{d}", d, "dt", best_v)))
     for m in ("filtered_bc", *wm.VALUE_BASED, "dt"):
         paired_claim(f"{m}_beats_bc_on_{d}", d, m, "bc")
     for m in ("cql", "iql", "dt"):
@@ -212,17 +207,27 @@ for d in wm.DATASETS:
 for d, row in (pen["rows"] if pen is not None else {}).items():
     sc = row["scores"]
     if {"dt", "iql"} <= set(sc):
-        holds = wm.beats_unpaired(sc["dt"], sc["iql"])
-        dt_wins_on.append(holds)
-        report.claim(f"dt_beats_best_value_based_on_{wm.pen_name(d)}", holds,
+        # the pen record's seeds share one dataset: the gap of the means against the two seed spreads, with the
+        # 10 normalized points that matter (lesson 5's effect): holds, fails, or not resolved
+        verdict = claims.gap_verdict(np.mean(sc["dt"]), np.std(sc["dt"]), np.mean(sc["iql"]), np.std(sc["iql"]),
+                                     effect=SCORE_EFFECT)
+        dt_wins_on.append(verdict)
+        report.claim(f"dt_beats_best_value_based_on_{wm.pen_name(d)}", verdict,
                      f"{d}: DT {wm.mean_pm_std(sc['dt'])} vs IQL {wm.mean_pm_std(sc['iql'])} normalized (the only "
                      f"value-based method on the pen), read from {pen['path']}; holds if mean - std of the DT > mean + "
-                     "std of IQL over the record's seeds")
+                     f"std of IQL over the record's seeds, fails if the DT cannot be {SCORE_EFFECT:g} points "
+                     "ahead even at the edge of the spreads")
 n_data = len(dt_wins_on)
+n_wins = sum(v.outcome == claims.HOLDS for v in dt_wins_on)
+n_open = [v for v in dt_wins_on if v.outcome == claims.NOT_RESOLVED]
 where = "CartPole x3" + (f" and the pen x{n_data - 3}" if pen is not None else "; no pen record read")
-report.claim("dt_often_beats_value_based", sum(dt_wins_on) * 2 >= n_data,
+often = (claims.Verdict(claims.HOLDS) if n_wins * 2 >= n_data else claims.Verdict(claims.FAILS)
+         if (n_wins + len(n_open)) * 2 < n_data else
+         claims.Verdict(claims.NOT_RESOLVED, detectable_gap=max(v.detectable_gap for v in n_open)))
+report.claim("dt_often_beats_value_based", often,
              f"the newsletter's statement, read as 'on at least half of the datasets': the DT beats the best "
-             f"value-based method on {sum(dt_wins_on)} of {n_data} datasets ({where})")
+             f"value-based method on {n_wins} of {n_data} datasets ({where})"
+             + (f", not resolved on {len(n_open)}" if n_open else ""))
 which_headers, which_rows = wm.which_method_rows(results, pen)
 report.add("which_method_when", [dict(zip(which_headers, r)) for r in which_rows])
 report.save()
@@ -230,49 +235,57 @@ report.save()
 # %% [markdown]
 # ## What to take away: which method when
 # The table printed below is built from the measured rows, by the same statistics as the claims: on each
-# dataset the methods that no other method beats, and which methods beat BC and %BC. Things to read off it:
-# - The DT imitates what it is told to: asked for the data's best return, it can at most replay the best
-#   episodes it has seen (lesson 4's ceiling). %BC does the same by filtering, without the return input. Where
-#   the data's best episodes are mediocre (the default and weak mixes: the dashed line of the figure), a
-#   value-based method that stitches good pieces of several episodes together has room to do better than any
-#   episode in the log; where a few whole episodes are excellent (few_expert, the pen's `mixed-v0`), filtering
-#   has something good to copy. Compare the DT's and %BC's rows with the dashed lines before reading anything
-#   else into them.
+# dataset the method with the highest mean (mean ± std over seeds), whether it beats every other method, the
+# methods it cannot be separated from (a tie or a spread too wide to tell, each with its mean ± std: a method in
+# that column is not "as good", it is not resolved), and which methods beat BC and %BC. Things to read off it:
+# - Imitating *actions* is not capped by the best *episode*. %BC copies the action its kept episodes take in
+#   each state, and where that action is the good heuristic's it generalises far past every logged episode:
+#   in the record %BC scores 347-405 on the default mix, whose best episodes return 171-262, and 195-421 on the
+#   weak mix (best 92-154). The DT, asked for the data's best return, can go past it too: at 125 steps it did
+#   in 3 of 3 seeds on the default mix (214, 338, 403 against 186, 262, 171), and fell back under it as it
+#   trained on (183, 223, 170 at 1000 steps). What caps an imitator is the quality of the actions it copies,
+#   not the return of the episodes they came from.
 # - BC copies the data's most frequent action in each state: strong where that action is good (the default
 #   mix, 30% of a good heuristic; the pen's expert data), weak where it is not (the weak mix).
 # - Naive DQN is the control: the same data with no protection against its own over-estimation (lesson 1).
-#   Whether it works depends on the data and the seed; read its spread, not only its mean.
+#   Whether it works depends on the data and the seed (on the default mix 9, 500 and 10): read its spread, not
+#   only its mean; with 3 seeds such a method is "not separated" from the best, never shown to equal it.
 # - The budget curves say whether a verdict depends on the budget; a claim whose verdict changes along the
 #   curve (its details say so) is about this budget, not about the method.
 # - The newsletter's "the DT often beats value-based methods" is `dt_often_beats_value_based`, decided by the
 #   per-dataset claims `dt_beats_best_value_based_on_*`; the last line printed below states this run's verdict.
-#   A budget, a model size or a dataset can change a ranking: the claims are about these, with 3 seeds. Two
-#   equally good methods are "higher in every seed" one time in eight by chance, so a win by a few points (as
-#   IQL's 318 against %BC's 303 on the weak mix) is weak evidence even when its claim holds.
+#   On the pen's rows each claim has three outcomes: it holds beyond the seed spread, fails when the DT cannot
+#   be 10 normalized points ahead even at the edge of the spreads, and is otherwise not resolved, with the
+#   smallest gap the record's 3 seeds could detect. A budget, a model size or a dataset can change a ranking:
+#   the claims are about these, with 3 seeds. Two equally good methods are "higher in every seed" one time in
+#   eight by chance, so a win by a few points (as IQL's 318 against %BC's 303 on the weak mix) is weak evidence
+#   even when its claim holds.
 #
 # What the recorded full run says (`bench/results/lesson6_full_summary.json`, 2026-12-18, 3 seeds; the pen rows
 # from `bench/results/pen_datasets.json`):
-# - **default** (the data's most frequent action is the good heuristic's): BC 470 +- 34 and IQL 500 in every
+# - **default** (the data's most frequent action is the good heuristic's): BC 470 ± 34 and IQL 500 in every
 #   seed; IQL beats BC and %BC in every seed at 4000 steps, but not at the smaller budgets (BC's curve wanders
-#   between 329 and 470). %BC (370) is below BC: a quarter of the data, with the same mode. The DT (192) stays
-#   at the data's best episode (206), lesson 4's ceiling; every other method but naive DQN passes it, BC
-#   included (the mode is the heuristic's).
-# - **weak** (the mode is poor, and so is every episode: the best returns 115): BC 105; %BC (303) and every
+#   between 329 and 470). %BC (370 ± 25) is below BC, a quarter of the data with the same mode, and still far
+#   above the data's best episodes (171-262). The DT ends at 192 ± 23, about the best episode.
+# - **weak** (the mode is poor, and so is every episode: the best returns 92-154): BC 105; %BC (303) and every
 #   value-based method beat it (naive DQN 190, CQL 384, IQL 318). CQL and IQL peak at 1000-2000 steps (about
 #   480 and 460, against %BC's 208-241 there) and fall by 4000, where only IQL is above %BC in every seed (by
-#   4-31 points): a single budget would have told either story. The DT (97) stays under the best episode.
+#   4-31 points): a single budget would have told either story. The DT (97) stays near the best episode.
 # - **few_expert** (4 whole expert episodes): %BC, CQL, IQL and the DT (457-484) all beat BC (334) in every
-#   seed, and nothing beats %BC.
-# - **the pen**: expert data, BC, IQL and the DT tie and %BC is worst (it keeps 6 of 25 episodes); `mixed-v0`,
-#   %BC and the DT lead; `switch-v0`, no method beats %BC beyond the spread. The DT beats IQL only on `mixed-v0`,
-#   so the newsletter's statement holds on 1 of the 6 datasets: false.
+#   seed, and no method beats %BC.
+# - **the pen**: expert data, BC, IQL and the DT are not separated (98-103) and %BC is lowest (it keeps 6 of 25
+#   episodes); `mixed-v0`, %BC and the DT lead; `switch-v0`, no method is separated from the others beyond the
+#   spread but the DT from BC. The DT beats IQL beyond the spread only on `mixed-v0` (63.9 ± 6.8 against
+#   41.7 ± 5.5); on the expert and switch sets the spreads (15.9 and 14.4 points) are too wide to say it does not.
 #
 # The rule these rows support, as far as 3 seeds and these budgets carry it: **expert data: BC. Whole good
 # episodes among poor ones: filter (%BC, or the DT asked for the best return); offline RL ties on few_expert
 # and falls below on the pen's `mixed-v0`. Data whose good actions are scattered over mediocre episodes, so
 # that no episode is worth copying: a value-based method (here CQL or IQL), at a budget where its curve has
-# not fallen; the DT stays at the best episode, and %BC in between.** Lesson 3b's chain is the extreme case
-# of the last.
+# not fallen; %BC can still do well there when the good actions are a consistent mode, and the DT stays near
+# the best episode.** Lesson 3b's chain is the extreme case of the last. Which budget "has not fallen" is read
+# here from online returns, a simulator luxury a learner's log does not have: choosing it from the log alone is
+# a question of off-policy evaluation, which this course does not yet answer.
 
 # %%
 report.table(which_headers, which_rows)
@@ -280,6 +293,16 @@ for d in wm.DATASETS:
     order = sorted(wm.METHODS, key=lambda m: -np.mean(results[d][m]))
     print(f"{d:11s} ranking by mean return: " + " > ".join(f"{wm.METHODS[m][1]} {np.mean(results[d][m]):.0f}"
                                                             for m in order))
-verdict = "HOLDS" if report.claims["dt_often_beats_value_based"] else "DOES NOT HOLD"
+verdict = {"holds": "HOLDS", "fails": "DOES NOT HOLD", "not resolved": "IS NOT RESOLVED"}[
+    report.verdicts["dt_often_beats_value_based"]]
 print(f"\nThe newsletter's 'the DT often beats value-based methods' {verdict} in this run: the DT beats the best "
-      f"value-based method on {sum(dt_wins_on)} of {n_data} datasets ({where}).")
+      f"value-based method on {n_wins} of {n_data} datasets ({where}).")
+
+# %% [markdown]
+# ## Now try exercise 4
+# **Exercise 4** (`offline-rl exercise 4`, then `offline-rl check 4`): every choice in this lesson was made by
+# rolling the policies out in the simulator, which a real log does not allow. Write the one line that turns the
+# TD regression of lesson 1 into fitted Q evaluation (FQE), the value of a policy estimated from a log that
+# another policy wrote: its target. The package's FQE (`offline_rl.ope`) then runs with yours on CartPole's 70/30
+# log, for three policies whose online values are measured beside the estimates. Your file,
+# `exercises/ex4_fqe_target.py`, holds only that function.

@@ -12,6 +12,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from offline_rl import course
+from offline_rl.arguments import DefaultsHelpFormatter, add_loop_options, float_in, int_at_least
+from offline_rl.course import learning_path
+from offline_rl.course.lesson_options import OWN_OPTIONS, add_common_options, own_options_help
+from offline_rl.sweep import add_parser as add_sweep_parser
+from offline_rl.sweep import parse_seeds, seeds_option
 from offline_rl.utils import StrictParser, TeeStream
 
 if TYPE_CHECKING:
@@ -30,41 +35,6 @@ class _Parser(StrictParser):
         super().error(message)
 
 
-def int_at_least(low: int):
-    """An argparse type: a whole number >= `low` (checked while parsing, before anything is written)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number >= {low}, got '{text}'") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
-        return value
-
-    parse.__name__ = f"int >= {low}"
-    return parse
-
-
-def float_in(low: float, high: float | None = None, low_open: bool = False):
-    """An argparse type: a finite number in [low, high] (or (low, high] with `low_open`)."""
-    import math
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            value = float("nan")
-        bad_low = value <= low if low_open else value < low
-        if not math.isfinite(value) or bad_low or (high is not None and value > high):
-            rng = f"{'(' if low_open else '['}{low:g}, {'inf)' if high is None else f'{high:g}]'}"
-            raise argparse.ArgumentTypeError(f"expected a number in {rng}, got '{text}'")
-        return value
-
-    parse.__name__ = "number"
-    return parse
-
-
 def _fail(message: str, code: int = 2):
     sys.stderr.write(f"offline-rl: error: {message}\n")
     raise SystemExit(code)
@@ -76,8 +46,9 @@ def _numbers(items) -> str:
 
 # ---------------------------------------------------------------------- lessons and exercises
 def cmd_lessons(_args) -> int:
-    for lesson in course.LESSONS:
-        print(f"{lesson.number}  {lesson.title}")
+    """The learning path: lessons and exercises in the order to take them, with their recorded quick and full
+    times, in aligned columns ("lesson 0b" as wide as "lesson 0"; `course.learning_path`)."""
+    print(learning_path.text())
     return 0
 
 
@@ -140,7 +111,8 @@ def cmd_lesson(args) -> int:
 
     lesson = _find(course.LESSONS, args.number, "lesson")
     started = time.time()
-    out = Path(args.out) if args.out else Path("results") / f"lesson_{lesson.slug}"
+    out = Path(args.out) if args.out else course.lesson_out_dir(lesson.number, args.quick)
+    existed = out.is_dir() and any(p.name != course.LESSON_MARKER for p in out.iterdir())  # for a Ctrl-C's line
     tee, old_stdout = TeeStream(sys.stdout), sys.stdout
     try:  # the lesson's first markdown cell is its title: nothing printed before it
         sys.stdout = tee
@@ -148,7 +120,7 @@ def cmd_lesson(args) -> int:
                            f"lesson {lesson.number}", runner=run_lesson)
     except KeyboardInterrupt:  # Ctrl-C anywhere (TrainingInterrupted included): one line, no traceback
         sys.stdout = old_stdout
-        sys.stderr.write(f"\n{interrupted_message(lesson.number, out, started, _lesson_command(args))}\n")
+        sys.stderr.write(f"\n{interrupted_message(lesson.number, out, started, _lesson_command(args), existed)}\n")
         return 130
     finally:
         sys.stdout = old_stdout
@@ -258,8 +230,11 @@ def cmd_check(args) -> int:
 
 # ---------------------------------------------------------------------- datasets
 def cmd_dataset_collect(args) -> int:
-    from offline_rl.collect import collect, save_collection
+    from offline_rl.collect import HEURISTICS, collect, save_collection
 
+    if args.policy != "random" and args.env not in HEURISTICS:  # before the environment is even made
+        _fail(f"--policy {args.policy} follows a heuristic, and there is one only for {', '.join(HEURISTICS)}; "
+              f"for {args.env} use --policy random")
     t0 = time.perf_counter()
     c = collect(args.env, episodes=args.episodes, policy=args.policy, random_fraction=args.random_fraction,
                 seed=args.seed, wrong_fraction=args.wrong_fraction)
@@ -275,14 +250,66 @@ def cmd_dataset_collect(args) -> int:
     return 0
 
 
+def cmd_dataset_build_pen(args) -> int:
+    from offline_rl import pen_standins
+
+    try:
+        seconds = pen_standins.build_standins(args.out, args.sets, seed=args.seed)
+    except (FileExistsError, ValueError) as e:  # a set already there; an id that is not a stand-in set
+        _fail(str(e))
+    out = Path(args.out)
+    for dataset_id, took in seconds.items():
+        print(f"built {dataset_id} ({pen_standins.STANDIN_SETS[dataset_id].episodes} episodes) in {took:.1f}s")
+    print(f"wrote {len(seconds)} pen stand-in set(s) into {out} (seed {args.seed}); use them with "
+          f"--minari-path {out} (e.g. `offline-rl lesson 5 --minari-path {out}`) or MINARI_DATASETS_PATH={out}")
+    return 0
+
+
+def _number(value) -> str:
+    """A number as `dataset info` prints it: integers whole, others to 4 significant digits (117.7, not
+    117.67948348515695)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return str(value)
+    return str(value) if isinstance(value, int) else f"{value:.4g}"
+
+
+def dataset_info_lines(ds) -> list[str]:
+    """What `offline-rl dataset info` prints: the facts of `describe`, the return distribution, episode lengths,
+    action coverage (`OfflineDataset.profile`) and which of lesson 6's cases the returns look like
+    (`course.data_case`), with what returns cannot show."""
+    from offline_rl.course.data_case import WITHIN_EPISODES, data_case
+
+    info = ds.describe()
+    width = max(map(len, info))
+    lines = [f"{k:<{width}}  {_number(v)}" for k, v in info.items()]
+    p = ds.profile()
+    quantiles = ", ".join(f"q{round(100 * q)} {_number(v)}" for q, v in p["return_quantiles"].items())
+    best, length = p["best_quarter"], p["episode_length"]
+    lines += ["", f"returns (undiscounted, per episode): {quantiles}",
+              f"best quarter ({best['episodes']} episodes, return >= {_number(best['threshold'])}, "
+              f"{best['transition_share']:.0%} of the steps): mean {_number(best['return_mean'])}; the rest: mean "
+              f"{_number(best['rest_return_mean']) if best['rest_return_mean'] is not None else '-'}",
+              f"episode lengths: min {length['min']}, median {_number(length['median'])}, mean "
+              f"{_number(length['mean'])}, max {length['max']}"]
+    acts = p["actions"]
+    if ds.discrete:
+        total = max(sum(acts["counts"]), 1)
+        lines.append("actions (count per action): " + ", ".join(f"{a}: {c} ({c / total:.0%})"
+                                                                for a, c in enumerate(acts["counts"])))
+    else:
+        ranges = ", ".join(f"{lo:.3g}..{hi:.3g}" for lo, hi in zip(acts["min"], acts["max"]))
+        lines.append(f"actions ({len(acts['min'])} dimensions, min..max of each): {ranges}")
+    case = data_case(p, ds.episode_returns().cpu().numpy(), ds.discrete, ds.metadata.get("ref_min_score"),
+                     ds.metadata.get("ref_max_score"))
+    lines += ["", f"lesson 6's case: {case.name}: {case.reason}", f"  its advice: {case.advice}", WITHIN_EPISODES]
+    return lines
+
+
 def cmd_dataset_info(args) -> int:
     from offline_rl.data import OfflineDataset
 
     ds = OfflineDataset.from_minari(args.id, minari_path=args.minari_path, download=not args.no_download)
-    info = ds.describe()
-    width = max(map(len, info))
-    for k, v in info.items():
-        print(f"{k:<{width}}  {v}")
+    print("\n".join(dataset_info_lines(ds)))
     return 0
 
 
@@ -315,7 +342,7 @@ def _run_config(args) -> "RunConfig":
     except ValueError as e:
         _fail(str(e))
     return RunConfig(algo=args.algo, dataset=args.dataset, out=args.out,
-                     steps=50_000 if args.steps is None else args.steps, seed=args.seed, preset=args.preset,
+                     steps=RunConfig.steps if args.steps is None else args.steps, seed=args.seed, preset=args.preset,
                      overrides=overrides, batch=args.batch, minari_path=args.minari_path, eval_every=args.eval_every,
                      eval_episodes=args.eval_episodes, final_episodes=args.final_episodes, log_every=args.log_every,
                      checkpoint_every=args.checkpoint_every, max_abs_q=args.max_abs_q, device=args.device,
@@ -324,7 +351,8 @@ def _run_config(args) -> "RunConfig":
 
 
 def _check_resume(args, run_dir: Path, run: dict) -> None:
-    """`train --resume DIR`: the algorithm and every option come from DIR/run.json (only --steps may change)."""
+    """`train --resume DIR`: the algorithm and every option come from DIR/run.json (only --steps may change, and
+    --minari-path: where the data is now)."""
     if args.algo and args.algo != run["algo"]:
         _fail(f"--resume {run_dir} continues a {run['algo']} run: `offline-rl train --resume {run_dir}` reads the "
               f"algorithm from {run_dir / 'run.json'}, so leave out '{args.algo}'")
@@ -336,6 +364,10 @@ def _check_resume(args, run_dir: Path, run: dict) -> None:
         if given:
             _fail(f"{flag} cannot change a run being resumed ({run_dir} keeps the options in {run_dir / 'run.json'}); "
                   "only --steps may change; start a new run with --out to train differently")
+    folder = recorded.get("minari_path")
+    if args.minari_path is None and folder and not Path(folder).is_dir():  # the data moved, or another shell
+        _fail(f"{run_dir} read {recorded.get('dataset')} from {folder} ({run_dir / 'run.json'}), which is no folder "
+              "here: pass --minari-path DIR, the folder of Minari datasets that holds it now")
 
 
 def cmd_train(args) -> int:
@@ -343,12 +375,10 @@ def cmd_train(args) -> int:
     from offline_rl import runs
 
     options = {"device": args.device, "compile": args.compile, "clip_actions": args.clip_actions,
-               "tensorboard": args.tensorboard}
+               "tensorboard": args.tensorboard, "minari_path": args.minari_path}  # (a resume's: where the data is now)
     try:
         runs.check_tensorboard(args.tensorboard)
         if args.seeds:  # several seeds: stacked in one process where the algorithm allows
-            from offline_rl.sweep import parse_seeds
-
             seeds = parse_seeds(args.seeds)
             if args.resume:
                 args.run_dir = args.resume  # the folder a Ctrl-C message names (`interrupted_message`)
@@ -373,9 +403,19 @@ def cmd_train(args) -> int:
         _fail(str(e))
 
 
+def episode_lengths(lengths: Sequence[int], cap: int | None) -> str:
+    """What the episodes' lengths were: "of 500 steps (the cap)" when all ran the same, else
+    "of 62-91 steps (75.3 on average; the cap is 500)"."""
+    low, high = int(min(lengths)), int(max(lengths))
+    capped = f"the cap is {cap}" if cap else "no cap"
+    if low == high:
+        return f"of {low} steps" + (" (the cap)" if cap == low else f" ({capped})")
+    return f"of {low}-{high} steps ({sum(lengths) / len(lengths):.1f} on average; {capped})"
+
+
 def cmd_evaluate(args) -> int:
     from offline_rl.evaluation import evaluate
-    from offline_rl.runs import RunSetupError, load_run
+    from offline_rl.runs import RunSetupError, load_run, spec_with_env
     from offline_rl.training import eval_seed
     from offline_rl.utils import configure_threads, write_json
 
@@ -389,14 +429,20 @@ def cmd_evaluate(args) -> int:
     configure_threads()
     try:
         agent, spec, run = load_run(args.dir, args.device)
+        if args.env:  # a log made with env=None records none: the user names it
+            spec = spec_with_env(spec, args.env)
     except RunSetupError as e:
         _fail(str(e))
+    if spec.env_spec_json is None:
+        _fail(f"{args.dir}: its dataset records no environment to evaluate in; name one with --env ENV_ID (the "
+              "environment the log was recorded in, e.g. --env CartPole-v1)")
     seed = eval_seed(run["args"]["seed"] if args.seed is None else args.seed, run["args"]["steps"] + 1)
     res = evaluate(agent.policy(), spec.make_env, episodes=args.episodes, num_envs=args.num_envs, seed=seed,
                    ref_min_score=spec.ref_min_score, ref_max_score=spec.ref_max_score, progress=True)
     out = res.summary()
     write_json(Path(args.dir) / f"evaluate_{args.episodes}ep.json", out)
-    msg = f"return {res.mean:.2f} +- {res.std:.2f} over {args.episodes} episodes of {spec.max_episode_steps} steps"
+    msg = (f"return {res.mean:.2f} +- {res.std:.2f} over {args.episodes} episodes "
+           f"{episode_lengths(res.lengths, spec.max_episode_steps)}")
     if res.normalized is not None:
         msg += f"; normalized {res.normalized.mean():.1f}"
     print(msg + f"; {res.episodes_per_s:.1f} episodes/s")
@@ -405,6 +451,38 @@ def cmd_evaluate(args) -> int:
 
         path = record_episode(agent.policy(), spec, args.video, seed=seed)
         print(f"video written to {path}")
+    return 0
+
+
+def selection_table(result) -> str:
+    """`offline-rl select`'s ranked table (`selection.Selection`), as text for the terminal."""
+    headers = ["rank", "run", "algo", "training steps", "FQE value", "95% interval", "final TD loss", "online return"]
+    rows = [[r["rank"], r["run"], r["algo"], r["training_steps"], f"{r['value']:.4g}" + ("" if r["possible"] else " !"),
+             f"[{r['ci_low']:.4g}, {r['ci_high']:.4g}]" + (" (overlaps #1)" if r["overlaps_best"] else ""),
+             f"{r['final_td_loss']:.3g}", "-" if r["online_return"] is None else f"{r['online_return']:.4g}"]
+            for r in result.ranked]
+    return course.text_table(headers, rows)
+
+
+def cmd_select(args) -> int:
+    """`offline-rl select RUN [RUN ...] --dataset ID`: parse into `offline_rl.selection.select_runs`."""
+    from offline_rl.ope import FQEConfig
+    from offline_rl.selection import SelectionError, select_runs
+    from offline_rl.utils import configure_threads
+
+    configure_threads()
+    try:
+        fqe = FQEConfig(gamma=args.gamma, steps=args.fqe_steps, bootstrap=args.bootstrap, seed=args.seed)
+        result = select_runs(args.runs, args.dataset, minari_path=args.minari_path, fqe=fqe,
+                             all_episodes=args.all_episodes, device=args.device)
+    except SelectionError as e:
+        _fail(str(e))
+    print(f"\n{selection_table(result)}")
+    print(f"the log's own policy (its mean discounted return from the initial states): {result.behaviour_value:.4g}")
+    for note in result.notes:
+        print(f"note: {note}")
+    path = result.write(args.out)
+    print(f"pick: {result.ranked[0]['run']} (highest FQE estimate); check it online if you can. Written to {path}")
     return 0
 
 
@@ -430,6 +508,26 @@ class _TrainHelp(argparse.Action):
         parser.exit()
 
 
+class _LessonHelp(argparse.Action):
+    """`lesson --help`; after a lesson number (`lesson 5 --help`) also that lesson's own options and their
+    defaults, read from `course.lesson_options` (the lesson is not run, nor torch imported)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.print_help()
+        lesson = course.find_lesson(getattr(namespace, "number", None) or "")
+        with_own = ", ".join(n for n in OWN_OPTIONS)
+        if lesson is None:
+            print(f"\nlessons {with_own} have options of their own: offline-rl lesson N --help shows them")
+        elif str(lesson.number) in OWN_OPTIONS:
+            print("\n" + own_options_help(lesson.number, parser.prog), end="")
+        else:
+            print(f"\nlesson {lesson.number} has no options of its own (lessons {with_own} have)")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="offline-rl", description=__doc__)
     sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
@@ -447,8 +545,12 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--overwrite", action="store_true",
                         help="replace an --out folder that holds something other than this lesson's own results")
 
-    s = sub.add_parser("lesson", help="run lesson N (0, 0b, 1, ..., 6)")
-    run_opts(s, course.lesson_number)
+    s = sub.add_parser("lesson", help="run lesson N (0, 0b, 1, ..., 6)", add_help=False,
+                       formatter_class=DefaultsHelpFormatter)
+    s.add_argument("-h", "--help", action=_LessonHelp,
+                   help="show this help; after N (lesson 5 --help) also lesson N's own options")
+    s.add_argument("number", type=course.lesson_number)
+    add_common_options(s)  # --quick --seed --device --out --overwrite: as the lesson itself reads them
     s.set_defaults(fn=cmd_lesson)
     s = sub.add_parser("exercise", help="run your exercise N (exercises/)")
     run_opts(s)
@@ -480,7 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="replace DIR if it holds something else")
     s.set_defaults(fn=cmd_book)
 
-    s = sub.add_parser("train", help="train an algorithm on a Minari dataset", add_help=False)
+    s = sub.add_parser("train", help="train an algorithm on a Minari dataset", add_help=False,
+                       formatter_class=DefaultsHelpFormatter)
     s.add_argument("-h", "--help", action=_TrainHelp,
                    help="show this help; after ALGO (train cql --help) also ALGO's config fields and presets")
     s.add_argument("algo", nargs="?", default=None,
@@ -491,26 +594,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config field, e.g. --set cql_alpha=5 (repeatable; the fields, their defaults "
                         "and meaning: offline-rl train ALGO --help)")
-    s.add_argument("--steps", type=int_at_least(1), default=None, help="training steps (default 50,000)")
-    s.add_argument("--batch", type=int_at_least(1), default=None, help="batch size (default: the algorithm's)")
-    s.add_argument("--eval-every", type=int_at_least(0), default=1000, help="0: no evaluation during training")
-    s.add_argument("--eval-episodes", type=int_at_least(1), default=20)
-    s.add_argument("--final-episodes", type=int_at_least(0), default=100, help="0: no final evaluation")
+    add_loop_options(s)  # --steps --batch --eval-every ... (offline_rl.arguments, shared with sweep)
     s.add_argument("--seed", type=int_at_least(0), default=0)
-    s.add_argument("--seeds", default=None, metavar="0,1,2,3|0-3",
+    s.add_argument("--seeds", type=seeds_option, default=None, metavar="0,1,2,3|0-3",
                    help="several seeds: trained stacked in one process where the algorithm allows (naive-dqn, cql, "
                         "iql, bc without dropout), else one after another; writes OUT/seed_N/ and OUT/summary.json")
     s.add_argument("--compile", action="store_true",
-                   help="torch.compile the training step's loss (forward and backward); the first steps pay tens "
-                        "of seconds of compilation")
+                   help="torch.compile the training step: the whole update (loss, gradient, Adam, Polyak) as one "
+                        "graph where the algorithm allows (iql, naive-dqn, cql, bc without grad-clip or weight "
+                        "decay), else the loss; the first step pays about a minute of compilation")
     s.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     s.add_argument("--out", default=None, help="run folder (default runs/<algo>_<dataset>_seed<seed>)")
-    s.add_argument("--log-every", type=int_at_least(1), default=100)
-    s.add_argument("--checkpoint-every", type=int_at_least(0), default=5000, help="0: only at the end")
     s.add_argument("--resume", default=None, metavar="DIR",
                    help="continue the run in DIR from its checkpoint (algorithm and options from DIR/run.json)")
-    s.add_argument("--max-abs-q", type=float_in(0, low_open=True), default=None,
-                   help="stop when |Q| on a batch passes this")
     s.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     s.add_argument("--holdout", type=float_in(0, 1), default=0.0, metavar="F",
                    help="hold out the share F of the episodes (drawn with --seed), train on the rest and log the "
@@ -529,13 +625,33 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default: the run's seed (replays its final evaluation)")
     s.add_argument("--device", default=None)
     s.add_argument("--video", default=None, metavar="FILE", help="also render one episode to FILE (.mp4 or .gif)")
+    s.add_argument("--env", default=None, metavar="ENV_ID",
+                   help="evaluate in this gymnasium environment (for a dataset that records none, e.g. a log made "
+                        "with create_dataset_from_buffers(..., env=None))")
     s.set_defaults(fn=cmd_evaluate)
 
-    s = sub.add_parser("dataset", help="collect or describe a Minari dataset")
-    dsub = s.add_subparsers(dest="dataset_command", parser_class=_Parser, metavar="collect|info")
+    s = sub.add_parser("select", help="rank trained runs by fitted Q evaluation on a log, without the environment")
+    s.add_argument("runs", nargs="+", metavar="RUN", help="run folders of `offline-rl train` (its --out)")
+    s.add_argument("--dataset", required=True, help="the Minari dataset id the runs were trained on")
+    s.add_argument("--minari-path", default=None, help="a folder of Minari datasets (default MINARI_DATASETS_PATH)")
+    s.add_argument("--fqe-steps", type=int_at_least(1), default=5000,
+                   help="FQE training steps per run (default 5000: five of its target's time constants)")
+    s.add_argument("--gamma", type=float_in(0, 0.999999), default=0.99, help="discount of the estimate (0.99)")
+    s.add_argument("--bootstrap", type=int_at_least(0), default=1000,
+                   help="bootstrap resamples over episodes for the 95%% interval (0: none)")
+    s.add_argument("--seed", type=int_at_least(0), default=0, help="seed of every fit (the same for each run)")
+    s.add_argument("--all-episodes", action="store_true",
+                   help="fit on every episode, even where the runs held some out (train --holdout)")
+    s.add_argument("--out", default="selection.json", metavar="FILE", help="where to write the ranking")
+    s.add_argument("--device", default=None, help="cpu or cuda (default cpu)")
+    s.set_defaults(fn=cmd_select)
+
+    s = sub.add_parser("dataset", help="collect, describe or build (the pen stand-ins) a Minari dataset")
+    dsub = s.add_subparsers(dest="dataset_command", parser_class=_Parser, metavar="collect|info|build-pen")
     dsub.required = True
     c = dsub.add_parser("collect", help="collect a dataset with a behaviour policy")
-    c.add_argument("env", help="CartPole-v1 or offline_rl/GridWorld-v0")
+    c.add_argument("env", help="a gymnasium environment id; the heuristic policies (all but --policy random) "
+                               "exist for CartPole-v1 and offline_rl/GridWorld-v0 only")
     c.add_argument("--policy", default="mixed", choices=["mixed", "random", "heuristic", "misleading"],
                    help="mixed: random actions with probability --random-fraction, else the heuristic; misleading "
                         "(CartPole): the heuristic's opposite with probability --wrong-fraction, else the heuristic, "
@@ -552,11 +668,15 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--minari-path", default=None, help="a folder of Minari datasets (default MINARI_DATASETS_PATH)")
     i.add_argument("--no-download", action="store_true")
     i.set_defaults(fn=cmd_dataset_info)
+    b = dsub.add_parser("build-pen", help="build the local pen stand-in sets (dapg/pen/*) from the DAPG expert")
+    b.add_argument("--out", required=True, help="the Minari folder to write them into (then --minari-path OUT)")
+    b.add_argument("--sets", nargs="+", default=None, metavar="ID",
+                   help="which sets (default all four: dapg/pen/expert-25ep-v0 dapg/pen/expert-250ep-v0 "
+                        "dapg/pen/mixed-v0 dapg/pen/switch-v0)")
+    b.add_argument("--seed", type=int_at_least(0), default=0, help="the seed every random draw follows from")
+    b.set_defaults(fn=cmd_dataset_build_pen)
 
-    if importlib.util.find_spec("offline_rl.sweep") is not None:  # `offline-rl sweep`: its options live with it
-        from offline_rl import sweep
-
-        sweep.add_parser(sub)
+    add_sweep_parser(sub)  # `offline-rl sweep`: its options live with it
     COMMANDS[:] = list(sub.choices)
     return p
 
@@ -593,8 +713,6 @@ def interrupted_message(args: argparse.Namespace, argv: Sequence[str]) -> str:
 
 
 def _seed_list(text: str) -> list[int]:
-    from offline_rl.sweep import parse_seeds
-
     try:
         return parse_seeds(text)
     except ValueError:
@@ -618,8 +736,11 @@ def _main(argv: Sequence[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)
     if extra:  # only lessons with options of their own (lesson 5's --dataset) take more: `lesson_args` checks them
         lesson = course.find_lesson(getattr(args, "number", "")) if args.command == "lesson" else None
-        if args.command != "lesson" or lesson is None or not lesson.own_options:
+        if args.command != "lesson" or lesson is None or str(lesson.number) not in OWN_OPTIONS:
             parser.chosen_parser(args).reject(extra)
+        own = StrictParser(prog="offline-rl lesson", add_help=False, parents=[OWN_OPTIONS[str(lesson.number)]()])
+        add_common_options(own)  # (for "did you mean": a typo may be of either kind)
+        own.parse_args(extra)  # a bad value (--workers 0) or a typo: one line, exit 2, before the lesson starts
         args.lesson_extra = extra
     from offline_rl.data import DatasetNotFoundError
 

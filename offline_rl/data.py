@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 _FIELDS = ("observations", "actions", "rewards", "terminations", "truncations")
+PROFILE_QUANTILES = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0)  # the return quantiles `OfflineDataset.profile` gives
 
 
 class DatasetNotFoundError(FileNotFoundError):
@@ -419,6 +420,55 @@ class OfflineDataset:
                 **{k: self.metadata[k] for k in ("dataset_id", "env_id", "max_episode_steps",
                                                  "ref_min_score", "ref_max_score") if k in self.metadata}}
 
+    def profile(self, quantiles: tuple[float, ...] = PROFILE_QUANTILES) -> dict[str, Any]:
+        """The data's shape, which lesson 6's rule is keyed on (`offline-rl dataset info` prints it).
+
+        - `return_quantiles`: {q: the q-quantile of the episodes' (undiscounted) returns};
+        - `best_quarter`: the episodes that filtered BC keeps at `top_fraction` 0.25 (`top_episode_mask`), their
+          mean return against the mean of the rest, and their share of the transitions;
+        - `episode_length`: min, median, mean, max steps;
+        - `actions`: discrete, the count of each action; continuous, each dimension's min, max and mean.
+        """
+        ret = self.episode_returns().double().cpu().numpy()
+        lengths = self.episode_lengths.cpu().numpy()
+        kept, threshold = self.top_episode_mask(0.25)
+        kept = kept.cpu().numpy()
+        rest = ret[~kept]
+        if self.discrete:
+            counts = torch.bincount(self.actions.flatten(), minlength=self.n_actions or 0).cpu().tolist()
+            actions: dict[str, Any] = {"counts": counts}
+        else:
+            act = self.actions.double().cpu().numpy()
+            actions = {"min": act.min(0).tolist(), "max": act.max(0).tolist(), "mean": act.mean(0).tolist()}
+        return {"return_mean": float(ret.mean()), "return_std": float(ret.std()),
+                "return_quantiles": {float(q): float(np.quantile(ret, q)) for q in quantiles},
+                "best_quarter": {"episodes": int(kept.sum()), "threshold": threshold,
+                                 "return_mean": float(ret[kept].mean()),
+                                 "rest_return_mean": float(rest.mean()) if rest.size else None,
+                                 "transition_share": float(lengths[kept].sum() / lengths.sum())},
+                "episode_length": {"min": int(lengths.min()), "median": float(np.median(lengths)),
+                                   "mean": float(lengths.mean()), "max": int(lengths.max())},
+                "actions": actions}
+
+    def value_bounds(self, gamma: float) -> dict[str, float]:
+        """What a value Q(s, a) can be, for `gamma`, given the data's rewards, and what the data's returns are.
+
+        An episode of k >= 1 more steps with rewards in [r_min, r_max] has a discounted return in
+        [r_min (1 - gamma^k) / (1 - gamma), r_max (1 - gamma^k) / (1 - gamma)]; over every k that is
+            lower = min(r_min, r_min / (1 - gamma)),   upper = max(r_max, r_max / (1 - gamma))
+        (k = 1 or k -> inf, by the signs). A Q outside [lower, upper] is one no return allows (lessons 1-2's
+        warning sign); the Monte-Carlo discounted returns of the data (`discounted_returns`) are what the
+        behaviour's own Q is, so a Q far above their maximum claims more than any logged episode got.
+        """
+        if not 0.0 <= gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1) for a bounded value, got {gamma}")
+        r_min, r_max = float(self.rewards.min()), float(self.rewards.max())
+        mc = self.discounted_returns(gamma).double()
+        return {"gamma": float(gamma), "reward_min": r_min, "reward_max": r_max,
+                "lower": min(r_min, r_min / (1.0 - gamma)), "upper": max(r_max, r_max / (1.0 - gamma)),
+                "data_discounted_return_min": float(mc.min()), "data_discounted_return_mean": float(mc.mean()),
+                "data_discounted_return_max": float(mc.max())}
+
     # ------------------------------------------------------------------ Minari
     @classmethod
     def from_minari(cls, dataset_id: str, minari_path: str | os.PathLike | None = None,
@@ -594,8 +644,12 @@ def load_minari(dataset_id: str, minari_path: str | os.PathLike | None = None, d
 def write_minari(dataset_id: str, episodes: list[dict[str, np.ndarray]], env=None, minari_path=None,
                  observation_space=None, action_space=None, algorithm_name: str | None = None,
                  description: str | None = None, author: str = "offline-rl",
-                 ref_min_score: float | None = None, ref_max_score: float | None = None):
-    """Write episodes (Minari layout) as a Minari dataset; a failure midway leaves nothing behind."""
+                 ref_min_score: float | None = None, ref_max_score: float | None = None,
+                 seeds: list[int] | None = None, code_permalink: str = "offline-rl"):
+    """Write episodes (Minari layout) as a Minari dataset; a failure midway leaves nothing behind.
+
+    `seeds`: the env reset seed of each episode (stored as the episode's `seed` attribute), when known.
+    """
     import minari
     from minari.data_collector import EpisodeBuffer
 
@@ -606,7 +660,10 @@ def write_minari(dataset_id: str, episodes: list[dict[str, np.ndarray]], env=Non
         if target.exists():
             raise FileExistsError(f"Minari dataset '{dataset_id}' already exists at {target}; delete it "
                                   "(minari.delete_dataset) or choose another id")
-        buffers = [EpisodeBuffer(id=i, observations=list(ep["observations"]), actions=list(ep["actions"]),
+        if seeds is not None and len(seeds) != len(episodes):
+            raise ValueError(f"{len(seeds)} seeds for {len(episodes)} episodes: give one reset seed per episode")
+        buffers = [EpisodeBuffer(id=i, seed=None if seeds is None else int(seeds[i]),
+                                 observations=list(ep["observations"]), actions=list(ep["actions"]),
                                  rewards=list(np.asarray(ep["rewards"], dtype=np.float64)),
                                  terminations=list(ep["terminations"]), truncations=list(ep["truncations"]))
                    for i, ep in enumerate(episodes)]
@@ -614,7 +671,7 @@ def write_minari(dataset_id: str, episodes: list[dict[str, np.ndarray]], env=Non
             return minari.create_dataset_from_buffers(
                 dataset_id=dataset_id, buffer=buffers, env=env, eval_env=env,
                 algorithm_name=algorithm_name or "offline-rl",
-                author=author, author_email="offline-rl@example.invalid", code_permalink="offline-rl",
+                author=author, author_email="offline-rl@example.invalid", code_permalink=code_permalink,
                 observation_space=observation_space, action_space=action_space,
                 description=description or f"written by offline-rl ({len(episodes)} episodes)",
                 ref_min_score=ref_min_score, ref_max_score=ref_max_score, data_format="hdf5")

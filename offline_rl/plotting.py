@@ -468,17 +468,21 @@ def readable_loss_scale(ax, values: Sequence[float]) -> None:
 
 
 def training_curves(log: Mapping, title: str, path: str | Path, possible: tuple[float, float] | None = None,
-                    final_returns: Sequence[float] | None = None, final_step: int | None = None) -> Path:
+                    final_returns: Sequence[float] | None = None, final_step: int | None = None,
+                    q_check: Mapping | None = None) -> Path:
     """A run's training_curves.png: one panel per loss (each on a scale where it is readable) and the return.
 
     The return panel keeps the two evaluations apart, as the progress bar and summary.json do: the periodic
     evaluations (a line, its +- std band clipped to `possible`, what a return can be; the last one labelled
     "eval @ step N (10 ep)") and the final evaluation (other episodes, after the last step: one point per
     episode and their mean, labelled "final (100 ep)").
+    With `q_check` (summary.json's, `runs.q_check_record`) a Q panel puts `q_mean` / `q_max` beside the bound the
+    rewards allow and the data's largest discounted return (lessons 1-2's warning sign).
     """
     loss_keys = [k for k in log["metrics"] if k.startswith("loss")] or list(log["metrics"])[:1]
     has_eval = bool(log["eval_steps"]) or bool(final_returns)
-    n = len(loss_keys) + (1 if has_eval else 0)
+    q_keys = [k for k in ("q_mean", "q_max", "q_data_max") if k in log["metrics"]] if q_check else []
+    n = len(loss_keys) + (1 if has_eval else 0) + (1 if q_keys else 0)
     fig, axes = new_figure(ncols=max(n, 1), width=4.2)
     axes = np.atleast_1d(axes)
     for ax, k in zip(axes, loss_keys):
@@ -518,6 +522,20 @@ def training_curves(log: Mapping, title: str, path: str | Path, possible: tuple[
         ax.set_xlabel("training step")
         ax.set_ylabel("episode return")
         ax.set_title(f"{title}: evaluation return")
+        ax.grid(alpha=0.3)
+        legend(ax, fontsize=7)
+    if q_keys:
+        ax = axes[n - 1]
+        for j, k in enumerate(q_keys):
+            ax.plot(log["steps"], log["metrics"][k], color=f"C{j}", label=k)
+        ax.axhline(q_check["upper"], color="k", linestyle="--", lw=1,
+                   label=f"bound the rewards allow: {q_check['lower']:.4g} .. {q_check['upper']:.4g}")
+        ax.axhline(q_check["lower"], color="k", linestyle="--", lw=1)
+        ax.axhline(q_check["data_discounted_return_max"], color="C3", linestyle=":", lw=1,
+                   label=f"data's largest discounted return {q_check['data_discounted_return_max']:.4g}")
+        ax.set_xlabel("training step")
+        ax.set_ylabel("Q")
+        ax.set_title(f"{title}: Q" + (" (leaves the bound)" if q_check.get("outside_bound") else ""))
         ax.grid(alpha=0.3)
         legend(ax, fontsize=7)
     for ax in np.atleast_1d(axes).ravel():

@@ -29,7 +29,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -67,7 +67,7 @@ class RunConfig:
     checkpoint_every: int = 5000       # 0: a checkpoint at the end only
     max_abs_q: float | None = None     # stop when |Q| on a batch passes this
     device: str | None = None          # default: cuda when available
-    compile: bool = False              # torch.compile the training step's loss
+    compile: bool = False              # torch.compile the training step (training.compile_agent)
     clip_actions: bool = False         # clip dataset actions into the action space
     tensorboard: bool = False          # also write metrics.csv's scalars as TensorBoard events in OUT/tb/
     overwrite: bool = False            # replace an earlier run in `out`
@@ -142,12 +142,15 @@ def read_run(run_dir: str | Path) -> dict[str, Any]:
 
 def config_from_run(run: dict[str, Any], out: str | Path, steps: int | None = None, **options: Any) -> RunConfig:
     """The RunConfig that continues the run recorded in `run` (run.json) in `out`: its own options, `steps`
-    (None: as recorded) and the unrecorded `options` (device, compile, clip_actions, tensorboard)."""
+    (None: as recorded), the unrecorded `options` (device, compile, clip_actions, tensorboard) and, in
+    `options`, a `minari_path` that replaces the recorded one (the data moved; None: keep it)."""
     defaults = RunConfig(run["algo"], run["args"]["dataset"])
     recorded = {k: run["args"].get(k, getattr(defaults, k)) for k in RUN_ARGS}  # older run.json: fewer fields
     if steps is not None:
         recorded["steps"] = steps
-    return RunConfig(algo=run["algo"], out=str(out), overrides=dict(run["config"]), **recorded, **options)
+    if options.get("minari_path") is None:  # --minari-path on a resume: where the data is now (None: as recorded)
+        options.pop("minari_path", None)
+    return RunConfig(algo=run["algo"], out=str(out), overrides=dict(run["config"]), **{**recorded, **options})
 
 
 def train_run(config: RunConfig) -> RunResult:
@@ -161,7 +164,8 @@ def train_run(config: RunConfig) -> RunResult:
 def resume(run_dir: str | Path, steps: int | None = None, **options: Any) -> RunResult:
     """Continue the run in `run_dir` from its checkpoint, with its recorded options; `steps` may extend it
     (never below the steps done). The result equals one uninterrupted run of as many steps. `options`: the
-    RunConfig fields run.json does not record (device, compile, clip_actions, tensorboard)."""
+    RunConfig fields run.json does not record (device, compile, clip_actions, tensorboard), and `minari_path`:
+    where the dataset is now, when not where run.json says (run.json then records the new folder)."""
     run_dir = Path(run_dir)
     run = read_run(run_dir)
     if steps is not None:
@@ -184,10 +188,20 @@ def check_tensorboard(wanted: bool) -> None:
             raise RunSetupError(TENSORBOARD_MISSING)
 
 
+def with_data_folder(config: RunConfig) -> RunConfig:
+    """`config` with the folder its dataset is read from written out: `minari_path`, else MINARI_DATASETS_PATH
+    when set (so run.json names the folder actually used and a resume in another shell finds the data), else
+    None (Minari's own default, ~/.minari/datasets)."""
+    if config.minari_path is None and os.environ.get("MINARI_DATASETS_PATH"):
+        return dataclasses.replace(config, minari_path=os.environ["MINARI_DATASETS_PATH"])
+    return config
+
+
 def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
     from offline_rl import algos, training, utils
     from offline_rl.data import DatasetSpec, OfflineDataset
 
+    config = with_data_folder(config)
     resuming = recorded is not None
     out = config.run_dir()
     check_tensorboard(config.tensorboard)
@@ -209,6 +223,7 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
         except ValueError as e:
             raise RunSetupError(f"--holdout {config.holdout}: {e}") from None
     spec = DatasetSpec.from_dataset(ds)
+    eval_env = evaluation_env(spec, config, out)  # a log with no environment: evaluation off, said before step 1
     if resuming:  # rebuild exactly the agent that was checkpointed
         agent = algo.make_agent(spec, device=device, dataset=ds, **recorded["config"])
     else:
@@ -218,7 +233,7 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
         raise RunSetupError(f"--holdout: {config.algo} has no loss to measure on held-out episodes (an agent's "
                             "`heldout_metrics(dataset)`; the Decision Transformer, `dt`, has one)")
     sampler = algos.sampler_for(algo, ds, agent, config.seed)
-    if config.compile:  # torch.compile the loss (forward and backward); eager stays the default
+    if config.compile:  # torch.compile the whole update, or the loss (compile_agent); eager stays the default
         training.compile_agent(agent)
     kept = episode_filter_of(sampler)
     utils.prepare_out_dir(out, overwrite=config.overwrite, resume=resuming)
@@ -231,7 +246,7 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
         print(f"holding out {heldout.n_episodes} of {ds.n_episodes + heldout.n_episodes} episodes ({len(heldout)} "
               f"transitions, seed {config.seed}); their loss is logged every {config.log_every} steps")
     try:
-        res = training.train(agent, sampler, config.steps, out_dir=out, eval_env=spec.make_env,
+        res = training.train(agent, sampler, config.steps, out_dir=out, eval_env=eval_env,
                              eval_every=config.eval_every, eval_episodes=config.eval_episodes,
                              final_episodes=config.final_episodes, seed=config.seed, log_every=config.log_every,
                              checkpoint_every=config.checkpoint_every,
@@ -244,15 +259,85 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
         return RunResult(out, None, diverged=str(e))
     final = res["final"] or {}
     summary = summary_record(config, agent.config, spec, device, res, episode_filter=kept)
+    if eval_env is None:
+        summary["evaluation"] = NO_ENVIRONMENT
+    q_check = q_check_record(res["log"], sampler_dataset(sampler, ds), agent.config)
+    if q_check is not None:
+        summary["q_check"] = q_check
     if heldout is not None:
         summary["holdout"] = heldout_record(heldout, res["log"])
         h = summary["holdout"]
         print(f"held-out loss: {h['final_loss']:.4g} at the end, lowest {h['best_loss']:.4g} at step {h['best_step']}")
     utils.write_json(out / "summary.json", summary)
     plot_run(out, res["log"], config.algo, possible=possible_returns(ds, spec.max_episode_steps),
-             final_returns=final.get("returns"), final_step=config.steps)
+             final_returns=final.get("returns"), final_step=config.steps, q_check=q_check)
     print(f"done: {training.result_line(res)}\nsummary: {out / 'summary.json'}")
+    if q_check is not None:
+        print(f"Q check: {q_check['message']}")
     return RunResult(out, summary)
+
+
+NO_ENVIRONMENT = "off: the dataset records no environment"
+
+
+def evaluation_env(spec, config: RunConfig, out: Path) -> Callable[..., Any] | None:
+    """The environment maker the run evaluates in (`spec.make_env`), or None when the dataset records no
+    environment (a learner's own log, made with `create_dataset_from_buffers(..., env=None)`). Then evaluation
+    is turned off with one line before the first step, rather than refused: such a log has no simulator to
+    evaluate in, and the training, its checkpoint and its Q check are what the run is for; `offline-rl
+    evaluate DIR --env ID` evaluates it later in an environment the user names."""
+    if spec.env_spec_json is not None:
+        return spec.make_env
+    if config.eval_every or config.final_episodes:
+        print(f"{config.dataset} records no environment (it was made with env=None): evaluation is off, no "
+              f"periodic or final returns; evaluate the run later with `offline-rl evaluate {out} --env ENV_ID`, "
+              "or choose among runs without an environment with `offline-rl select`")
+    return None
+
+
+def sampler_dataset(sampler: Any, dataset):
+    """The transitions a sampler draws from (bc's `top_fraction` keeps some episodes), else `dataset`."""
+    drawn = getattr(sampler, "dataset", None)
+    return dataset if drawn is None else drawn
+
+
+def q_check_record(log: dict[str, Any], dataset, agent_config) -> dict[str, Any] | None:
+    """summary.json's "q_check": the run's last logged Q beside what the data allows (`OfflineDataset.value_bounds`
+    with the agent's gamma), and whether it left it. None for an agent without Q (no `gamma`, no `q_mean`).
+
+    `outside_bound`: the last window's largest Q (`q_max`, over every action, else `q_data_max`) above
+    max(r_max, r_max / (1 - gamma)), or its mean Q at the data's actions (`q_mean`) below
+    min(r_min, r_min / (1 - gamma)): a value no return allows. (Not the smallest Q over every action: CQL pushes
+    the actions the data never took down on purpose.) `above_data_returns`: its mean Q at the data's actions above
+    the data's largest discounted return, a warning sign (lessons 1-2) though not proof. A tolerance of 1e-3 of
+    the bound's scale keeps round-off at a bound (CartPole's 1 / (1 - gamma)) from counting.
+    """
+    gamma, metrics = getattr(agent_config, "gamma", None), log.get("metrics", {})
+    if gamma is None or not metrics.get("q_mean"):
+        return None
+    high_key = next((k for k in ("q_max", "q_data_max") if metrics.get(k)), "q_mean")
+    bounds = dataset.value_bounds(float(gamma))
+    q_mean, q_high = float(metrics["q_mean"][-1]), float(metrics[high_key][-1])
+    tol = 1e-3 * max(abs(bounds["lower"]), abs(bounds["upper"]), 1.0)
+    above, below = q_high > bounds["upper"] + tol, q_mean < bounds["lower"] - tol
+    above_data = q_mean > bounds["data_discounted_return_max"] + tol
+    allowed = (f"[{bounds['lower']:.4g}, {bounds['upper']:.4g}] (rewards in [{bounds['reward_min']:.4g}, "
+               f"{bounds['reward_max']:.4g}], gamma {gamma:g})")
+    data = (f"the data's discounted returns span [{bounds['data_discounted_return_min']:.4g}, "
+            f"{bounds['data_discounted_return_max']:.4g}], mean {bounds['data_discounted_return_mean']:.4g}")
+    if above or below:
+        side = f"{high_key} {q_high:.4g} is above" if above else f"q_mean {q_mean:.4g} is below"
+        message = (f"Q LEAVES WHAT THE REWARDS ALLOW: the last {side} every value the rewards allow, {allowed}; "
+                   f"no return can be that, so do not trust these values ({data})")
+    elif above_data:
+        message = (f"Q is above the data's returns: the last q_mean {q_mean:.4g} is above the largest discounted "
+                   f"return of any logged step ({data}); possible for a better policy, but the warning sign of "
+                   "lessons 1-2: check it (offline-rl select)")
+    else:
+        message = f"the last q_mean {q_mean:.4g} and {high_key} {q_high:.4g} lie within {allowed}; {data}"
+    return {**bounds, "q_mean_last": q_mean, f"{high_key}_last": q_high,
+            f"{high_key}_largest": float(np.max(metrics[high_key])), "outside_bound": bool(above or below),
+            "above_data_returns": bool(above_data), "message": message}
 
 
 def heldout_record(heldout, log: dict[str, Any]) -> dict[str, Any]:
@@ -338,12 +423,13 @@ def summary_record(config: RunConfig, agent_config, spec, device, res: dict[str,
 
 
 def plot_run(out: Path, log: dict, title: str, possible: tuple[float, float] | None = None,
-             final_returns: Sequence[float] | None = None, final_step: int | None = None) -> Path:
-    """OUT/training_curves.png (`offline_rl.plotting.training_curves`)."""
+             final_returns: Sequence[float] | None = None, final_step: int | None = None,
+             q_check: dict[str, Any] | None = None) -> Path:
+    """OUT/training_curves.png (`offline_rl.plotting.training_curves`; with `q_check`, its Q panel)."""
     from offline_rl import plotting
 
     return plotting.training_curves(log, title, out / "training_curves.png", possible=possible,
-                                    final_returns=final_returns, final_step=final_step)
+                                    final_returns=final_returns, final_step=final_step, q_check=q_check)
 
 
 def load_run(run_dir: str | Path, device=None):
@@ -362,6 +448,33 @@ def load_run(run_dir: str | Path, device=None):
     agent = algos.get_algo(run["algo"]).make_agent(spec, device=device, **run["config"])
     agent.load_state_dict(load_checkpoint(run_dir / "checkpoint.pt", map_location=device)["agent"])
     return agent, spec, run
+
+
+def spec_with_env(spec, env_id: str):
+    """`spec` (a run's DatasetSpec) evaluated in the environment `env_id` instead of the one recorded with the
+    data (`offline-rl evaluate DIR --env ID`, for a log that records none). RunSetupError when the id is unknown
+    or its spaces do not fit the agent's (observation size, action count or size)."""
+    import gymnasium as gym
+
+    if env_id.startswith("offline_rl/"):
+        import offline_rl.gridworld  # noqa: F401 - registers the package's environments
+    try:
+        env = gym.make(env_id)
+    except gym.error.Error as e:
+        raise RunSetupError(f"--env {env_id}: {e}") from None
+    obs_size = int(np.prod(env.observation_space.shape or (0,)))
+    space = env.action_space
+    env.close()
+    if obs_size != spec.obs_dim:
+        raise RunSetupError(f"--env {env_id}: its observations have {obs_size} numbers, the run's data {spec.obs_dim}: "
+                            "name the environment the log was recorded in")
+    if spec.discrete != isinstance(space, gym.spaces.Discrete) or (
+            spec.discrete and int(space.n) != spec.n_actions) or (
+            not spec.discrete and int(np.prod(space.shape)) != spec.action_dim):
+        raise RunSetupError(f"--env {env_id}: its action space {space} does not fit the run's actions ("
+                            f"{f'{spec.n_actions} discrete' if spec.discrete else f'{spec.action_dim} continuous'})")
+    return dataclasses.replace(spec, env_spec_json=env.spec.to_json(), env_id=env.spec.id,
+                               max_episode_steps=env.spec.max_episode_steps)
 
 
 # ---------------------------------------------------------------------- several seeds
@@ -398,6 +511,7 @@ def _train_seeds(config: RunConfig, seeds: list[int], recorded: dict[int, dict] 
     from offline_rl.utils import configure_threads, get_device, versions, write_json
 
     out = seeds_dir(config, seeds)
+    config = with_data_folder(config)
     check_tensorboard(config.tensorboard)
     try:
         algo = algos.get_algo(config.algo)
@@ -427,7 +541,8 @@ def _train_seeds(config: RunConfig, seeds: list[int], recorded: dict[int, dict] 
             folder = out / f"seed_{s}"
             if recorded is not None and s in recorded:
                 res = resume(folder, steps=config.steps, device=config.device, compile=config.compile,
-                             clip_actions=config.clip_actions, tensorboard=config.tensorboard)
+                             clip_actions=config.clip_actions, tensorboard=config.tensorboard,
+                             minari_path=config.minari_path)
             else:
                 seed_config = dataclasses.replace(config, seed=s, out=str(folder))
                 if recorded is not None:  # resuming: a seed that never started may have left an empty folder
@@ -501,7 +616,8 @@ def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device
         prepare_out_dir(d, overwrite=config.overwrite, resume=resuming)
         write_json(d / "run.json", run_record(c, agent.config, spec, device, episode_filter=episode_filter_of(sampler)))
     # Ctrl-C (TrainingInterrupted) propagates to the caller, which says what was saved and how to continue
-    res = train_agents(agents, samplers, config.steps, seeds=seeds, out_dirs=dirs, eval_env=spec.make_env,
+    eval_env = evaluation_env(spec, config, out / "seed_N")
+    res = train_agents(agents, samplers, config.steps, seeds=seeds, out_dirs=dirs, eval_env=eval_env,
                         eval_every=config.eval_every, eval_episodes=config.eval_episodes,
                         final_episodes=config.final_episodes, log_every=config.log_every,
                         checkpoint_every=config.checkpoint_every, resume=resuming,
@@ -513,9 +629,15 @@ def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device
             print(f"seed {s}: training diverged: {r['diverged']}", file=sys.stderr)
             results.append(_seed_result(d, s, 1, r["diverged"]))
             continue
-        write_json(d / "summary.json", summary_record(c, agent.config, spec, device, r,
-                                                      episode_filter=episode_filter_of(sampler)))
-        plot_run(d, r["log"], config.algo)
+        summary = summary_record(c, agent.config, spec, device, r, episode_filter=episode_filter_of(sampler))
+        if eval_env is None:
+            summary["evaluation"] = NO_ENVIRONMENT
+        q_check = q_check_record(r["log"], sampler.dataset, agent.config)
+        if q_check is not None:
+            summary["q_check"] = q_check
+            print(f"seed {s}: Q check: {q_check['message']}")
+        write_json(d / "summary.json", summary)
+        plot_run(d, r["log"], config.algo, q_check=q_check)
         results.append(_seed_result(d, s, 0))
     return results
 

@@ -47,6 +47,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from offline_rl import runs
+from offline_rl.arguments import DefaultsHelpFormatter, add_loop_options, int_at_least
 from offline_rl.runs import RunConfig, aggregate
 from offline_rl.utils import TeeStream
 
@@ -72,6 +73,16 @@ def parse_seeds(text: str | Sequence[int]) -> list[int]:
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds lists a seed twice: '{text}'")
     return seeds
+
+
+def seeds_option(text: str) -> str:
+    """An argparse type for `--seeds`: the text as given, once `parse_seeds` has read it (a bad one is a usage
+    error while parsing, before anything runs)."""
+    try:
+        parse_seeds(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--seeds: ").removeprefix("--seeds ")) from None
+    return text
 
 
 def split_values(text: str) -> list[str]:
@@ -380,17 +391,22 @@ def _print_table(record: dict) -> None:
         print(f"{s['label']:<32} {s['n_ok']:>4}/{len(s['seeds']):<3} {r:>22} {n:>18}")
 
 
+class _SweepHelpFormatter(argparse.RawDescriptionHelpFormatter, DefaultsHelpFormatter):
+    """The module docstring as written, and each option's default."""
+
+
 def add_parser(sub) -> None:
     """The `sweep` subcommand (cli.build_parser calls this when the module exists)."""
     s = sub.add_parser("sweep", help="train every combination of seeds and settings over every core (or Ray)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=__doc__, formatter_class=_SweepHelpFormatter)
     s.add_argument("algo", help="naive-dqn, cql, iql, bc or dt")
     s.add_argument("--dataset", required=True, help="Minari dataset id")
-    s.add_argument("--seeds", default="0-4", help="seeds: 0,1,2 or 0-4 (inclusive; default 0-4)")
+    s.add_argument("--seeds", type=seeds_option, default="0-4", help="seeds: 0,1,2 or 0-4 (inclusive; default 0-4)")
     s.add_argument("--set", action="append", default=[], metavar="FIELD=V1,V2,...",
                    help="a config field and the values to sweep (repeatable: every combination runs); "
                         "lists in brackets, e.g. --set hidden=[64,64],[256,256]")
-    s.add_argument("--workers", type=int, default=None, help="local processes (default: the number of cores)")
+    s.add_argument("--workers", type=int_at_least(1), default=None,
+                   help="local processes (default: the number of cores)")
     s.add_argument("--out", default=None, help="sweep folder (default runs/sweep_<algo>_<dataset>)")
     s.add_argument("--executor", default="local", choices=["local", "ray"],
                    help="local processes (default) or Ray tasks (pip install -e '.[ray]')")
@@ -401,20 +417,13 @@ def add_parser(sub) -> None:
     s.add_argument("--compile", action="store_true", help="torch.compile each run's training step")
     s.add_argument("--tensorboard", action="store_true",
                    help="each run also writes its metrics.csv scalars as TensorBoard events in its tb/ folder")
-    s.add_argument("--steps", type=int, default=50_000)
-    s.add_argument("--eval-every", type=int, default=1000, help="0: no evaluation during training")
-    s.add_argument("--eval-episodes", type=int, default=20)
-    s.add_argument("--final-episodes", type=int, default=100)
-    s.add_argument("--preset", default=None)
-    s.add_argument("--minari-path", default=None, help="folder of local Minari datasets")
+    add_loop_options(s, steps_default=RunConfig.steps)  # --steps --batch --eval-every ...: as `train` has them
+    s.add_argument("--preset", default=None, help="named hyper-parameter preset of the algorithm")
+    s.add_argument("--minari-path", default=None, help="a folder of Minari datasets (default MINARI_DATASETS_PATH)")
     s.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
-    s.add_argument("--batch", type=int, default=None)
-    s.add_argument("--log-every", type=int, default=100)
-    s.add_argument("--checkpoint-every", type=int, default=0, help="0: a checkpoint at the end only")
-    s.add_argument("--max-abs-q", type=float, default=None)
     s.add_argument("--overwrite", action="store_true", help="replace an earlier sweep in --out")
     s.add_argument("--resume", action="store_true", help="keep the finished runs in --out, train the others")
     s.set_defaults(fn=cmd_sweep)
 
 
-__all__ = ["add_parser", "cmd_sweep", "parse_grid", "parse_seeds", "run_job", "seeds_job"]
+__all__ = ["add_parser", "cmd_sweep", "parse_grid", "parse_seeds", "run_job", "seeds_job", "seeds_option"]

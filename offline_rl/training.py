@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from offline_rl.evaluation import EvalResult, evaluate
+from offline_rl.functional_step import FunctionalStep, why_not_functional
 from offline_rl.utils import atomic_write_bytes, rng_state, set_rng_state
 
 CHECKPOINT_FORMAT = 3  # 2: RNG states as tensors, loaded with weights_only=True; 3: the one agent state layout
@@ -544,7 +545,8 @@ def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, 
                 for k in active() if (at_ckpt or stop.signal) else []:
                     checkpoint(step, k)
                 if bar is not None:
-                    bar.set_postfix(_bar_postfix(names, [logs[k] for k in active()], k_seeds), refresh=False)
+                    bar.set_postfix(_bar_postfix(names, [logs[k] for k in active()], k_seeds,
+                                                 evaluating=eval_env is not None), refresh=False)
                     bar.update(step - bar.n)
                 if not active():
                     break
@@ -586,23 +588,26 @@ def _saved_where(ckpts: Sequence[Path | None]) -> str:
     return f"checkpoints saved to {', '.join(str(c.parent) for c in ckpts)}"
 
 
-def _bar_eval(log: TrainLog) -> dict[str, str]:
+def _bar_eval(log: TrainLog, evaluating: bool = True) -> dict[str, str]:
     """The progress bar's evaluation entry: {"eval@3000 (10 ep)": "469.4"}, named so that it is not taken for
     the final evaluation (other episodes, after the last step)."""
+    if not evaluating:  # no environment to evaluate in (a log made with env=None)
+        return {"return": "evaluation off"}
     last = log.last_eval()
     if last is None or not math.isfinite(last["return_mean"]):
         return {"return": "no eval yet"}
     return {eval_label(last["step"], last["episodes"]): f"{last['return_mean']:.1f}"}
 
 
-def _bar_postfix(names: list[str], logs: Sequence[TrainLog], k_seeds: int) -> dict[str, str]:
+def _bar_postfix(names: list[str], logs: Sequence[TrainLog], k_seeds: int, evaluating: bool = True
+                 ) -> dict[str, str]:
     """The progress bar's entries: one seed's first loss and last evaluation, named so that it is not taken
     for the final evaluation ("eval@3000 (10 ep)"); K seeds: how many still train and their mean evaluation."""
     if k_seeds == 1:
         means = {n: v[-1] for n, v in logs[0].metrics.items()} if logs else {}
         loss_key = next((k for k in means if k.startswith("loss")), names[0])
         entry = {loss_key: f"{means[loss_key]:.4g}"} if loss_key in means else {}
-        return {**entry, **_bar_eval(logs[0])} if logs else entry
+        return {**entry, **_bar_eval(logs[0], evaluating)} if logs else entry
     last = [log.last_eval() for log in logs]
     out = {"seeds training": str(len(logs))}
     if not last or any(x is None for x in last) or len({x["step"] for x in last}) != 1:
@@ -614,10 +619,17 @@ def _bar_postfix(names: list[str], logs: Sequence[TrainLog], k_seeds: int) -> di
     return out
 
 
-def compile_agent(agent: Any, **compile_kwargs: Any) -> Any:
+def compile_agent(agent: Any, whole_step: bool | None = None, **compile_kwargs: Any) -> Any:
     """Compile the agent's training step with torch.compile, in place; returns the agent.
 
-    `agent.loss(batch)` is replaced by its compiled version: one graph of the forward pass and, through
+    Two forms. The whole update (`whole_step`; the default wherever it fits, `functional_step.why_not_functional`:
+    continuous and discrete IQL, naive DQN, CQL, BC without gradient clip or weight decay): `agent.train_step`
+    becomes a `functional_step.FunctionalStep`, the agent's own loss, its gradient, Adam and Polyak as one pure
+    function under torch.compile(fullgraph=True), on the agent's own tensors (its state_dict, checkpoints and
+    resume are unchanged); bench/bench_jax_iql.py measures it against the loss-only form.
+
+    The loss only (`whole_step=False`, and every other agent): `agent.loss(batch)` is replaced by its compiled
+    version: one graph of the forward pass and, through
     AOTAutograd, of its backward, so `train_step` (zero_grad, `loss.backward()`, the optimizer, Polyak) runs
     compiled kernels for everything but two calls that already are one kernel each: the fused Adam step (which
     torch.compile deliberately leaves to PyTorch's own fused kernel) and the `_foreach_lerp_` of Polyak. The
@@ -627,6 +639,11 @@ def compile_agent(agent: Any, **compile_kwargs: Any) -> Any:
     """
     if not hasattr(agent, "loss"):
         raise ValueError(f"{type(agent).__name__} has no loss(batch) method; compile_agent compiles that")
+    if whole_step is None:
+        whole_step = why_not_functional(agent) is None
+    if whole_step:  # an instance attribute: the training loop's agent.train_step(batch) finds it
+        agent.train_step = FunctionalStep(agent, **compile_kwargs)
+        return agent
     kwargs = {"dynamic": False, **compile_kwargs}
     agent.loss = torch.compile(agent.loss, **kwargs)  # an instance attribute: train_step's self.loss finds it
     agent.loss_compiled = True  # (`stacked.why_not_stackable` reads it)

@@ -8,6 +8,7 @@ import json
 import os
 import platform
 import random
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -161,6 +162,58 @@ def write_json(path: str | Path, obj: Any) -> None:
     atomic_write_bytes(path, (json.dumps(_jsonable(obj), indent=2) + "\n").encode())
 
 
+# An absolute path inside a string: "/" at the start of the string or after a space, a quote, "=" or an opening
+# bracket (not "L(j)/L(0)"), then path characters; commas and "=" may appear inside a component (a sweep's
+# "beta=0.5,expectile=0.7" folder).
+_ABSOLUTE_PATH = re.compile(r"(?:^|(?<=[\s\"'=(\[]))/[\w.,=+@-]+(?:/[\w.,=+@-]+)*/?")
+# Programs every Unix machine has at the same place (a record may say "/usr/bin/time" measured it).
+_SYSTEM_PROGRAMS = ("/usr/bin/", "/bin/")
+
+
+def _portable_path(text: str, folder: Path | None, repo: Path | None) -> str:
+    """One absolute path, as another machine can read it: relative to `folder` (the record's own folder) or to
+    `repo` (the repository) when it lies inside one of them, else ".../" and its last one or two components."""
+    trail = len(text) - len(text.rstrip(",.;:"))  # "/tmp/out," in prose: the comma is not part of the path
+    path_text, tail = (text[:-trail], text[-trail:]) if trail else (text, "")
+    if path_text.startswith(_SYSTEM_PROGRAMS):
+        return text
+    path = Path(path_text)
+    for base in (folder, repo):
+        if base is not None:
+            try:
+                return (path.relative_to(base).as_posix() or ".") + tail
+            except ValueError:
+                pass
+    parts = path.parts[1:]  # without the root "/"
+    return ".../" + "/".join(parts[-min(2, max(len(parts) - 1, 1)):]) + tail
+
+
+def portable_paths(obj: Any, folder: str | Path | None = None, repo: str | Path | None = None) -> Any:
+    """`obj` (JSON-like: dicts, lists, strings) with every absolute path in its strings made portable: relative
+    to `folder` or `repo` where it lies inside them, otherwise shortened to ".../last/components" — so a record
+    names no folder of the machine it ran on (`/work/runs/bc_s0` becomes `.../runs/bc_s0`)."""
+    folder = Path(folder).resolve() if folder is not None else None
+    repo = Path(repo).resolve() if repo is not None else None
+    if isinstance(obj, dict):
+        return {k: portable_paths(v, folder, repo) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [portable_paths(v, folder, repo) for v in obj]
+    if isinstance(obj, Path):
+        obj = str(obj)
+    if isinstance(obj, str) and "/" in obj:
+        return _ABSOLUTE_PATH.sub(lambda m: _portable_path(m.group(0), folder, repo), obj)
+    return obj
+
+
+def write_record(path: str | Path, obj: Any) -> None:
+    """`write_json` for a record others will read (bench/results, a lesson's summary.json): its paths made
+    portable by `portable_paths`, relative to the record's own folder or to the repository."""
+    path = Path(path)
+    repo = Path(__file__).resolve().parent.parent
+    write_json(path, portable_paths(_jsonable(obj), folder=path.resolve().parent,
+                                    repo=repo if (repo / "pyproject.toml").is_file() else None))
+
+
 def read_json(path: str | Path) -> Any:
     path = Path(path)
     try:
@@ -271,6 +324,17 @@ _DISTRIBUTIONS = {"torch": "torch", "numpy": "numpy", "gymnasium": "gymnasium", 
                   "gymnasium_robotics": "gymnasium-robotics", "mujoco": "mujoco"}
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo; elsewhere `platform.processor()`), or "unknown"."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def versions() -> dict[str, str]:
     """Versions of what produced a result, for summary.json.
 
@@ -286,7 +350,12 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:  # an optional package that is not installed
             pass
     if "torch" in sys.modules:  # the running build (e.g. "2.13.0+cpu") rather than the distribution's number
-        out["torch"] = sys.modules["torch"].__version__
+        torch = sys.modules["torch"]
+        out["torch"] = torch.__version__
+        # the kernels that ran: AVX2 and AVX-512 round differently, and a chaotic rollout (the pen's contacts)
+        # turns that round-off into other returns, so a result reproduces exactly only on the same kind
+        out["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    out["cpu"] = cpu_model()
     from offline_rl import __version__
 
     out["offline_rl"] = __version__

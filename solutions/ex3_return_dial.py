@@ -1,52 +1,19 @@
 # %% [markdown]
 # # Exercise 3 — the Decision Transformer's hard parts, then its return dial (solution)
 #
-# A Decision Transformer reads a trajectory as tokens $R_1, s_1, a_1, R_2, s_2, a_2, \ldots$ where
-# $R_t = r_t + r_{t+1} + \dots + r_T$ is the return still to come, and learns to predict the action from what
-# came before it. Told a return when acting, it tries to earn it. Almost all of it is ordinary
-# supervised learning; four places are not, and the newsletter's own sketch got all four wrong. You write
-# them (the `# YOUR CODE HERE` parts; each raises NotImplementedError until you do):
-#
-# 1. `window_returns_to_go`: the model is trained on windows of K steps cut out of whole episodes. What
-#    is the return "still to come" at a step in the middle of such a window?
-# 2. `action_loss`: the transformer gives an output at every token. Which one is its guess of a_t, and
-#    what may that token have seen?
-# 3. `next_return_to_go`: while acting, the model is told how much return is still to come. What should
-#    it be told after each reward?
-# 4. `causal_mask`: attention lets the output at each token draw on other tokens of the window. Which
-#    ones may it use? The mask is $M \in \{0, 1\}^{n \times n}$ over a window's $n = 3K$ tokens, with
-#    $M_{ij} = 1$ where the output at token $i$ may use token $j$: the tokens already known when token
-#    $i$ is written, and none written after it.
-#
-# `offline-rl check 3` checks each part on small hand-computed tensors and says what a wrong answer looks
-# like; once all four hold it trains the package's Decision Transformer *with your four functions in
-# place of its own* and sweeps the requested return. `offline-rl exercise 3` runs the same dial (3 seeds)
-# and plots it: the achieved return should rise with the requested one, and stop at about the best return
-# in the data, because the model imitates trajectories it has seen. The data is lesson 4's mix without
-# heuristic-only episodes, so its best episode lies well below CartPole's cap of 500 and a model that went
-# past it would show it: the check tests that yours does not.
-#
-# Things to try once it passes: put one mistake back (e.g. sum within the window, or let each token see
-# the next one) and watch what the check and the dial say; pass `sample_actions=False` (argmax acting) to
-# `train_with_parts` and see what becomes of the dial; train on data with the heuristic-only episodes
-# (`mixed_quality_dataset(10, seed=seed)` of `offline_rl.course.cartpole`: its best is the cap, 500) and
-# ask why a ceiling there proves nothing.
+# The task, and what each part is for, are in `exercises/ex3_return_dial.py`; the experiment these four functions
+# are handed to is `offline_rl/course/exercise_runs/ex3.py`. What to expect: `offline-rl check 3` reports the dial
+# of a DT trained with these parts at the check's seed (data best 289 of the cap 500): achieved returns that rise
+# with the requested ones up to the data's best (Spearman's rank correlation at least 0.7) and no gain beyond the
+# best. No full run of the exercise is recorded in bench/results: `offline-rl solution 3` draws it.
 
 # %%
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-from types import SimpleNamespace
-
-import numpy as np
 import torch
 import torch.nn.functional as F
 
-from offline_rl import plotting
-from offline_rl.course import dt_exercise, lesson_args
-from offline_rl.data import DatasetSpec
-from offline_rl.utils import write_json
+from offline_rl.course.exercise_runs import ex3 as experiment
 
 
 def window_returns_to_go(episode_rewards: torch.Tensor, start: int, length: int) -> torch.Tensor:
@@ -101,50 +68,7 @@ def causal_mask(n_tokens: int) -> torch.Tensor:
     return torch.ones(n_tokens, n_tokens, dtype=torch.bool).tril()
 
 
-def plot_dial(targets, achieved: np.ndarray, best_return: float, path: Path) -> Path:
-    """Achieved (mean +- std over seeds, clipped to CartPole's [0, 500]) against requested."""
-    fig, ax = plotting.new_figure(width=6.5)
-    m, s = achieved.mean(0), achieved.std(0)
-    ax.fill_between(targets, np.clip(m - s, 0, 500), np.clip(m + s, 0, 500), alpha=0.2, color="C0")
-    ax.plot(targets, m, "o-", color="C0", label=f"DT with your parts (mean of {achieved.shape[0]} seeds, +- std)")
-    hi = max(targets)
-    ax.plot([0, hi], [0, hi], ls=":", color="gray", label="achieved = requested")
-    ax.axhline(best_return, ls="--", color="C3", lw=1, label=f"best return in the data ({best_return:.0f})")
-    ax.set_xlabel("requested return (target)")
-    ax.set_ylabel("achieved return")
-    ax.set_ylim(0, 520)
-    ax.set_title("The return dial")
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    ax.grid(alpha=0.3)
-    return plotting.save(fig, path)
-
-
 # %%
-if __name__ == "__main__":
-    argv = sys.argv[1:]
-    if "--out" not in argv:
-        argv += ["--out", str(Path("results") / "ex3_return_dial")]
-    args = lesson_args(3, argv)
-    parts = SimpleNamespace(window_returns_to_go=window_returns_to_go, action_loss=action_loss,
-                            next_return_to_go=next_return_to_go, causal_mask=causal_mask)  # your four parts
-    seeds = [args.seed + i for i in range(3)]
-    steps, episodes = (300, 8) if args.quick else (1000, 10)
-    config = dict(preset="tiny") if args.quick else dict(preset="small")
-    try:
-        runs_by_seed, best = [], None
-        for seed in seeds:
-            data = dt_exercise.dial_dataset(4 if args.quick else 10, seed=seed)  # best below the cap
-            best = float(data.episode_returns().max())
-            agent = dt_exercise.train_with_parts(parts, data, steps, seed=seed, device=args.device, **config)
-            targets = dt_exercise.dial_targets(best)
-            runs_by_seed.append(dt_exercise.return_dial(agent, parts, DatasetSpec.from_dataset(data).make_env,
-                                                        targets, episodes=episodes, seed=10_000 + seed))
-            print(f"seed {seed}: " + ", ".join(f"{g:.0f}->{a:.0f}" for g, a in zip(targets, runs_by_seed[-1].mean(1))))
-    except NotImplementedError as e:
-        sys.exit(f"{e} is not written yet: fill in its `# YOUR CODE HERE` part (`offline-rl check 3` checks each "
-                 "part on its own), then run this again")
-    achieved = np.array([runs.mean(1) for runs in runs_by_seed])
-    path = plot_dial(targets, achieved, best, args.out / "return_dial.png")
-    write_json(args.out / "return_dial.json", {"targets": targets, "achieved": achieved, "best_return": best,
-                                               "seeds": seeds, "steps": steps, "episodes": episodes})
-    print(f"figure saved: {path}")
+if __name__ == "__main__":  # the provided dial (offline_rl/course/exercise_runs/ex3.py), with these four parts
+    experiment.main(window_returns_to_go=window_returns_to_go, action_loss=action_loss,
+                    next_return_to_go=next_return_to_go, causal_mask=causal_mask)

@@ -111,7 +111,7 @@ def test_book_from_earlier_runs_uses_their_results_and_runs_nothing(tmp_path, mo
     _fake_run(tmp_path / "results" / "lesson_01", 1, png)  # what `offline-rl lesson 1` leaves (no notebook)
     assert main(["book", "--from", "results", "--lessons", "1,2", "--out", "mybook"]) == 0
     page = (tmp_path / "mybook" / "lesson_01.html").read_text()
-    assert "seed 0: return 123.4" in page and "3 of 5 seeds, not 4" in page and 'class="false">false' in page
+    assert "seed 0: return 123.4" in page and "3 of 5 seeds, not 4" in page and 'class="false">fails' in page
     assert "figures/lesson_01/some_figure.png" in page and check_links(tmp_path / "mybook") == []
     assert "# %%" not in page and "lesson_args" in page  # the lesson's text and code, from its file
     page2 = (tmp_path / "mybook" / "lesson_02.html").read_text()
@@ -197,10 +197,11 @@ def test_every_page_has_bottom_navigation_and_the_index_names_the_newsletter(sma
     from offline_rl.course.book import COURSE_SOURCE
 
     pages = _pages(small_book)
+    last = json.loads((Path(small_book) / "book.json").read_text())["pages"][-1]  # in reading order
     for name, text in pages.items():
         navs = re.findall(r"<nav( class=\"bottom\")?>(.*?)</nav>", text, re.S)
         assert len(navs) == 2 and navs[-1][0] and navs[-1][1] == navs[0][1], name  # the top's links, repeated
-        assert "&rarr;" in navs[-1][1] or name == "exercise_3.html", name  # a next link (not on the last page)
+        assert "&rarr;" in navs[-1][1] or name == last, name  # a next link (not on the last page)
     assert "Learn AI #115" in COURSE_SOURCE and "Learn AI #115" in html.unescape(pages["index.html"])
 
 

@@ -55,3 +55,33 @@ def test_beats_needs_the_seeds_and_the_spread():
     assert not claims.beats([10, 11, 12, 13, 1], [1, 2, 3, 4, 50], need=4)  # 4 of 5, but one seed swamps the mean
     assert not claims.beats([2, 2, 2, 2, 9], [1, 1, 1, 3, 3], need=4)  # ahead in 4, the spread swamps it
     assert not claims.beats([1.0, 1.0], [1.0, 1.0], need=1)  # a tie beats nothing
+
+
+def test_gap_verdict_has_three_outcomes_and_names_the_detectable_gap():
+    # IQL vs BC on the pen's expert set (issue 27): gap 6.1, spread 12.7 + 6.1 = 18.8 > the 10 points that matter
+    open_ = claims.gap_verdict(102.9, 12.7, 96.8, 6.1, effect=10.0)
+    assert open_.outcome == claims.NOT_RESOLVED and not open_ and abs(open_.detectable_gap - 18.8) < 1e-9
+    assert claims.gap_verdict(102.9, 12.7, 96.8, 6.1, effect=10.0, null=True).outcome == claims.NOT_RESOLVED
+    # %BC vs BC on mixed-v0: 58.8 +- 11.0 against 14.3 +- 5.2, far beyond the spread
+    assert claims.gap_verdict(58.8, 11.0, 14.3, 5.2, effect=10.0).outcome == claims.HOLDS
+    assert claims.gap_verdict(58.8, 11.0, 14.3, 5.2, effect=10.0, null=True).outcome == claims.FAILS
+    # a tight tie: a cannot be 10 ahead even at the edge of the spread
+    assert claims.gap_verdict(50.0, 1.0, 49.0, 1.0, effect=10.0).outcome == claims.FAILS
+    assert claims.gap_verdict(50.0, 1.0, 49.0, 1.0, effect=10.0, null=True).outcome == claims.HOLDS
+    with pytest.raises(ValueError):
+        claims.gap_verdict(1.0, 1.0, 0.0, 1.0, effect=0.0)
+    with pytest.raises(ValueError):
+        claims.gap_verdict(float("nan"), 1.0, 0.0, 1.0, effect=1.0)
+
+
+def test_all_of_and_verdict_of():
+    h, f = claims.Verdict(claims.HOLDS), claims.Verdict(claims.FAILS)
+    o1, o2 = claims.Verdict(claims.NOT_RESOLVED, 3.0), claims.Verdict(claims.NOT_RESOLVED, 7.0)
+    assert claims.all_of([h, h]).outcome == claims.HOLDS
+    assert claims.all_of([h, o1, f]).outcome == claims.FAILS
+    assert claims.all_of([h, o1, o2]) == claims.Verdict(claims.NOT_RESOLVED, 7.0)
+    assert claims.Verdict.of(True) == h and claims.Verdict.of(False) == f and claims.Verdict.of(o1) is o1
+    with pytest.raises(ValueError):
+        claims.Verdict(claims.NOT_RESOLVED)  # a not-resolved verdict must say what its test could detect
+    with pytest.raises(ValueError):
+        claims.Verdict("maybe")

@@ -20,8 +20,14 @@ def test_help_and_lessons_list():
     assert r.returncode == 0 and "lesson" in r.stdout and "train" in r.stdout
     r = run("lessons")
     assert r.returncode == 0 and r.stderr == ""  # no gymnasium-robotics registration warnings (issue 12)
-    lines = r.stdout.strip().splitlines()
-    assert [line.split()[0] for line in lines] == ["0", "0b", "1", "2", "3", "3b", "4", "5", "6"]
+    head, rule, *lines = r.stdout.strip().splitlines()
+    assert head.split()[:2] == ["step", "title"] and set(rule) <= {"-", " "}
+    from offline_rl import course
+
+    rows = {line.split()[1]: line for line in lines if line.startswith("lesson ")}
+    assert list(rows) == ["0", "0b", "1", "2", "3", "3b", "4", "5", "6"]  # every lesson, in order
+    starts = {rows[str(lesson.number)].index(lesson.title) for lesson in course.LESSONS}
+    assert starts == {head.index("title")}, starts  # one column for the titles, "0b" and "3b" included
 
 
 @pytest.mark.parametrize("args,expect", [
@@ -35,6 +41,11 @@ def test_help_and_lessons_list():
     (["dataset", "info", "x", "--no-dowload"], "offline-rl dataset info: error: no option --no-dowload; did you mean "
                                                "--no-download?"),
     (["lesson", "one"], "there is no lesson one; lessons: 0, 0b, 1"),
+    (["lesson", "5", "--minari-pth", "X"], "offline-rl lesson: error: no option --minari-pth; did you mean "
+                                           "--minari-path?"),  # a lesson's own option: caught before it runs
+    (["dataset", "collect", "Acrobot-v1", "--id", "a/b-v0"],  # no heuristic for it: said, not random instead
+     "--policy mixed follows a heuristic, and there is one only for CartPole-v1, offline_rl/GridWorld-v0; for "
+     "Acrobot-v1 use --policy random"),
 ])
 def test_unknown_numbers_and_bad_flags_are_one_line_errors_with_status_2(args, expect, capsys):
     # in-process (a subprocess per case costs seconds of imports); test_train_steps_minus_5_from_the_shell
@@ -95,6 +106,9 @@ NUMERIC = [
     (["dataset", "collect", "CartPole-v1", "--id", "a/b-v0", "--random-fraction", "1.5"],
      "--random-fraction: expected a number in [0, 1]"),
     (["lesson", "1", "--seed", "-2"], "--seed: must be >= 0"),
+    (["lesson", "5", "--steps", "-3"], "--steps: must be >= 1, got -3"),  # the lessons' own numbers too
+    (["lesson", "5", "--seeds", "0", "-1"], "--seeds: must be >= 0"),
+    (["lesson", "6", "--workers", "0"], "--workers: must be >= 1, got 0"),
     (["book", "--seed", "-2"], "--seed: must be >= 0"),
 ]
 
@@ -303,3 +317,49 @@ def test_missing_dataset_message_names_no_machine_folder():
 
     msg = _not_found_message("a/b-v0", "downloading was not allowed")
     assert "a folder of Minari datasets" in msg and "shared" not in msg and "a/b-v0/data/main_data.hdf5" in msg
+
+
+# ---------------------------------------------------------------------- issue 29: small things
+def test_evaluate_says_the_episodes_real_lengths(cartpole_run, capsys):
+    from offline_rl.cli import episode_lengths
+
+    assert episode_lengths([500, 500], 500) == "of 500 steps (the cap)"
+    assert episode_lengths([62, 91, 73], 500) == "of 62-91 steps (75.3 on average; the cap is 500)"
+    assert episode_lengths([40, 40], 500) == "of 40 steps (the cap is 500)"
+    assert main(["evaluate", str(cartpole_run), "--episodes", "4", "--num-envs", "2"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    lengths = [int(r) for r in json.loads((cartpole_run / "evaluate_4ep.json").read_text())["returns"]]  # 1 a step
+    assert f"over 4 episodes {episode_lengths(lengths, 500)};" in line, (line, lengths)
+
+
+def test_the_episode_filter_line_comes_with_one_seed_as_with_several(minari_tmp, tmp_path, capsys):
+    assert main(["dataset", "collect", "CartPole-v1", "--episodes", "60", "--id", "test/cp60-v0"]) == 0
+    common = ["train", "bc", "--dataset", "test/cp60-v0", "--set", "top_fraction=0.25", "--steps", "2",
+              "--log-every", "1", "--eval-every", "0", "--final-episodes", "0"]
+    for extra, run_json in ((["--out", str(tmp_path / "one")], tmp_path / "one" / "run.json"),
+                            (["--seeds", "0,1", "--out", str(tmp_path / "two")],
+                             tmp_path / "two" / "seed_0" / "run.json")):
+        capsys.readouterr()
+        assert main([*common, *extra]) == 0
+        kept = json.loads(run_json.read_text())["episode_filter"]
+        line = f"keeping the best 0.25 of the episodes by return: {kept['episodes_kept']} of 60 episodes"
+        assert capsys.readouterr().out.count(line) == 1, extra
+
+
+def test_resume_honours_minari_path_and_run_json_names_the_folder_used(minari_tmp, tmp_path, monkeypatch, capsys):
+    assert main(["dataset", "collect", "CartPole-v1", "--episodes", "3", "--id", "test/cpm-v0"]) == 0
+    run = tmp_path / "run"
+    assert main(["train", "bc", "--dataset", "test/cpm-v0", "--steps", "4", "--log-every", "2", "--eval-every", "0",
+                 "--final-episodes", "0", "--out", str(run)]) == 0
+    assert json.loads((run / "run.json").read_text())["args"]["minari_path"] == str(minari_tmp)  # from the variable
+    moved = tmp_path / "moved"
+    minari_tmp.rename(moved)  # a new shell, the data elsewhere
+    monkeypatch.delenv("MINARI_DATASETS_PATH")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--resume", str(run), "--steps", "6"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "pass --minari-path DIR" in err, err
+    assert main(["train", "--resume", str(run), "--steps", "6", "--minari-path", str(moved)]) == 0
+    record = json.loads((run / "run.json").read_text())["args"]
+    assert record["minari_path"] == str(moved) and json.loads((run / "summary.json").read_text())["steps"] == 6

@@ -3,6 +3,7 @@ included) and writes nothing; Ctrl-C in a run leaves one line, exit status 130 a
 an unknown dataset id lists the local ones; errors come back before torch is imported; files follow the
 umask."""
 
+import json
 import os
 import re
 import signal
@@ -107,7 +108,9 @@ HEAVY = ("torch", "matplotlib", "minari", "h5py", "scipy")
 
 def test_help_and_argument_errors_never_import_torch():
     """Load-independent: parsing (--help, a typo) imports none of the heavy packages."""
-    argvs = [["--help"], ["train", "--help"], ["train", "cql", "--stpes", "3"], ["lesson", "1", "--quik"], ["trian"]]
+    argvs = [["--help"], ["train", "--help"], ["train", "cql", "--stpes", "3"], ["lesson", "1", "--quik"], ["trian"],
+             ["lesson", "5", "--help"], ["lesson", "6", "--workers", "0"], ["sweep", "bc", "--dataset", "x", "--steps",
+                                                                          "-3"]]
     code = (f"import sys\nfrom offline_rl.cli import main\nfor argv in {argvs!r}:\n"
             "    try:\n        main(argv)\n"
             "    except SystemExit as e:\n        assert e.code in (0, 2), (argv, e.code)\n"
@@ -127,7 +130,7 @@ def test_help_and_an_argument_error_answer_within_a_second_of_python_starting():
         return best
 
     python_start = wall([sys.executable, "-c", "pass"])
-    for args in (["--help"], ["train", "--help"], ["train", "cql", "--stpes", "3"]):
+    for args in (["--help"], ["train", "--help"], ["train", "cql", "--stpes", "3"], ["lesson", "5", "--help"]):
         took = wall([*CLI, *args])
         assert took < python_start + 1.0, f"offline-rl {' '.join(args)}: {took:.2f} s (python starts in " \
                                           f"{python_start:.2f} s)"
@@ -270,3 +273,93 @@ def test_a_lessons_first_cell_args_reach_its_options_and_the_command_line_wins(t
     for lesson in ("05_iql_adroit_pen.py", "06_which_method.py"):
         text = (Path(__file__).resolve().parents[1] / "lessons" / lesson).read_text()
         assert 'ARGS = ""' in text and "first_cell=ARGS" in text
+
+
+# ---------------------------------------------------------------------- issue 29: a lesson's own options, quick folders
+def test_lesson_help_lists_the_lessons_own_options_with_their_defaults(capsys):
+    for number, expect in (("5", ["lesson 5's own options:", "--dataset", "--minari-path", "--preset",
+                                  "IQL preset (default: tutorial)", "--workers", "--with-dt"]),
+                           ("6", ["lesson 6's own options:", "--pen-from", "(default: auto)", "--workers"])):
+        with pytest.raises(SystemExit) as e:
+            main(["lesson", number, "--help"])
+        out = capsys.readouterr().out
+        assert e.value.code == 0 and all(x in out for x in expect), out
+        assert "--quick" in out and "--seed SEED" in out and "(default: 0)" in out  # the common ones, with theirs
+    with pytest.raises(SystemExit):
+        main(["lesson", "1", "--help"])
+    assert "lesson 1 has no options of its own" in capsys.readouterr().out
+
+
+def test_the_help_shows_the_options_the_lesson_parses():
+    """Each lesson with options of its own parses them with the function `lesson N --help` prints."""
+    from offline_rl.course.lesson_options import OWN_OPTIONS
+
+    assert set(OWN_OPTIONS) == {str(x.number) for x in course.LESSONS if x.own_options}
+    for number, declare in OWN_OPTIONS.items():
+        text = re.sub(r"\s+", "", course.lesson_path(course.find_lesson(number)).read_text())
+        assert f"options=lesson_options.{declare.__name__}(" in text, number
+
+
+def _fake_lesson(number):
+    """A stand-in for a lesson file run by `offline-rl lesson`: it parses its options and claims its folder as a
+    lesson does (`course.lesson_args`), then writes a summary.json saying whether it was quick."""
+
+    def run(path, argv, what, runner=None):
+        args = course.lesson_args(number, argv)
+        (args.out / "summary.json").write_text(json.dumps({"lesson": number, "quick": args.quick}))
+        return 0
+
+    return run
+
+
+def test_a_quick_run_goes_to_its_own_folder_and_replaces_a_full_run_only_with_overwrite(tmp_path, monkeypatch,
+                                                                                          capsys):
+    from offline_rl import cli
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(cli, "_run_script", _fake_lesson(0))
+    assert main(["lesson", "0"]) == 0
+    full = tmp_path / "results" / "lesson_00" / "summary.json"
+    before = full.read_text()
+    assert main(["lesson", "0", "--quick"]) == 0
+    assert full.read_text() == before and json.loads(before)["quick"] is False  # the full run as it was
+    quick = tmp_path / "results" / "lesson_00_quick"
+    assert json.loads((quick / "summary.json").read_text())["quick"] is True and (quick / "output.txt").is_file()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:  # naming the full run's folder: refused, and said why
+        course.lesson_args(0, ["--quick", "--out", "results/lesson_00"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "will not replace the full run of" in err, err
+    assert "results/lesson_00_quick" in err and "--overwrite" in err and full.read_text() == before
+    course.lesson_args(0, ["--quick", "--out", "results/lesson_00", "--overwrite"])
+    said = capsys.readouterr().out
+    assert "replacing the full run of " in said and " in results/lesson_00: deleting it first" in said, said
+    assert not full.exists()
+    assert course.lesson_args(0, [], quick=True).out == Path("results/lesson_00_quick")  # a notebook's QUICK = True
+
+
+def test_the_book_reads_a_quick_run_when_there_is_no_full_one(tmp_path):
+    assert course.lesson_results_dir(tmp_path, 1) == tmp_path / "lesson_01"
+    (tmp_path / "lesson_01_quick").mkdir()
+    assert course.lesson_results_dir(tmp_path, 1) == tmp_path / "lesson_01_quick"
+    (tmp_path / "lesson_01").mkdir()
+    assert course.lesson_results_dir(tmp_path, 1) == tmp_path / "lesson_01"
+
+
+def test_ctrl_c_in_a_lesson_says_what_is_true_of_a_folder_it_just_made(tmp_path, monkeypatch, capsys):
+    from offline_rl import cli
+
+    def interrupted(path, argv, what, runner=None):
+        course.lesson_args(1, argv)
+        raise KeyboardInterrupt
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(cli, "_run_script", interrupted)
+    assert main(["lesson", "1", "--quick"]) == 130
+    err = capsys.readouterr().err.strip()
+    assert "results/lesson_01_quick holds no results, and held none before this run" in err, err
+    assert "as it was" not in err
+    (tmp_path / "results" / "lesson_01_quick" / "summary.json").write_text(json.dumps({"lesson": 1}))
+    os.utime(tmp_path / "results" / "lesson_01_quick" / "summary.json", (time.time() - 3600,) * 2)  # an earlier run
+    assert main(["lesson", "1", "--quick"]) == 130
+    assert "(results/lesson_01_quick is as it was)" in capsys.readouterr().err

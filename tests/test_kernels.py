@@ -21,7 +21,7 @@ import hashlib, torch
 torch.manual_seed(0); torch.set_num_threads(1)
 a, b, x = torch.randn(256, 301), torch.randn(301, 257), torch.randn(4096)
 bits = (a @ b).numpy().tobytes() + torch.nn.functional.gelu(x * 1.7).exp().numpy().tobytes()
-print(torch.backends.cpu.get_cpu_capability(), hashlib.sha1(bits).hexdigest())
+print("PROBE-RESULT", torch.backends.cpu.get_cpu_capability(), hashlib.sha1(bits).hexdigest())
 """
 AVX2_ONLY = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"}
 KERNEL_VARIABLES = (*AVX2_ONLY, "MKL_VERBOSE")
@@ -43,7 +43,10 @@ def _probe(**env) -> tuple[str, str, str]:
     full.update(env)
     out = subprocess.run([sys.executable, "-c", PROBE], env=full, capture_output=True, text=True, timeout=120,
                          check=True)
-    capability, digest = out.stdout.split()
+    # oneMKL writes its MKL_VERBOSE lines to stdout too: read only the probe's own line.
+    results = [ln.split()[1:] for ln in out.stdout.splitlines() if ln.startswith("PROBE-RESULT ")]
+    assert len(results) == 1 and len(results[0]) == 2, out.stdout
+    capability, digest = results[0]
     return capability, digest, out.stdout + out.stderr
 
 
@@ -65,8 +68,10 @@ def test_avx2_variables_turn_avx512_off_on_an_avx512_cpu():
     native, native_bits, native_log = _probe(MKL_VERBOSE="1")
     capped, capped_bits, capped_log = _probe(MKL_VERBOSE="1", **AVX2_ONLY)
     assert native.startswith("AVX512") and capped == "AVX2", (native, capped)
-    if "MKL_VERBOSE" in native_log:  # oneMKL names the instruction set it dispatched to in its first line
-        assert "AVX-512" not in capped_log.splitlines()[0], capped_log.splitlines()[0]
+    # oneMKL names the instruction set it dispatched to in its first verbose line (where it prints one)
+    capped_mkl = [ln for ln in capped_log.splitlines() if ln.startswith("MKL_VERBOSE")]
+    if capped_mkl:
+        assert "AVX-512" not in capped_mkl[0], capped_mkl[0]
 
 
 def test_this_process_runs_the_kernels_its_variables_ask_for():

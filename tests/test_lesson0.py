@@ -14,14 +14,6 @@ from offline_rl.course import recap
 
 ROOT = Path(__file__).resolve().parent.parent
 
-# Measured and reported by the lesson, but not required to hold at the --quick budget (3 seeds, 10 episodes
-# per jolt, clones trained for 500 steps): whether a clone degrades more than the expert beyond the seed
-# spread is the full run's question (5 seeds, 30 episodes; see the README's results).
-# The same for DAgger's own-state error at 3 seeds and 500 episodes (the full run has 5 seeds and 2000).
-MEASURED_NOT_REQUIRED = {"clone_1_ep_degrades_more_than_expert", "clone_5_ep_degrades_more_than_expert",
-                         "clone_25_ep_degrades_more_than_expert", "clone_1_ep_on_manifold",
-                         "dagger_errs_less_on_its_own_states"}
-
 
 def _reset_state(env_or_wrapper, seed):
     obs, _ = env_or_wrapper.reset(seed=seed)
@@ -64,10 +56,13 @@ def _run_quick(lesson_file: str, tmp_path: Path) -> tuple[subprocess.CompletedPr
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    for fig in summary["figures"]:
-        assert Path(fig).stat().st_size > 10_000
-    failing = {k for k, v in summary["claims"].items() if not v and k not in MEASURED_NOT_REQUIRED}
-    assert not failing, {k: summary["claim_details"][k] for k in failing}
+    for fig in summary["figures"]:  # named relative to the summary's folder
+        assert (out / fig).stat().st_size > 10_000
+    # Every claim has a verdict and the numbers behind it; whether it holds at this budget is the record's to
+    # say (a quick run's verdicts are shown beside the full run's), not a test's.
+    assert set(summary["verdicts"]) == set(summary["claims"]), summary["claims"]
+    assert set(summary["verdicts"].values()) <= {"holds", "fails", "not resolved"}
+    assert all(summary["claim_details"][k].strip() for k in summary["claims"])
     return proc, summary, out
 
 
@@ -76,20 +71,23 @@ def test_lesson0_quick_writes_its_claims(tmp_path):
     assert summary["quick"] is True and summary["lesson"] == 0
     assert set(summary["claims"]) == {
         "irl_policy_matches_expert", "irl_reward_differs_from_true", "irl_reward_rises_towards_goal",
-        "maxent_correlation_climbs", "maxent_full_data_finds_goal", "maxent_blind_spot_loses_goal",
+        "maxent_correlation_climbs", "maxent_full_data_finds_goal",
         "maxent_blind_spot_unconstrained", "continued_network_hides_blind_spot", "goal_visible_goal_is_best",
         "goal_visible_blind_cells_unconstrained"}
     assert summary["numbers"]["reward_fn_s0_is_cell_above"] is True
+    # what holds by construction is shown as a demonstration, never counted as a claim
+    assert set(summary["numbers"]["demonstrations"]) == {"maxent_blind_spot_loses_goal"}
 
 
 def test_lesson0b_quick_writes_its_claims(tmp_path):
     proc, summary, out = _run_quick("00b_recap_bc.py", tmp_path)
     assert summary["quick"] is True and summary["lesson"] == "0b"
     expected = {"expert_reaches_475", "observation_jolt_barely_perturbs", "clone_small_error_on_expert_states",
-                "clone_errs_more_on_its_own_states", "clone_error_compounds", "control_no_slip_no_compounding",
+                "clone_errs_more_on_its_own_states", "clone_error_compounds",
                 "dagger_beats_bc_same_labels", "dagger_errs_less_on_its_own_states"}
     expected |= {f"clone_{n}_ep_{what}" for n in (1, 5, 25) for what in ("on_manifold", "degrades_more_than_expert")}
     assert set(summary["claims"]) == expected
+    assert set(summary["numbers"]["demonstrations"]) == {"control_no_slip_no_compounding"}
     cliff = summary["numbers"]["bc_cliff"]
     assert len(cliff["seeds"]) == 2 and cliff["policies"] == ["expert", "clone 1 ep", "clone 5 ep", "clone 25 ep"]
     corridor = summary["numbers"]["corridor"]

@@ -53,6 +53,7 @@ def test_lesson4_quick_writes_measured_claims(tmp_path):
     assert s["claims"]["heldout_loss_above_noise_floor"] == all(
         n["losses"]["heldout_kept"][k] >= n["loss_floor_heldout_episodes"][k] for k in seeds)
     assert all(isinstance(v, bool) for v in s["claims"].values())
+    assert set(s["verdicts"].values()) <= {"holds", "fails", "not resolved"}
     per_seed = s["numbers"]["achieved_return_mean_per_seed"]
     low, med, high, beyond = "low", "medium", "high (the data's best)", "beyond (2x best)"
     assert set(per_seed) == {low, med, high, beyond}
@@ -63,12 +64,24 @@ def test_lesson4_quick_writes_measured_claims(tmp_path):
     assert s["claims"]["higher_target_higher_return"] == rises
     best = s["numbers"]["data_best_trained_on"]
     assert max(best.values()) < 500  # the ceiling can fail: the data's best is below CartPole's cap
-    assert s["claims"]["ceiling_below_data_best"] == all(a < b for a, b in zip(per_seed[beyond], best.values()))
+    # the ceiling is decided on a model whose dial rises (a flat dial stays under the best trivially), per seed
+    # with two standard errors over that model's episodes
+    dial = n["ceiling_decided_on"]
+    rises_last = s["claims"]["last_model_higher_target_higher_return"]
+    assert dial == ("last" if rises_last else "kept" if s["claims"]["higher_target_higher_return"] else None)
+    if dial is not None:
+        eps = np.array(n["last_model_achieved_episode_returns" if dial == "last" else "achieved_episode_returns"]
+                       [beyond], dtype=np.float64)
+        top, two_se = eps.mean(1), 2 * eps.std(1, ddof=1) / np.sqrt(eps.shape[1])
+        bests = np.array(list(best.values()))
+        expected = ("fails" if (top - two_se > bests).any() else "holds" if (top + two_se < bests).all()
+                    else "not resolved")
+        assert s["verdicts"]["ceiling_below_data_best"] == expected
     # It shows the code it runs.
     for name in ("DecisionTransformer.forward", "action_loss", "TrajectorySampler.window", "next_return_to_go"):
         assert f"# {name}: offline_rl/algos/decision_transformer.py, lines" in p.stdout
-    for f in s["figures"]:
-        assert Path(f).exists() and Path(f).stat().st_size > 1000
+    for f in s["figures"]:  # named relative to the summary's folder
+        assert (out / f).exists() and (out / f).stat().st_size > 1000
 
 
 def test_lesson4_box_names_tests_that_exist():

@@ -16,6 +16,7 @@ import torch
 
 from offline_rl.course import pen
 from offline_rl.data import OfflineDataset
+from offline_rl.utils import portable_paths
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -127,7 +128,8 @@ def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, 
     if "video_error" not in n:
         assert (out / "iql_pen_episode.gif").stat().st_size > 1000
     assert n["dataset"] == pen.MIXED_ID and "mixed-quality" in n["dataset_source"]
-    assert n["record"] == str(record) and n["table_protocol"]["steps"] == 120
+    # summary.json names the record as another machine can read it (utils.write_record)
+    assert n["record"] == portable_paths(str(record), folder=out) and n["table_protocol"]["steps"] == 120
     # the table is the record's (seeds 0-2 at 120 iterations); the 40-iteration runs here are not in it
     for algo in ("iql", "bc"):
         assert n["scores"][algo]["seeds"] == [0, 1, 2] and n["scores"][algo]["read_from_record"] == [0, 1, 2]
@@ -136,16 +138,19 @@ def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, 
     # this lesson's IQL (beta 3, tau 0.7) and BC found their twins in the record (made up: not the same)
     assert n["reproduces_record_iql_s0"] is False and n["reproduces_record_bc_s0"] is False
     # section 5: the three-dataset claims follow the record's numbers, the false one included
-    c = s["claims"]
-    assert c["expert-25ep-v0: no method beats BC beyond the seed spread (3 seeds)"]
-    assert c["mixed-v0: %BC beats BC beyond the seed spread"] and c["mixed-v0: IQL does not beat %BC beyond the "
-                                                                     "seed spread"]
-    assert c["switch-v0: IQL beats %BC beyond the seed spread"] is False  # 64 +- 7.3 against 59 +- 7.3
-    assert c["switch-v0: DT does not beat %BC beyond the seed spread"]
+    c, v = s["claims"], s["verdicts"]
+    assert v["expert-25ep-v0: no method beats BC by 10 points or more (3 seeds)"] == "holds"
+    assert v["mixed-v0: %BC beats BC beyond the seed spread"] == "holds"
+    assert v["mixed-v0: IQL does not beat %BC by 10 points or more"] == "holds"
+    # 64 +- 7.3 against 59 +- 7.3: the spread (14.7) is too wide for either answer
+    assert v["switch-v0: IQL beats %BC beyond the seed spread"] == "not resolved"
+    assert c["switch-v0: IQL beats %BC beyond the seed spread"] is False
+    assert abs(s["detectable_gaps"]["switch-v0: IQL beats %BC beyond the seed spread"] - 2 * 9 * (2 / 3) ** 0.5) < 1e-6
+    assert v["switch-v0: DT does not beat %BC by 10 points or more"] == "holds"
     assert n["best_beyond_spread_mixed-v0"] == "%BC" and n["best_beyond_spread_switch-v0"] is None
-    # section 7: the sweep from its record; (10, 0.9) beats the tutorial's cell, so that claim is false
+    # section 7: the sweep from its record; (10, 0.9) beats the tutorial's cell, so that claim fails
     assert len(n["sweep"]) == 4
-    assert c["no (beta, tau) cell beats the tutorial's (3, 0.7) beyond the seed spread"] is False
+    assert v["no (beta, tau) cell beats the tutorial's (3, 0.7) by 10 points or more"] == "fails"
     assert c["beta only moves the actor: the sweep's runs at one tau and seed end with the same q_mean"]
     assert (out / "beta_tau_sweep.png").stat().st_size > 1000
     for k in ("the final evaluation replays exactly with its seed", "batches are drawn without replacement"):
@@ -176,11 +181,12 @@ def test_choose_dataset_prefers_mixed_then_expert_then_noise(tmp_path, tiny_mina
     assert pen.choose_dataset(pen.EXPERT_ID, only_expert, quick=False)[3] == "given with --dataset"
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert pen.choose_dataset(None, empty, quick=False) is None  # the lesson then exits 2 with NO_DATA_MESSAGE
+    # without building the stand-ins (choose_dataset builds them by default: tests/test_pen_standins.py)
+    assert pen.choose_dataset(None, empty, quick=False, build=False) is None  # then exit 2 with NO_DATA_MESSAGE
     for name in (pen.HUMAN_ID, pen.MIXED_ID, pen.EXPERT_ID, "--minari-path", "MINARI_DATASETS_PATH", "--quick"):
         assert name in pen.NO_DATA_MESSAGE, name
     assert "shared" not in pen.NO_DATA_MESSAGE  # users have no ../shared folder
-    noise = pen.choose_dataset(None, empty, quick=True)  # --quick with no data: tiny noise data, 25-step episodes
+    noise = pen.choose_dataset(None, empty, quick=True, build=False)  # --quick: tiny noise data, 25-step episodes
     assert noise[1] == "tiny/pen/noise-v0" and "generated" in noise[3]
     assert noise[0].n_episodes == 8 and int(noise[0].episode_lengths.max()) == 25
 

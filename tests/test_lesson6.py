@@ -74,10 +74,11 @@ def test_lesson6_quick_writes_tables_figures_and_claims(tmp_path):
     assert table.count("\n| CartPole ") == 3 and "| pen mixed-v0" in table and "| pen switch-v0" in table
     which = {row["dataset"]: row for row in s["numbers"]["which_method_when"]}
     assert set(which) == {f"CartPole {d}" for d in wm.DATASETS} | {wm.pen_name(d) for d in PEN}
-    assert which["pen_mixed"]["not beaten by any other"] == "%BC, DT"
+    assert which["pen_mixed"]["highest mean"] == "DT 65.0 ± 4.1" and which["pen_mixed"]["beats every other"] == "no"
+    assert which["pen_mixed"]["not separated from it"] == "%BC 60.0 ± 1.6"
     assert len(s["figures"]) == 2
-    for f in s["figures"]:
-        assert Path(f).exists() and Path(f).stat().st_size > 10_000
+    for f in s["figures"]:  # named relative to the summary's folder
+        assert (out / f).exists() and (out / f).stat().st_size > 10_000
 
 
 def test_lesson6_reads_no_pen_record_when_quick_or_told_none(tmp_path):
@@ -184,11 +185,15 @@ def test_which_method_rows_use_each_rows_statistic():
     pen = {"rows": {"dapg/pen/mixed-v0": {"scores": {"bc": [10.0, 20.0, 30.0], "filtered_bc": [11.0, 21.0, 31.0],
                                                      "iql": [50.0, 51.0, 52.0], "dt": [5.0, 5.0, 5.0]}, "data": {}}}}
     headers, rows = wm.which_method_rows(results, pen)
-    assert headers == ["dataset", "not beaten by any other", "beat BC", "beat %BC"]
+    assert headers == ["dataset", "highest mean", "beats every other", "not separated from it", "beat BC", "beat %BC"]
     by = {r[0]: r[1:] for r in rows}
+    # CQL has the highest mean (34) from one lucky seed: it is higher in every seed only than naive DQN, so the
+    # others stay "not separated" from it, each with its mean +- std (never listed as "not beaten")
+    assert by["CartPole default"][:2] == ["CQL 34.0 ± 46.7", "no"]
+    assert by["CartPole default"][2] == "BC 20.0 ± 8.2, %BC 21.0 ± 8.2, IQL 21.0 ± 7.0, DT 5.0 ± 0.0"
     # paired: %BC is above BC in every seed (by 1), which the one-std bands would not resolve
-    assert by["CartPole default"] == ["%BC, CQL, IQL", "%BC", "none"]
-    assert by["pen_mixed"] == ["IQL", "IQL", "IQL"]
+    assert by["CartPole default"][3:] == ["%BC", "none"]
+    assert by["pen_mixed"] == ["IQL 51.0 ± 0.8", "yes", "none", "IQL", "IQL"]
 
 
 def test_beats_at_each_budget_and_curves():

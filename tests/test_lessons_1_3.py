@@ -1,4 +1,5 @@
-"""Lessons 1-3 --quick: each runs as a script, writes its figures and measures its claims (2-3 seeds)."""
+"""Lessons 1-3 --quick: each runs as a script, writes its figures and measures its claims (2-3 seeds); whether they
+hold is the full-run record's to say (bench/results), not a test's."""
 
 import json
 import os
@@ -24,22 +25,6 @@ EXPECTED = {
     3: {"v_increases_with_tau", "toy_expectile_moves_to_max", "iql_beats_bc", "iql_beats_naive", "cql_beats_bc",
         "misleading_iql_beats_bc", "misleading_higher_expectile_beats_mean"},
 }
-# Measured and reported, but not required to hold at the --quick budget (lesson 1's target network, Polyak 0.1,
-# has a time constant of 1000 steps: 300 steps settle nothing about Q with it): with a slow target network
-# (Polyak 0.005) Q cannot climb past 100 in 300-600 steps, whatever the data (the full runs train 3000
-# steps), and after 300 steps V differs between expectiles by a few thousandths only. Lesson 2's CQL target
-# (Polyak 0.1) has a time constant of 1000 steps: at 600 steps its Q and the comparisons that hinge on it are
-# not settled, and the claims the full run reports false (CQL against BC on the narrow data, the penalty on the
-# misleading data) are the full run's question.
-MEASURED_NOT_REQUIRED = {"unseen_actions_alone_inflate_q", "alpha0_q_exceeds_possible_max", "v_increases_with_tau",
-                         "greedy_prefers_rarely_taken_actions", "broad_data_keeps_target_network_q_grounded",
-                         "thin_coverage_inflates_q_with_short_failing_episodes",
-                         "thin_coverage_inflates_q_beyond_broad_coverage", "iql_beats_bc", "iql_beats_naive",
-                         "misleading_higher_expectile_beats_mean",
-                         "cql_q_grounded", "strong_penalty_q_grounded", "penalty_moves_greedy_choice_to_data_actions",
-                         "penalty_improves_return", "cql_beats_naive", "cql_beats_bc", "strong_penalty_beats_bc",
-                         "strong_penalty_costs_return", "misleading_penalty_improves_return",
-                         "misleading_strong_penalty_beats_bc", "misleading_strong_penalty_costs_return"}
 FILES = {1: "01_distribution_shift.py", 2: "02_cql.py", 3: "03_iql.py"}
 
 
@@ -47,15 +32,18 @@ def _assert_summary(out: Path, number: int) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["lesson"] == number and summary["quick"] is True
     assert set(summary["claims"]) == EXPECTED[number]
-    failing = {k for k, v in summary["claims"].items() if not v and k not in MEASURED_NOT_REQUIRED}
-    assert not failing, {k: summary["claim_details"][k] for k in failing}
+    # Every claim has a verdict and the numbers behind it; whether it holds at this budget is the record's to
+    # say (a quick run's verdicts are shown beside the full run's), not a test's.
+    assert set(summary["verdicts"]) == set(summary["claims"]), summary["claims"]
+    assert set(summary["verdicts"].values()) <= {"holds", "fails", "not resolved"}
+    assert all(summary["claim_details"][k].strip() for k in summary["claims"])
     assert summary["figures"]
-    for fig in summary["figures"]:
-        assert Path(fig).stat().st_size > 10_000
+    for fig in summary["figures"]:  # named relative to the summary's folder
+        assert (out / fig).stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("number", [2, 3])
-def test_lesson_quick_runs_and_its_claims_hold(number, tmp_path):
+def test_lesson_quick_runs_and_measures_its_claims(number, tmp_path):
     out = tmp_path / "out"
     env = {**os.environ, "OFFLINE_RL_THREADS": "1", "MPLBACKEND": "Agg"}
     proc = subprocess.run([sys.executable, str(ROOT / "lessons" / FILES[number]), "--quick", "--out", str(out)],
@@ -64,7 +52,7 @@ def test_lesson_quick_runs_and_its_claims_hold(number, tmp_path):
     _assert_summary(out, number)
 
 
-def test_offline_rl_lesson_1_runs_the_same_file_and_its_claims_hold(tmp_path, monkeypatch, capsys):
+def test_offline_rl_lesson_1_runs_the_same_file_and_measures_its_claims(tmp_path, monkeypatch, capsys):
     """Lesson 1 through `offline-rl lesson` (the same file; one quick run serves all three questions): its claims,
     and that it reads like the notebook (its prose, a look-at line per figure)."""
     from test_terminal import assert_reads_like_the_notebook

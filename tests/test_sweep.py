@@ -156,3 +156,44 @@ def test_train_with_seeds_on_the_command_line_writes_a_folder_per_seed(data, tmp
     assert summary["seeds"] == [0, 1] and summary["mode"] == "stacked"
     for s in (0, 1):
         assert json.loads((out / f"seed_{s}" / "run.json").read_text())["args"]["seed"] == s
+
+
+SWEEP_NUMBERS = [
+    (["--log-every", "0"], "--log-every: must be >= 1, got 0"),  # was a ZeroDivisionError in the loop
+    (["--steps", "-3"], "--steps: must be >= 1, got -3"),  # was gymnasium's "Seed must be greater or equal to zero"
+    (["--eval-episodes", "0"], "--eval-episodes: must be >= 1"),
+    (["--eval-every", "-1"], "--eval-every: must be >= 0"),
+    (["--final-episodes", "-1"], "--final-episodes: must be >= 0"),
+    (["--checkpoint-every", "-1"], "--checkpoint-every: must be >= 0"),
+    (["--batch", "0"], "--batch: must be >= 1"),
+    (["--max-abs-q", "nan"], "--max-abs-q: expected a number in (0, inf)"),
+    (["--workers", "0"], "--workers: must be >= 1"),
+    (["--seeds", "0,0"], "--seeds: lists a seed twice"),
+    (["--seeds", "4-2"], "--seeds: '4-2' is an empty range"),
+]
+
+
+@pytest.mark.parametrize("bad,expect", SWEEP_NUMBERS, ids=[" ".join(b) for b, _ in SWEEP_NUMBERS])
+def test_sweep_checks_every_number_before_anything_runs(bad, expect, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(["sweep", "bc", "--dataset", "x/y-v0", *bad])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and expect in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_train_and_sweep_share_their_loop_options_and_defaults():
+    """One declaration (offline_rl.arguments.LOOP_OPTIONS, RunConfig's defaults) for both commands."""
+    import dataclasses
+
+    from offline_rl.arguments import LOOP_OPTIONS
+    from offline_rl.cli import build_parser
+
+    parser = build_parser()
+    train = vars(parser.parse_args(["train", "bc", "--dataset", "x/y-v0"]))
+    sweep = vars(parser.parse_args(["sweep", "bc", "--dataset", "x/y-v0"]))
+    defaults = {f.name: f.default for f in dataclasses.fields(RunConfig)}
+    for name, _, _ in LOOP_OPTIONS:
+        assert sweep[name] == defaults[name], name
+        assert train[name] == (None if name == "steps" else defaults[name]), name  # None: the run's own on --resume

@@ -183,8 +183,8 @@ def test_compile_agent_compiles_the_loss_and_trains_like_eager():
         agents.append(make_agent(spec, hidden=(16, 16), batch_size=32))
     torch._dynamo.reset()
     torch._dynamo.utils.counters.clear()
-    compile_agent(agents[1], backend="eager")
-    assert agents[1].loss is not type(agents[1]).loss
+    compile_agent(agents[1], whole_step=False, backend="eager")  # the loss-only form (tests/test_functional_step.py
+    assert agents[1].loss is not type(agents[1]).loss              # tests the whole-step one)
     for agent in agents:
         sampler = EpochSampler(ds, 32, seed=0)
         for _ in range(25):

@@ -75,6 +75,9 @@ PRESETS: dict[str, dict[str, Any]] = {
                  "actor_dropout": 0.0},
     # CORL's BC: larger actor, observations normalized by the dataset, dropout 0.1.
     "corl": {"hidden": (256, 256), "lr": 3e-4, "batch_size": 256, "normalize_obs": True, "actor_dropout": 0.1},
+    # The course's BC (lessons 5-6): raw observations, the stronger baseline on lesson 6's CartPole data
+    # (bench/results/bc_normalization.json; offline_rl.course.which_method.METHOD_SETTINGS).
+    "course": {"normalize_obs": False},
 }
 
 

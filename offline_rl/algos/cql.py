@@ -42,6 +42,7 @@ class CQLConfig(NaiveDQNConfig):
 PRESETS: dict[str, dict[str, Any]] = {
     "naive": {"cql_alpha": 0.0},
     "strong": {"cql_alpha": 5.0},
+    "course": {"target_tau": 0.1},  # the course's target rate (naive_dqn's "course" preset says why)
 }
 
 

@@ -539,6 +539,10 @@ PRESETS: dict[str, dict] = {
     # Small and quick, for tests and --quick lessons.
     "tiny": {"embed_dim": 32, "n_layers": 1, "n_heads": 2, "context": 10, "dropout": 0.0, "lr": 1e-3,
              "warmup_steps": 10},
+    # Lesson 6's DT: the small model with a context of 10 steps, acting by the most likely action (argmax) as
+    # every method there does, where the default samples (lesson 4's return dial).
+    "course": {"embed_dim": 64, "n_layers": 2, "n_heads": 4, "lr": 6e-4, "warmup_steps": 100, "context": 10,
+               "sample_actions": False},
 }
 
 

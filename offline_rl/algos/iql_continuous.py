@@ -77,6 +77,7 @@ class IQLContinuousConfig:
 
 PRESETS: dict[str, dict[str, Any]] = {
     "tutorial": {"normalize_obs": False},  # the TorchRL tutorial feeds the pen's observations as they are
+    "course": {"normalize_obs": False},    # lesson 5's pen runs: the tutorial preset
     "corl": {"hidden": (256, 256), "expectile": 0.8, "beta": 3.0, "actor_dropout": 0.1,
              "normalize_obs": True, "actor_schedule": "cosine", "schedule_steps": 50_000},
 }

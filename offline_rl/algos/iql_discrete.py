@@ -58,6 +58,7 @@ class IQLDiscreteConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     "greedy": {"policy_extraction": "greedy"},
     "sarsa": {"expectile": 0.5},
+    "course": {"target_tau": 0.1},  # the course's target rate (naive_dqn's "course" preset says why)
 }
 
 

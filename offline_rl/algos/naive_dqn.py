@@ -53,6 +53,9 @@ class NaiveDQNConfig:
 
 PRESETS: dict[str, dict[str, Any]] = {
     "target": {"target_network": True},
+    # The course's target rate (lessons 1-3, 6): Polyak 0.1, a value time constant of 1 / (0.1 (1 - gamma)) =
+    # 1000 steps where the default 0.005 gives 20,000 (offline_rl.course.which_method.TARGET_TAU says why).
+    "course": {"target_tau": 0.1},
 }
 
 

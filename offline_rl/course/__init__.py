@@ -9,14 +9,20 @@ makes, written to `OUT/summary.json`.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from offline_rl.utils import configure_threads, get_device, in_notebook, seed_everything, versions, write_json
+from offline_rl.arguments import DefaultsHelpFormatter
+from offline_rl.course.lesson_options import add_common_options
+from offline_rl.utils import configure_threads, get_device, in_notebook, seed_everything, versions, write_record
+
+if TYPE_CHECKING:  # claims imports NumPy, which `offline-rl --help` does not need
+    from offline_rl.course.claims import Verdict
 
 REPO_ROOT = Path(__file__).resolve().parent.parent.parent
 
@@ -27,10 +33,23 @@ class Lesson:
     file: str
     title: str
     own_options: bool = False  # the lesson passes options of its own to `lesson_args(options=...)`
+    record: str = ""  # the summary.json of its recorded full run, in bench/results (a quick run shows it beside)
 
     @property
     def slug(self) -> str:
         return lesson_slug(self.number)
+
+    def recorded_claims(self) -> dict[str, str] | None:
+        """The verdicts ("holds", "fails", "not resolved") of the claims of the lesson's recorded full run
+        (bench/results/<record>), or None without one. A record older than three verdicts has true/false."""
+        path = REPO_ROOT / "bench" / "results" / self.record
+        if not self.record or not path.is_file():
+            return None
+        import json
+
+        summary = json.loads(path.read_text())
+        return {str(k): (summary.get("verdicts") or {}).get(k) or ("holds" if v else "fails")
+                for k, v in (summary.get("claims") or {}).items()}
 
 
 def lesson_number(text: str) -> int | str:
@@ -56,25 +75,39 @@ class Exercise:
     file: str
     title: str
     check: str  # module with `check(exercise_module, solution_module) -> CheckResult`
+    after: str = ""  # the lesson it follows: that lesson ends with "Now try exercise N", the book places it after it
 
 
 LESSONS = [
-    Lesson(0, "00_recap_irl.py", "Recap I: inverse RL by projection and by maximum entropy, and its blind spot"),
-    Lesson("0b", "00b_recap_bc.py", "Recap II: behavioral cloning, compounding error and DAgger"),
-    Lesson(1, "01_distribution_shift.py", "Distribution shift: naive offline DQN overestimates and fails"),
-    Lesson(2, "02_cql.py", "Conservative Q-learning: the penalty that grounds Q, and what it costs"),
-    Lesson(3, "03_iql.py", "Implicit Q-learning: expectiles, never querying unseen actions"),
-    Lesson("3b", "03b_stitching.py", "Where the expectile matters: stitching a path no episode walked"),
-    Lesson(4, "04_decision_transformer.py", "The Decision Transformer: RL as sequence modelling"),
-    Lesson(5, "05_iql_adroit_pen.py", "IQL on the Adroit hand pen (continuous control, Minari)", own_options=True),
+    Lesson(0, "00_recap_irl.py", "Recap I: inverse RL by projection and by maximum entropy, and its blind spot",
+           record="lesson_00_summary.json"),
+    Lesson("0b", "00b_recap_bc.py", "Recap II: behavioral cloning, compounding error and DAgger",
+           record="lesson_00b_summary.json"),
+    Lesson(1, "01_distribution_shift.py", "Distribution shift: naive offline DQN overestimates and fails",
+           record="lesson_01_summary.json"),
+    Lesson(2, "02_cql.py", "Conservative Q-learning: the penalty that grounds Q, and what it costs",
+           record="lesson_02_summary.json"),
+    Lesson(3, "03_iql.py", "Implicit Q-learning: expectiles, never querying unseen actions",
+           record="lesson3_full_summary.json"),
+    Lesson("3b", "03b_stitching.py", "Where the expectile matters: stitching a path no episode walked",
+           record="lesson3b_full_summary.json"),
+    Lesson(4, "04_decision_transformer.py", "The Decision Transformer: RL as sequence modelling",
+           record="lesson4_full_summary.json"),
+    Lesson(5, "05_iql_adroit_pen.py", "IQL on the Adroit hand pen (continuous control, Minari)", own_options=True,
+           record="lesson5_full_summary.json"),
     Lesson(6, "06_which_method.py", "Which method when: BC, %BC, naive DQN, CQL, IQL and DT on the same data",
-           own_options=True),
+           own_options=True, record="lesson6_full_summary.json"),
 ]
 
 EXERCISES = [
-    Exercise(1, "ex1_naive_vs_conservative.py", "Naive fails, conservative saves it", "offline_rl.course.checks.ex1"),
-    Exercise(2, "ex2_cql_alpha_sweep.py", "The cql_alpha sweep and its U-shape", "offline_rl.course.checks.ex2"),
-    Exercise(3, "ex3_return_dial.py", "The Decision Transformer's return dial", "offline_rl.course.checks.ex3"),
+    Exercise(1, "ex1_naive_vs_conservative.py", "Naive fails, conservative saves it", "offline_rl.course.checks.ex1",
+             after="2"),
+    Exercise(2, "ex2_cql_alpha_sweep.py", "The cql_alpha sweep and its U-shape", "offline_rl.course.checks.ex2",
+             after="2"),
+    Exercise(3, "ex3_return_dial.py", "The Decision Transformer's return dial", "offline_rl.course.checks.ex3",
+             after="4"),
+    Exercise(4, "ex4_fqe_target.py", "FQE's target: a policy's value from another policy's log",
+             "offline_rl.course.checks.ex4", after="6"),
 ]
 
 
@@ -141,24 +174,60 @@ def _holds_lesson(out: Path, number: int | str) -> bool:
         return False
 
 
-def claim_lesson_folder(out: Path, number: int | str, overwrite: bool = False) -> Path:
+def lesson_out_dir(number: int | str, quick: bool, root: Path | str = "results") -> Path:
+    """A lesson's default output folder: `root/lesson_NN/` for a full run, `root/lesson_NN_quick/` for a quick
+    one, so that a quick look never replaces a full run's results (lesson 6's take 12 minutes)."""
+    return Path(root) / f"lesson_{lesson_slug(number)}{'_quick' if quick else ''}"
+
+
+def lesson_results_dir(root: Path | str, number: int | str) -> Path:
+    """Where `root` (e.g. results/, for `offline-rl book --from`) holds lesson `number`'s results: its full
+    run's folder, else its quick run's when only that one exists."""
+    full, quick = lesson_out_dir(number, False, root), lesson_out_dir(number, True, root)
+    return quick if not full.is_dir() and quick.is_dir() else full
+
+
+def _full_run_in(out: Path) -> str | None:
+    """'the full run of <date>' when `out` holds a lesson's full-run summary.json (quick: false), else None."""
+    summary = out / "summary.json"
+    try:
+        import json
+
+        if json.loads(summary.read_text()).get("quick") is False:
+            return f"the full run of {time.strftime('%Y-%m-%d %H:%M', time.localtime(summary.stat().st_mtime))}"
+    except (ValueError, OSError, AttributeError):
+        pass
+    return None
+
+
+def claim_lesson_folder(out: Path, number: int | str, overwrite: bool = False, quick: bool = False) -> Path:
     """Make `out` lesson `number`'s output folder, by the same no-overwrite rule as `offline-rl train`.
 
     The rule: a lesson writes into a new or empty folder, or one that already holds *its own* earlier
-    results (a summary.json or marker of the same lesson number; its files are then replaced). Any other
-    folder (a training run, another lesson's results, your files) is refused unless `overwrite`, which
-    deletes it first. Raises FileExistsError with the rule and the way out.
+    results (a summary.json or marker of the same lesson number; its files are then replaced), except that a
+    `quick` run does not replace a full run's results. Any other folder (a training run, another lesson's
+    results, your files, a full run when `quick`) is refused unless `overwrite`, which deletes it first and
+    says what it deleted. Raises FileExistsError with the rule and the way out.
     """
     from offline_rl.utils import prepare_out_dir
 
     out = Path(out)
-    if out.is_dir() and any(out.iterdir()) and not _holds_lesson(out, number):
-        if not overwrite:
+    if out.is_dir() and any(out.iterdir()):
+        own = _holds_lesson(out, number)
+        full_run = _full_run_in(out) if own and quick else None
+        if not own and not overwrite:
             raise FileExistsError(
                 f"lesson {number} will not write into {out}: it holds {_describe_folder(out)}. A lesson writes only "
                 f"into a new or empty folder, or one holding its own earlier results; pass --overwrite to delete "
                 f"{out} first, or choose another --out")
-        prepare_out_dir(out, overwrite=True)
+        if full_run and not overwrite:
+            raise FileExistsError(
+                f"lesson {number} --quick will not replace {full_run} in {out}: quick runs go to "
+                f"{lesson_out_dir(number, True)}/ when --out is left out; pass --overwrite to replace the full run, "
+                "or choose another --out")
+        if not own or full_run:
+            print(f"replacing {full_run or _describe_folder(out)} in {out}: deleting it first")
+            prepare_out_dir(out, overwrite=True)
     elif out.exists() and not out.is_dir():
         raise FileExistsError(f"{out} is a file, not a folder; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
@@ -178,19 +247,17 @@ def lesson_args(number: int | str, argv: list[str] | None = None, quick: bool = 
     the result's `options`. In a kernel the command line is the
     kernel's, so it is ignored; options can then come from the environment variable OFFLINE_RL_LESSON_ARGS
     (e.g. "--out DIR --seed 1"; `offline-rl book` uses it), where an unknown option raises ValueError. The
-    output folder follows `claim_lesson_folder`'s no-overwrite rule (`--overwrite`).
+    output folder (default `lesson_out_dir`: results/lesson_NN/, quick runs results/lesson_NN_quick/) follows
+    `claim_lesson_folder`'s no-overwrite rule (`--overwrite`). The options are declared in
+    `course.lesson_options`, which `offline-rl lesson N --help` prints.
     """
     import shlex
 
     from offline_rl.utils import StrictParser, did_you_mean
 
     p = StrictParser(prog=f"lesson {number}", description=f"lesson {number}",
-                     parents=[options] if options is not None else [])
-    p.add_argument("--quick", action="store_true", help="a small budget (seconds to a minute)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--out", default=None, help=f"output folder (default results/lesson_{lesson_slug(number)})")
-    p.add_argument("--overwrite", action="store_true", help="replace a --out folder that holds something else")
+                     parents=[options] if options is not None else [], formatter_class=DefaultsHelpFormatter)
+    add_common_options(p, f"lesson_{lesson_slug(number)}")  # --quick --seed --device --out --overwrite
     if argv is None:
         argv = shlex.split(os.environ.get(LESSON_ARGS_ENV, "")) if in_notebook() else sys.argv[1:]
     argv = shlex.split(first_cell) + list(argv)
@@ -201,9 +268,9 @@ def lesson_args(number: int | str, argv: list[str] | None = None, quick: bool = 
     else:
         a = p.parse_args(argv)
     a.quick = bool(a.quick or quick)
-    out = Path(a.out) if a.out else Path("results") / f"lesson_{lesson_slug(number)}"
+    out = Path(a.out) if a.out else lesson_out_dir(number, a.quick)
     try:
-        claim_lesson_folder(out, number, overwrite=a.overwrite)
+        claim_lesson_folder(out, number, overwrite=a.overwrite, quick=a.quick)
     except FileExistsError as e:
         if in_notebook():
             raise
@@ -286,21 +353,55 @@ class LessonReport:
     def __init__(self, args: LessonArgs):
         self.args = args
         self.numbers: dict[str, Any] = {}
-        self.claims: dict[str, bool] = {}
+        self.claims: dict[str, bool] = {}  # name -> the claim holds (true), fails or is not resolved (false)
+        self.verdicts: dict[str, str] = {}  # name -> "holds", "fails" or "not resolved" (claims.Verdict)
+        self.detectable_gaps: dict[str, float] = {}  # the not-resolved claims: the smallest gap the test could see
         self.claim_details: dict[str, str] = {}
         self.figures: list[str] = []
         self.t0 = time.perf_counter()
+        # A quick run's verdicts come from a budget too small for the lesson's findings: each claim is shown
+        # beside the recorded full run's verdict, so a quick "holds" never reads as the lesson's result.
+        lesson = find_lesson(args.number)
+        self.record = lesson.record if (args.quick and lesson is not None) else ""
+        self.recorded = lesson.recorded_claims() if self.record else None
 
     def add(self, name: str, value: Any) -> None:
         self.numbers[name] = value
 
-    def claim(self, name: str, holds: bool, detail: str) -> None:
-        """Record a statement and whether the measurement supports it; a failed claim is printed as such.
-        Returns nothing (a notebook cell ending with a claim echoes no stray `True`): read `claims[name]`."""
-        holds = bool(holds)
-        self.claims[name] = holds
+    def claim(self, name: str, holds: bool | Verdict, detail: str) -> None:
+        """Record a statement and the measurement's verdict on it: true/false for a test that decides either way,
+        or a `claims.Verdict` (holds, fails, or not resolved with the smallest gap its test could detect). A claim
+        that does not hold is printed as such. Returns nothing (a notebook cell ending with a claim echoes no stray
+        `True`): read `claims[name]` and `verdicts[name]`."""
+        from offline_rl.course import claims
+
+        verdict = claims.Verdict.of(holds)
+        self.claims[name] = bool(verdict)
+        self.verdicts[name] = verdict.outcome
+        if verdict.detectable_gap is not None:
+            self.detectable_gaps[name] = verdict.detectable_gap
+            detail += (f"; not resolved: the test could detect only a gap above {verdict.detectable_gap:.3g}"
+                       if math.isfinite(verdict.detectable_gap) else "; not resolved: this run cannot test it")
         self.claim_details[name] = detail
-        print(f"  [{'holds' if holds else 'DOES NOT HOLD'}] {name}: {detail}")
+        beside = ""
+        if self.recorded is not None:
+            full = self.recorded.get(name)
+            beside = (" (not in the full-run record)" if full is None else
+                      f" (full run: {full}{'' if full == verdict.outcome else ' - DIFFERS'})")
+        label = {"holds": "holds", "fails": "DOES NOT HOLD", "not resolved": "NOT RESOLVED"}[verdict.outcome]
+        print(f"  [{label}] {name}: {detail}{beside}")
+
+    def demonstration(self, name: str, shown: bool, detail: str, why: str) -> None:
+        """Record a result that holds by construction (`why` says what makes it so): it illustrates, it does not
+        test, so it is kept apart from the claims (summary.json's numbers["demonstrations"]) and never counted."""
+        self.numbers.setdefault("demonstrations", {})[name] = {"shown": bool(shown), "detail": detail, "why": why}
+        print(f"  [demonstration] {name}: {detail} ({'shown' if shown else 'NOT shown'}; not a claim: {why})")
+
+    def differs_from_record(self) -> list[str]:
+        """The claims of this quick run whose verdict is not the recorded full run's (or that it lacks)."""
+        if self.recorded is None:
+            return []
+        return [name for name, outcome in self.verdicts.items() if self.recorded.get(name) != outcome]
 
     def figure(self, path: Path | str, look_at: str) -> None:
         """Record a saved figure and print its path, then one line saying what to look at in it."""
@@ -332,12 +433,23 @@ class LessonReport:
     def save(self) -> Path:
         """Write summary.json and print the claims' count; returns its path (a notebook does not echo it)."""
         path = SavedPath(self.args.out / "summary.json")
-        write_json(path, {"lesson": self.args.number, "quick": self.args.quick, "seed": self.args.seed,
-                          "device": self.args.device, "seconds": time.perf_counter() - self.t0,
-                          "numbers": self.numbers, "claims": self.claims, "claim_details": self.claim_details,
-                          "figures": self.figures, "versions": versions()})
+        against_record = {} if self.recorded is None else {
+            "record": f"bench/results/{self.record}",
+            "recorded_claims": {name: self.recorded.get(name) for name in self.claims},
+            "differs_from_record": self.differs_from_record()}
+        write_record(path, {"lesson": self.args.number, "quick": self.args.quick, "seed": self.args.seed,
+                            "device": self.args.device, "seconds": time.perf_counter() - self.t0,
+                            "numbers": self.numbers, "claims": self.claims, "verdicts": self.verdicts,
+                            "detectable_gaps": self.detectable_gaps, "claim_details": self.claim_details,
+                            **against_record, "figures": self.figures, "versions": versions()})
         n_ok = sum(self.claims.values())
-        print(f"\n{n_ok}/{len(self.claims)} claims hold; summary written to {path}")
+        n_open = sum(v == "not resolved" for v in self.verdicts.values())
+        print(f"\n{n_ok}/{len(self.claims)} claims hold" + (f", {n_open} not resolved" if n_open else "")
+              + f"; summary written to {path}")
+        if self.recorded is not None:
+            print(f"This was a quick run: {len(self.differs_from_record())} of {len(self.claims)} claims come out "
+                  f"differently from the recorded full run (bench/results/{self.record}). Its verdicts show the "
+                  "pipeline at a small budget, not the lesson's findings: those are the full run's.")
         return path
 
 

@@ -2,6 +2,7 @@
 
     offline-rl book --quick                 # run every lesson (small budgets) as a notebook, write results/book/
     offline-rl book --from results          # run nothing: use results/lesson_NN/ of earlier `offline-rl lesson N`
+                                            # (or lesson_NN_quick/ of `offline-rl lesson N --quick`)
 
 The book has an index; one page per lesson with its prose, its code, what each cell printed (tables as
 tables), its figures and a table of its claims (true or false, with the numbers behind each); and one page per
@@ -74,6 +75,7 @@ code { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; }
 table { border-collapse: collapse; margin: 0.8rem 0; font-size: 0.9rem; }
 th, td { border: 1px solid #ccc; padding: 0.3rem 0.6rem; text-align: left; vertical-align: top; }
 td.true { color: #11663a; font-weight: bold; } td.false { color: #a11; font-weight: bold; }
+td.open { color: #8a5a00; font-weight: bold; }  /* a claim not resolved */
 .banner { background: #fff8e0; border: 1px solid #e5c96b; padding: 0.5rem 0.8rem; border-radius: 4px; }
 .banner.failed { background: #fff0f0; border-color: #d88; }
 .missing { color: #a11; font-weight: bold; }
@@ -202,17 +204,38 @@ def _nav(prev: tuple[str, str] | None, nxt: tuple[str, str] | None) -> str:
 
 
 def _claims_table(summary: dict | None, scrub: Scrubber) -> str:
+    """The claims of a lesson's run with their verdicts (holds, fails, not resolved); for a quick run, each beside
+    the recorded full run's verdict."""
     if not summary or not summary.get("claims"):
         return "<p>No claims were measured (no summary.json of a run).</p>"
+    # a summary older than three verdicts has only true/false
+    verdicts = summary.get("verdicts") or {k: "holds" if v else "fails" for k, v in summary["claims"].items()}
+    recorded = summary.get("recorded_claims")  # a quick run: the full run's verdicts (LessonReport.save)
+
+    def cell(outcome: str | None) -> str:
+        if outcome is None:
+            return "<td>not in the record</td>"
+        css = {"holds": "true", "fails": "false"}.get(outcome, "open")
+        return f'<td class="{css}">{html.escape(outcome)}</td>'
+
     rows = []
     details = summary.get("claim_details", {})
-    for name, holds in summary["claims"].items():
-        cls = "true" if holds else "false"
-        rows.append(f"<tr><td><code>{html.escape(name)}</code></td><td class=\"{cls}\">{str(bool(holds)).lower()}"
-                    f"</td><td>{html.escape(scrub(str(details.get(name, ''))))}</td></tr>")
-    n_ok = sum(bool(v) for v in summary["claims"].values())
-    return (f"<p>{n_ok} of {len(summary['claims'])} claims hold in this run.</p>\n<table>\n<tr><th>claim</th>"
-            f"<th>holds</th><th>the numbers behind it</th></tr>\n" + "\n".join(rows) + "\n</table>")
+    for name in summary["claims"]:
+        full = cell(recorded.get(name)) if recorded is not None else ""
+        rows.append(f"<tr><td><code>{html.escape(name)}</code></td>{cell(verdicts.get(name))}{full}"
+                    f"<td>{html.escape(scrub(str(details.get(name, ''))))}</td></tr>")
+    counts = {o: sum(v == o for v in verdicts.values()) for o in ("holds", "fails", "not resolved")}
+    intro = (f"<p>Of {len(summary['claims'])} claims in this run, {counts['holds']} hold, {counts['fails']} fail"
+             + (f" and {counts['not resolved']} are not resolved (the seed spread too wide for either answer; "
+                "each says the smallest gap its test could detect)" if counts["not resolved"] else "") + ".</p>")
+    if recorded is not None:
+        n_diff = len(summary.get("differs_from_record", []))
+        intro += (f"\n<p>This was a quick run: {n_diff} of {len(summary['claims'])} claims come out differently "
+                  f"from the recorded full run (<code>{html.escape(str(summary.get('record', '')))}</code>). The "
+                  "column \"full run\" is the lesson's finding; this run's verdicts show the pipeline.</p>")
+    head = "<th>claim</th><th>verdict</th>" + ("<th>full run</th>" if recorded is not None else "")
+    return (f"{intro}\n<table>\n<tr>{head}<th>the numbers behind it</th></tr>\n" + "\n".join(rows)
+            + "\n</table>")
 
 
 def _image_file(data: str | bytes, dest: Path) -> None:
@@ -400,6 +423,15 @@ def _exercise_body(ex: course.Exercise, scrub: Scrubber) -> str:
     return "\n".join(parts)
 
 
+def reading_order(pages: list[LessonPage]) -> list[LessonPage | course.Exercise]:
+    """The book's pages in the order to read them: each exercise right after the lesson it follows (its `after`);
+    one whose lesson is not in this book comes at the end."""
+    order: list[LessonPage | course.Exercise] = []
+    for page in pages:
+        order += [page, *(ex for ex in course.EXERCISES if ex.after == str(page.number))]
+    return order + [ex for ex in course.EXERCISES if ex not in order]
+
+
 def _index_body(pages: list[LessonPage], quick: bool, source: str, scrub: Scrubber) -> str:
     parts = ["<p>Offline reinforcement learning (learning a policy from a fixed log of interactions, with no "
              "environment to explore) from small, readable, from-scratch PyTorch code. Each lesson measures the "
@@ -418,6 +450,10 @@ def _index_body(pages: list[LessonPage], quick: bool, source: str, scrub: Scrubb
             held += " (the run failed)"
         parts.append(f'<tr><td><a href="{lesson_page_name(p.number)}">{p.number}. {html.escape(p.title)}</a></td>'
                      f"<td>{held}</td><td>{len(p.figures)}</td></tr>")
+        for ex in (x for x in course.EXERCISES if x.after == str(p.number)):  # where the path takes it up
+            parts.append(f'<tr><td>&nbsp;&nbsp;Now try <a href="{exercise_page_name(ex.number)}">exercise '
+                         f"{ex.number}: {html.escape(ex.title)}</a></td><td colspan=\"2\"><code>offline-rl exercise "
+                         f"{ex.number}</code>, <code>offline-rl check {ex.number}</code></td></tr>")
     parts.append("</table>")
     missing = [x for x in course.LESSONS if not course.lesson_path(x).exists()]
     if missing:
@@ -426,7 +462,7 @@ def _index_body(pages: list[LessonPage], quick: bool, source: str, scrub: Scrubb
     parts.append("<h2>Exercises</h2>\n<ul>")
     for ex in course.EXERCISES:
         parts.append(f'<li><a href="{exercise_page_name(ex.number)}">Exercise {ex.number}: '
-                     f"{html.escape(ex.title)}</a></li>")
+                     f"{html.escape(ex.title)}</a>" + (f" (after lesson {ex.after})" if ex.after else "") + "</li>")
     parts.append("</ul>")
     return "\n".join(parts)
 
@@ -507,30 +543,23 @@ def build_book(out: str | Path = "results/book", quick: bool = False, from_dir: 
     elif not runs_root.is_dir():
         raise FileNotFoundError(f"--from {from_dir}: no such folder (it should hold lesson_NN/ folders of earlier "
                                 "`offline-rl lesson N --out DIR/lesson_NN` runs)")
-    for page in pages:
-        _read_run(page, runs_root / f"lesson_{course.lesson_slug(page.number)}")
+    for page in pages:  # a lesson's full run, else (--from) its quick run's results/lesson_NN_quick/
+        _read_run(page, course.lesson_results_dir(runs_root, page.number))
     scrub = Scrubber([(runs_root, "results"), (out.resolve(), "book"), (course.REPO_ROOT, "."),
                       (Path.cwd().resolve(), "."), (Path.home().resolve(), "~")])
     (out / "style.css").write_text(CSS + _pygments_css())
     written = []
-    links = [(lesson_page_name(p.number), f"Lesson {p.number}") for p in pages]
-    links += [(exercise_page_name(e.number), f"Exercise {e.number}") for e in course.EXERCISES]
-    for i, page in enumerate(pages):
-        body = _lesson_body(page, out, scrub, quick)
-        if "<h1>" not in body:  # a lesson opens with its own "# Lesson N — ..." heading
-            body = f"<h1>Lesson {page.number}: {html.escape(page.title)}</h1>\n" + body
+    order = reading_order(pages)  # each exercise right after its lesson
+    links = [(lesson_page_name(x.number), f"Lesson {x.number}") if isinstance(x, LessonPage) else
+             (exercise_page_name(x.number), f"Exercise {x.number}") for x in order]
+    for i, item in enumerate(order):
+        kind = "Lesson" if isinstance(item, LessonPage) else "Exercise"
+        body = _lesson_body(item, out, scrub, quick) if kind == "Lesson" else _exercise_body(item, scrub)
+        if "<h1>" not in body:  # a lesson ("# Lesson N — ...") or an exercise may open with its own heading
+            body = f"<h1>{kind} {item.number}: {html.escape(item.title)}</h1>\n" + body
         nav = _nav(links[i - 1] if i > 0 else None, links[i + 1] if i + 1 < len(links) else None)
-        path = out / lesson_page_name(page.number)
-        path.write_text(_page(f"Lesson {page.number}: {page.title}", body, nav))
-        written.append(path)
-    for j, ex in enumerate(course.EXERCISES):
-        k = len(pages) + j
-        body = _exercise_body(ex, scrub)
-        if "<h1>" not in body:  # an exercise with a `# Exercise N — ...` markdown heading has its own
-            body = f"<h1>Exercise {ex.number}: {html.escape(ex.title)}</h1>\n" + body
-        nav = _nav(links[k - 1] if k > 0 else None, links[k + 1] if k + 1 < len(links) else None)
-        path = out / exercise_page_name(ex.number)
-        path.write_text(_page(f"Exercise {ex.number}: {ex.title}", body, nav))
+        path = out / links[i][0]
+        path.write_text(_page(f"{kind} {item.number}: {item.title}", body, nav))
         written.append(path)
     source = (f"Lessons run for this book on {time.strftime('%Y-%m-%d')} (seed {seed})." if from_dir is None else
               f"Built on {time.strftime('%Y-%m-%d')} from earlier runs of the lessons.")

@@ -7,11 +7,15 @@ hand-made numbers and watch it fail (tests/test_claims.py). Conventions:
 - "beyond the seed spread": the mean over seeds of a per-seed difference minus its (population) std over
   seeds is positive, `mean_minus_std(diffs) > 0`. With 5 seeds that is a difference about twice its
   standard error: not a formal test, but one a single lucky seed cannot pass.
+- Three verdicts (`Verdict`): a claim holds, fails, or is not resolved. A comparison of two methods' means
+  (`gap_verdict`) is not resolved when the seed spread is too wide for either answer; it then says the smallest
+  gap the test could have detected, so "no method beats X" is never read from an absence of evidence.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -128,3 +132,67 @@ def spearman(x: Sequence[float], y: Sequence[float]) -> float:
     if rx.std() == 0 or ry.std() == 0:
         return math.nan
     return float(np.corrcoef(rx, ry)[0, 1])
+
+
+# ---------------------------------------------------------------------- three verdicts
+HOLDS, FAILS, NOT_RESOLVED = "holds", "fails", "not resolved"
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A claim's verdict: "holds", "fails" or "not resolved"; a not-resolved one names `detectable_gap`, the
+    smallest difference its test could have detected. `bool(v)` is True only when it holds."""
+
+    outcome: str
+    detectable_gap: float | None = None
+
+    def __post_init__(self):
+        if self.outcome not in (HOLDS, FAILS, NOT_RESOLVED):
+            raise ValueError(f"a verdict is {HOLDS!r}, {FAILS!r} or {NOT_RESOLVED!r}, got {self.outcome!r}")
+        if self.outcome == NOT_RESOLVED and self.detectable_gap is None:
+            raise ValueError("a not-resolved verdict names the smallest gap its test could have detected")
+
+    def __bool__(self) -> bool:
+        return self.outcome == HOLDS
+
+    @classmethod
+    def of(cls, holds: "bool | Verdict") -> "Verdict":
+        """A plain true/false (a claim whose test decides it either way) as a verdict; a verdict as it is."""
+        return holds if isinstance(holds, Verdict) else cls(HOLDS if holds else FAILS)
+
+
+def gap_verdict(a_mean: float, a_std: float, b_mean: float, b_std: float, effect: float,
+                null: bool = False) -> Verdict:
+    """The verdict on "a beats b" (or, with `null=True`, on "a does not beat b by `effect` or more").
+
+    The gap g = mean_a - mean_b is known to about s = std_a + std_b (the seed spreads of both sides: the
+    interval [g - s, g + s] is where the ±1 std bands of the two leave it). Then
+
+    - a beats b beyond the seed spread when g - s > 0;
+    - a is not ahead by `effect` (the smallest gap that matters, stated with the claim) when g + s < effect;
+    - otherwise the spread is too wide for either: not resolved, and s is the smallest gap the test could have
+      detected (a true gap much larger than s would have shown beyond the spread).
+
+    "a beats b" holds in the first case and fails in the second; the null claim the other way round.
+    """
+    if effect <= 0:
+        raise ValueError(f"the effect that matters must be positive, got {effect}")
+    if min(a_std, b_std) < 0 or not all(math.isfinite(x) for x in (a_mean, a_std, b_mean, b_std)):
+        raise ValueError(f"means and stds must be finite (stds >= 0), got {(a_mean, a_std, b_mean, b_std)}")
+    gap, spread = a_mean - b_mean, a_std + b_std
+    if gap - spread > 0:
+        return Verdict(FAILS if null else HOLDS)
+    if gap + spread < effect:
+        return Verdict(HOLDS if null else FAILS)
+    return Verdict(NOT_RESOLVED, detectable_gap=spread)
+
+
+def all_of(verdicts: Sequence[Verdict]) -> Verdict:
+    """Several verdicts that must all hold: fails if one fails, holds if all hold, else not resolved (with the
+    largest detectable gap among the unresolved ones)."""
+    if not verdicts:
+        raise ValueError("all_of needs at least one verdict")
+    if any(v.outcome == FAILS for v in verdicts):
+        return Verdict(FAILS)
+    open_ = [v.detectable_gap for v in verdicts if v.outcome == NOT_RESOLVED]
+    return Verdict(NOT_RESOLVED, detectable_gap=max(open_)) if open_ else Verdict(HOLDS)

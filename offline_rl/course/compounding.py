@@ -126,10 +126,12 @@ def report_corridor(report: LessonReport, results: Sequence[dict[str, Any]], con
                  f"per-step error that costs more per step the longer the horizon)")
     control_excess = gather(control, "success")
     control_per_column = (control_excess["expert"] - control_excess["BC"]) / np.array(control[0]["lengths"])
-    report.claim("control_no_slip_no_compounding", not grows(control_per_column),
-                 f"the same statistic with slip 0 (the learner never leaves the expert's path): longest minus "
-                 f"shortest per seed {np.round(control_per_column[:, -1] - control_per_column[:, 0], 4).tolist()} "
-                 f"(not beyond the spread required: the compounding claim can fail, and does here)")
+    report.demonstration("control_no_slip_no_compounding", not grows(control_per_column),
+                         f"the same statistic with slip 0 (the learner never leaves the expert's path): longest "
+                         f"minus shortest per seed "
+                         f"{np.round(control_per_column[:, -1] - control_per_column[:, 0], 4).tolist()}",
+                         "with no slip a clone that matches the expert on its path never leaves it, so the excess is "
+                         "0 in every seed; it shows the statistic reads 0 where nothing compounds")
     gain = success["DAgger"][:, -1] - success["BC"][:, -1]
     report.claim("dagger_beats_bc_same_labels", claims.beats(success["DAgger"][:, -1], success["BC"][:, -1], need),
                  f"at L = {lengths[-1]} with {results[0]['labels'][-1]} expert labels each: DAgger "

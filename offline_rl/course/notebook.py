@@ -67,7 +67,8 @@ def lesson_notebook(number: int, quick: bool | None = None):
               f"`lessons/{lesson.file}`. It needs the package in this kernel (`pip install -e \".[notebook]\"` in "
               f"the course's folder). Set `QUICK = True` in the first code cell for a small budget (seconds to a "
               f"minute), `False` for the full lesson. Figures show below the cells that draw them and are saved "
-              f"under `results/lesson_{course.lesson_slug(number)}/`, with `summary.json`.*")
+              f"under `{course.lesson_out_dir(number, False).as_posix()}/` (with `QUICK = True`: "
+              f"`{course.lesson_out_dir(number, True).as_posix()}/`), with `summary.json`.*")
     nb.cells.insert(0, nbformat.v4.new_markdown_cell(header))
     for i, cell in enumerate(nb.cells):  # stable ids: the same lesson gives the same notebook
         cell["id"] = f"lesson{number}-cell{i}"
@@ -136,7 +137,9 @@ def run_lesson_notebook(number: int, out: str, quick: bool = True, seed: int = 0
     """
     nbformat = _require("nbformat", "running a notebook")
     out_dir = Path(out).resolve()
-    course.claim_lesson_folder(out_dir, number)
+    course.claim_lesson_folder(out_dir, number)  # refuses a folder that is not this lesson's
+    if quick:  # the book's own earlier full run of the lesson in `out` gives way to this quick one (said in the log)
+        course.claim_lesson_folder(out_dir, number, overwrite=True, quick=True)
     nb = lesson_notebook(number, quick=quick)
     t0 = time.perf_counter()  # the kernel runs beside the folder, so what the lesson prints names it relatively
     execute(nb, cwd=out_dir.parent, lesson_args=f"--out {out_dir.name} --seed {seed}", timeout=timeout,

@@ -25,16 +25,17 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from offline_rl import runs
+from offline_rl import pen_standins, runs
 from offline_rl.course.claims import mean_std
 from offline_rl.data import OfflineDataset
 from offline_rl.evaluation import normalized_score
 from offline_rl.runs import RunConfig
 
 HUMAN_ID = "D4RL/pen/human-v2"        # the reference tutorial's data (downloadable when online)
-MIXED_ID = "dapg/pen/mixed-v0"        # 25 expert + 75 medium episodes, shuffled (a local stand-in set)
-EXPERT_ID = "dapg/pen/expert-25ep-v0"  # 25 expert episodes, the size of pen-human (a local stand-in set)
-SWITCH_ID = "dapg/pen/switch-v0"       # every episode alternates expert and medium segments (a local stand-in set)
+# The local stand-in sets (not public Minari datasets), rebuilt by offline_rl.pen_standins (`dataset build-pen`):
+MIXED_ID = pen_standins.MIXED_ID    # 25 expert + 75 medium episodes, shuffled
+EXPERT_ID = pen_standins.EXPERT_ID  # 25 expert episodes, the size of pen-human
+SWITCH_ID = pen_standins.SWITCH_ID  # every episode alternates expert and medium segments
 TUTORIAL_SCORE = 1872.69               # the tutorial's result: a raw return over 200-step episodes
 # The tutorial's protocol: 50k iterations, 20 evaluation episodes every 1,000, 100 final episodes.
 PROTOCOL: dict[str, int] = {"steps": 50_000, "eval_every": 1000, "eval_episodes": 20, "final_episodes": 100}
@@ -52,6 +53,9 @@ SWEEP_PROTOCOL: dict[str, int] = {"steps": 10_000, "eval_every": 0, "eval_episod
 # bench/results/pen_datasets.json's dt_protocol; tests/test_lesson5.py checks that the two agree).
 DT_PRESET, DT_STEPS = "small", 700
 TOP_FRACTION = 0.25  # the "best quarter" of the episodes by return (mixed-v0: 25 of its 100 are the expert's)
+# The smallest gap in normalized score a claim about two methods counts (lessons 5 and 6): "A does not beat B"
+# holds only when the seed spreads rule out A leading by this much; otherwise the claim is not resolved.
+SCORE_EFFECT = 10.0
 
 ROW_KEYS = ("algo", "preset", "overrides", "seed", "final_normalized_score", "final_return_mean",
             "best_eval_normalized", "train_seconds", "steps")
@@ -176,24 +180,37 @@ NO_DATA_MESSAGE = (
     f"(mixed quality: the lesson's main experiment) or {EXPERT_ID}, e.g.\n"
     "  offline-rl lesson 5 --minari-path DIR\n"
     f"  offline-rl lesson 5 --dataset {EXPERT_ID} --minari-path DIR\n"
+    "- Or build the local sets from the DAPG expert's weights (in the package; a minute): `offline-rl dataset "
+    "build-pen --out DIR`, then `offline-rl lesson 5 --minari-path DIR`.\n"
     "- Or run `offline-rl lesson 5 --quick`, which generates tiny noise data (the pipeline, not the scores).")
 
 
 def choose_dataset(dataset: str | None, minari_path: str | os.PathLike | None, quick: bool,
-                   seed: int = 0, device: str | torch.device = "cpu"
+                   seed: int = 0, device: str | torch.device = "cpu", build: bool = True,
+                   cache_dir: str | os.PathLike | None = None
                    ) -> tuple[OfflineDataset, str, str | None, str] | None:
     """Lesson 5's data: (dataset, its id, the Minari folder to read it from, why it was chosen), or None.
 
     In order: `dataset` when given; the tutorial's D4RL/pen/human-v2 (local, or downloaded when online);
     `dapg/pen/mixed-v0`, then `dapg/pen/expert-25ep-v0`, in the local folder (`minari_path` or
-    $MINARI_DATASETS_PATH); with `quick`, tiny noise data generated into a temporary folder; else None.
+    $MINARI_DATASETS_PATH); with `build`, mixed-v0 (and expert-25ep-v0, the expert's level) from the stand-in
+    cache (`cache_dir`, default `pen_standins.default_cache_dir()`), built there from the packaged expert weights
+    when missing (a stand-in id given with `dataset` and not found is built there too); without `build`, with
+    `quick`, tiny noise data generated into a temporary folder; else None.
     """
     from offline_rl.data import DatasetNotFoundError
 
     path = str(minari_path) if minari_path else None
     if dataset is not None:
-        return OfflineDataset.from_minari(dataset, minari_path=path, device=device), dataset, path, \
-            "given with --dataset"
+        try:
+            return OfflineDataset.from_minari(dataset, minari_path=path, device=device), dataset, path, \
+                "given with --dataset"
+        except DatasetNotFoundError:
+            if not build or dataset not in pen_standins.STANDIN_SETS:
+                raise
+        cache = pen_standins.ensure_standin(dataset, cache_dir)
+        return OfflineDataset.from_minari(dataset, minari_path=cache, download=False, device=device), dataset, \
+            str(cache), "given with --dataset; not in the Minari folder: the local stand-in, built into the cache"
     try:
         return OfflineDataset.from_minari(HUMAN_ID, minari_path=path, device=device), HUMAN_ID, path, \
             "the tutorial's dataset"
@@ -206,6 +223,12 @@ def choose_dataset(dataset: str | None, minari_path: str | os.PathLike | None, q
                 local_id, path, why
         except DatasetNotFoundError:
             pass
+    if build:
+        cache = pen_standins.ensure_standin(MIXED_ID, cache_dir)
+        pen_standins.ensure_standin(EXPERT_ID, cache_dir)  # the expert's level, beside it (`report_scores`)
+        return OfflineDataset.from_minari(MIXED_ID, minari_path=cache, download=False, device=device), MIXED_ID, \
+            str(cache), (f"{HUMAN_ID} and the local sets absent; the local stand-in, built from the DAPG expert's "
+                         "weights into the cache")
     if not quick:
         return None
     import tempfile
@@ -331,14 +354,14 @@ def dataset_facts(ds: OfflineDataset, top_fraction: float = TOP_FRACTION) -> dic
 def write_record(path: str | os.PathLike, dataset: str, protocol: dict, rows: Sequence[dict], command: str,
                  **extra: Any) -> Path:
     """Write the record: {"dataset", "protocol", "runs": [...], "versions", "command", ...extra}."""
-    from offline_rl.utils import versions, write_json
+    from offline_rl.utils import versions, write_record
 
     for r in rows:
         missing = [k for k in ROW_KEYS if k not in r]
         if missing:
             raise ValueError(f"record row {r.get('dir')} lacks {', '.join(missing)}")
     path = Path(path)
-    write_json(path, {"dataset": dataset, "protocol": dict(protocol), "runs": list(rows), **extra,
+    write_record(path, {"dataset": dataset, "protocol": dict(protocol), "runs": list(rows), **extra,
                       "versions": versions(), "command": command})
     return path
 

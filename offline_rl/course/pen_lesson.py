@@ -10,7 +10,6 @@ its numbers; the figures are drawn here and shown by the lesson (`report.figure(
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -22,36 +21,14 @@ import numpy as np
 import torch
 
 from offline_rl import plotting
-from offline_rl.course import REPO_ROOT, LessonReport, pen, record_path
+from offline_rl.course import REPO_ROOT, LessonReport, claims, pen, record_path
 from offline_rl.data import DatasetNotFoundError, EpochSampler, OfflineDataset
 from offline_rl.evaluation import evaluate
 from offline_rl.training import eval_seed
+from offline_rl.utils import versions
 
 
 # ---------------------------------------------------------------------- options and protocols
-def lesson_options(dataset: str | None = None, minari_path: str | None = None) -> argparse.ArgumentParser:
-    """The lesson's own options, beside --quick/--seed/--out (`dataset`, `minari_path`: their defaults, the
-    lesson's first cell)."""
-    extra = argparse.ArgumentParser(add_help=False)
-    extra.add_argument("--dataset", default=dataset, help="Minari dataset id (default: see the lesson's introduction)")
-    extra.add_argument("--minari-path", default=minari_path, help="folder of local Minari datasets")
-    extra.add_argument("--preset", default="tutorial", choices=["tutorial", "corl"], help="IQL preset")
-    extra.add_argument("--steps", type=int, default=None, help="training iterations (default 50,000; quick 300)")
-    extra.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds trained here (default: --seed)")
-    extra.add_argument("--from", dest="record", default="auto", metavar="FILE",
-                       help="bench record to read the seeds, DT and sweep not run here from ('none': read nothing)")
-    extra.add_argument("--datasets-from", dest="datasets_record", default="auto", metavar="FILE",
-                       help="the three-dataset record (auto: bench/results/pen_datasets.json, not read when quick; "
-                            "'none': read nothing)")
-    extra.add_argument("--sweep-from", dest="sweep_record", default="auto", metavar="FILE",
-                       help="the beta x tau sweep record (auto: bench/results/pen_sweep.json, not read when quick; "
-                            "'none': read nothing)")
-    extra.add_argument("--with-dt", action="store_true", help="also train the Decision Transformer here (slow)")
-    extra.add_argument("--fresh", action="store_true", help="retrain runs already finished in OUT/runs")
-    extra.add_argument("--workers", type=int, default=None, help="runs trained at once (default: one per core)")
-    return extra
-
-
 def headless_rendering() -> None:
     """Render MuJoCo without a display (MUJOCO_GL=egl) unless the environment already says how; call it before
     the first environment is made."""
@@ -223,7 +200,7 @@ def plot_curves(path: Path, refs: dict[str, float], iql_summary: dict, bc_summar
 def report_curves(report: LessonReport, log: dict[str, Any], refs: dict[str, float], protocol: dict[str, int],
                   n_critics: int, quick: bool) -> float:
     """The losses stay finite; and (not `quick`) L_Q climbs while the relative TD error falls, and q_mean
-    ends on the scale of the data's discounted returns. Returns the run's final q_mean."""
+    ends inside the data's discounted returns. Returns the run's final q_mean."""
     steps_x, mt, rel_td = curve_arrays(log, n_critics)
     finite = all(math.isfinite(x) for k in ("loss_v", "loss_q", "loss_pi") for x in log["metrics"][k])
     report.claim("the losses stay finite", finite, f"{len(log['steps'])} logged windows over {protocol['steps']} "
@@ -240,9 +217,11 @@ def report_curves(report: LessonReport, log: dict[str, Any], refs: dict[str, flo
         report.claim("L_Q climbs while the critic's relative error falls (from the 10% mark to the end)",
                      lq_ratio > 1 and rel_td[-1] < rel_td[early],
                      f"L_Q x{lq_ratio:.1f}; sqrt(L_Q/2)/q_mean {rel_td[early]:.3f} -> {rel_td[-1]:.3f}")
-        report.claim("q_mean ends on the scale of the data's discounted returns (between half the return to the "
-                     "episode end and twice that with the tail)",
-                     0.5 * refs["mc_mean"] <= q_end <= 2.0 * refs["bootstrapped_mean"],
+        # The data's own range, no padding: Q of the data's actions lies between the discounted return to the
+        # episode's end (the time limit's tail left out) and that return with the tail bootstrapped.
+        report.claim("q_mean ends inside the data's discounted returns (between the return to the episode end and "
+                     "that return with the tail past the time limit)",
+                     refs["mc_mean"] <= q_end <= refs["bootstrapped_mean"],
                      f"q_mean {q_end:.0f}; data {refs['mc_mean']:.0f} (to episode end), "
                      f"{refs['bootstrapped_mean']:.0f} (with the tail)")
     return q_end
@@ -340,7 +319,15 @@ def compare_with_record(report: LessonReport, rows_here: Sequence[dict], record:
         print(f"{r['algo']} seed {r['seed']} at {r['steps']} iterations: normalized {r['final_normalized_score']:.1f} "
               f"here, {twin['final_normalized_score']:.1f} in the record (final return {r['final_return_mean']:.3f} vs "
               f"{twin['final_return_mean']:.3f}): "
-              + ("the same run" if same else "NOT the same (another code version or device made the record)"))
+              + ("the same run" if same else "NOT the same: another code version, device or CPU kind made the record "
+                 "(AVX2 and AVX-512 kernels round differently, and the pen's contacts turn round-off into other "
+                 "episodes; the difference is then one more seed's worth of noise, not an error)"))
+    here, there = versions(), record.get("versions") or {}
+    moved = {k: (there.get(k), v) for k, v in here.items() if k != "platform" and there.get(k) != v}
+    if moved:
+        report.add("versions_unlike_the_record", moved)
+        print("what differs from the record's run (record -> here): "
+              + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in moved.items()))
 
 
 def data_levels(facts: dict[str, Any]) -> dict[str, float]:
@@ -392,9 +379,18 @@ PREDICTIONS = {
 }
 
 
+EFFECT = pen.SCORE_EFFECT  # the smallest gap in normalized score a claim counts (10 points)
+
+
 def beats(a: dict, b: dict) -> bool:
     """A beats B beyond the seed spread: mean(A) - std(A) > mean(B) + std(B) (the record's rule)."""
     return a["mean"] - a["std"] > b["mean"] + b["std"]
+
+
+def beats_verdict(a: dict, b: dict, null: bool = False) -> claims.Verdict:
+    """The verdict on "A beats B beyond the seed spread" (or, `null`, "A does not beat B by EFFECT or more"):
+    `claims.gap_verdict` on the two scores' means and stds."""
+    return claims.gap_verdict(a["mean"], a["std"], b["mean"], b["std"], EFFECT, null=null)
 
 
 def _scores_text(ms: dict[str, dict], names: Sequence[str]) -> str:
@@ -444,12 +440,14 @@ def report_datasets(report: LessonReport, rec: dict | None) -> None:
             continue
         u = pred["unbeaten"]
         if u in ms:
-            report.claim(f"{name}: no method beats {u} beyond the seed spread ({ms[u]['n']} seeds)", u in unbeaten,
+            report.claim(f"{name}: no method beats {u} by {EFFECT:g} points or more ({ms[u]['n']} seeds)",
+                         claims.all_of([beats_verdict(ms[o], ms[u], null=True) for o in ms if o != u]),
                          _scores_text(ms, [m for m in METHOD_ORDER if m in ms]))
         for a, b, expected in pred["pairs"]:
             if a in ms and b in ms:
-                verb = "beats" if expected else "does not beat"
-                report.claim(f"{name}: {a} {verb} {b} beyond the seed spread", beats(ms[a], ms[b]) == expected,
+                what = (f"beats {b} beyond the seed spread" if expected
+                        else f"does not beat {b} by {EFFECT:g} points or more")
+                report.claim(f"{name}: {a} {what}", beats_verdict(ms[a], ms[b], null=not expected),
                              _scores_text(ms, [a, b]))
 
 
@@ -563,15 +561,24 @@ def plot_weights(path: Path, ds: OfflineDataset, wts: Weights) -> Path:
     return plotting.save(fig, path)
 
 
+TOP_WEIGHT_FACTOR = 1.5  # "more than its share" means at least 1.5 times it (37.5% of the weight on 25% of the data)
+
+
 def report_weights(report: LessonReport, wts: Weights, quick: bool, noise: bool) -> None:
-    """The weights' claims (`wts`: `weights_on_data`): the best quarter gets more than its share (not on `noise`
-    data); and (not `quick`) beta 1, 3 and 10 weigh the data alike, and at the run's beta the weights are a switch."""
+    """The weights' claims (`wts`: `weights_on_data`): the best quarter gets at least TOP_WEIGHT_FACTOR times its
+    share (not on `noise` data); and (not `quick`) beta 1, 3 and 10 weigh the data alike, and at the run's beta the
+    weights are a switch."""
     aw, split, here, by_beta, beta_run = wts.aw, wts.split, wts.here, wts.by_beta, wts.beta_run
     if not noise:
-        report.claim("the best quarter of the episodes gets more than its share of the actor's weight",
-                     split["top_weight_share"] > split["top_fraction_of_data"],
+        # An effect, not a tie broken by noise: an actor that tells the best quarter's actions from the rest puts
+        # clearly more than its share of the weight there (here: at least TOP_WEIGHT_FACTOR times its share).
+        report.claim(f"the best quarter of the episodes gets at least {TOP_WEIGHT_FACTOR:g} times its share of the "
+                     "actor's weight",
+                     split["top_weight_share"] >= TOP_WEIGHT_FACTOR * split["top_fraction_of_data"],
                      f"{100 * split['top_weight_share']:.1f}% of the weight on "
-                     f"{100 * split['top_fraction_of_data']:.0f}% of the transitions")
+                     f"{100 * split['top_fraction_of_data']:.0f}% of the transitions "
+                     f"({split['top_weight_share'] / split['top_fraction_of_data']:.2f} times its share; "
+                     f"{TOP_WEIGHT_FACTOR:g} required)")
     if not quick:
         alike = [by_beta[b_] for b_ in (1.0, 3.0, 10.0) if b_ in by_beta]
         spread = max(v["clipped_fraction"] for v in alike) - min(v["clipped_fraction"] for v in alike)
@@ -656,7 +663,8 @@ def report_sweep_claims(report: LessonReport, grid: dict[tuple[float, float], di
     if TUTORIAL_CELL in grid:
         t = grid[TUTORIAL_CELL]
         beaten = [k for k, c in grid.items() if k != TUTORIAL_CELL and beats(c, t)]
-        report.claim("no (beta, tau) cell beats the tutorial's (3, 0.7) beyond the seed spread", not beaten,
+        report.claim(f"no (beta, tau) cell beats the tutorial's (3, 0.7) by {EFFECT:g} points or more",
+                     claims.all_of([beats_verdict(c, t, null=True) for k, c in grid.items() if k != TUTORIAL_CELL]),
                      f"tutorial {t['mean']:.1f} +- {t['std']:.1f}; best cell beta {best[0]:g}, tau {best[1]:g}: "
                      f"{grid[best]['mean']:.1f} +- {grid[best]['std']:.1f}"
                      + (f"; beating it: {beaten}" if beaten else ""))

@@ -270,10 +270,13 @@ def report_maxent(report: LessonReport, corr_rounds: Sequence[int], corr: np.nda
                  f"with the whole grid observed the goal holds the largest reward in {sum(spot.goal_best)} of {n} "
                  f"seeds, and within rows {top_rows}-4 Pearson with the true reward is "
                  f"{np.round(corr_blind[FULL], 2).tolist()} (> 0.5 in every seed required)")
-    report.claim("maxent_blind_spot_loses_goal", np.mean(corr_blind[FRESH]) < 0.5,
-                 f"observing the top {top_rows} rows only, a fresh network's reward on the never-seen rows has "
-                 f"Pearson {np.round(corr_blind[FRESH], 2).tolist()} with the true one there (mean over seeds "
-                 f"< 0.5 required; the whole-grid run gets {np.mean(corr_blind[FULL]):.2f})")
+    report.demonstration("maxent_blind_spot_loses_goal", np.mean(corr_blind[FRESH]) < 0.5,
+                         f"observing the top {top_rows} rows only, a fresh network's reward on the never-seen rows "
+                         f"has Pearson {np.round(corr_blind[FRESH], 2).tolist()} with the true one there (the "
+                         f"whole-grid run gets {np.mean(corr_blind[FULL]):.2f})",
+                         "the mask hides the goal, the only cell below the line whose true reward is not 0, and no "
+                         "reward learned from data that never shows it can single it out; the goal_visible claims "
+                         "are the fair test")
     report.claim("maxent_blind_spot_unconstrained", spot.agree_seen > 0.5 and spot.agree_blind < 0.5,
                  f"across {n} seeds the top-rows rewards agree on the observed cells (mean pairwise Pearson "
                  f"{spot.agree_seen:.2f}, > 0.5 required) but not on the never-seen cells ({spot.agree_blind:.2f}, "

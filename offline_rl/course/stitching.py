@@ -48,6 +48,7 @@ TAUS = (0.5, 0.7, 0.9)
 METHODS: dict[str, tuple[str, dict[str, Any], str]] = {
     "bc": ("bc", {"normalize_obs": False}, "BC"),
     "filtered_bc": ("bc", {"normalize_obs": False, "top_fraction": 0.25}, "%BC"),
+    "naive_dqn": ("naive-dqn", {"target_tau": TARGET_TAU}, "naive DQN"),  # the full max, no penalty: the control
     "cql": ("cql", {"target_tau": TARGET_TAU}, "CQL"),
     **{f"iql_{t}": ("iql", {"expectile": t, "target_tau": TARGET_TAU}, f"IQL tau={t}") for t in TAUS},
     "dt": ("dt", {"preset": "small", "context": LENGTH, "sample_actions": False}, "DT"),

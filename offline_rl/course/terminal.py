@@ -354,8 +354,11 @@ def run_lesson(path: Path | str, argv: list[str], stream: TextIO | None = None, 
             del sys.modules["__main__"]
 
 
-def interrupted_message(number: int, out: Path | str, started: float, rerun: str) -> str:
+def interrupted_message(number: int | str, out: Path | str, started: float, rerun: str, existed: bool = True) -> str:
     """The one line a Ctrl-C'd lesson prints: what its output folder holds now, and the command that reruns it.
+
+    `existed`: whether `out` held anything (but the lesson's marker) before this run began; when not, and the
+    run saved nothing, the line says that the folder holds no results rather than "as it was".
 
     A lesson has no checkpoint to continue from: it reruns from the start (lesson 0b reuses its cached experts).
     A summary.json older than `started` (the time.time() the run began) describes an earlier run whose files
@@ -373,6 +376,8 @@ def interrupted_message(number: int, out: Path | str, started: float, rerun: str
             summary.unlink()
         names = ", ".join(p.name for p in fresh[:4]) + (", ..." if len(fresh) > 4 else "")
         saved = f"{out} holds {len(fresh)} file(s) of this run ({names}) and no summary.json"
-    else:
+    elif existed:
         saved = f"nothing of this run was saved ({out} is as it was)"
+    else:
+        saved = f"nothing of this run was saved ({out} holds no results, and held none before this run)"
     return f"lesson {number} interrupted: {saved}; run it again with: {rerun}"

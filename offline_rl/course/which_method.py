@@ -395,16 +395,21 @@ def table_markdown(results: Mapping[str, Mapping[str, Sequence[float]]], facts: 
 
 def which_method_rows(results: Mapping[str, Mapping[str, Sequence[float]]], pen: Mapping[str, Any] | None = None
                       ) -> tuple[list[str], list[list[str]]]:
-    """The take-away's "which method when" table, from the measured rows: per dataset, the methods no other
-    method beats (by the row's statistic), and which methods beat BC and %BC."""
-    headers = ["dataset", "not beaten by any other", "beat BC", "beat %BC"]
+    """The take-away's "which method when" table, from the measured rows: per dataset, the method with the highest
+    mean (mean ± std over seeds) and whether it beats every other by the row's statistic; the methods it does not
+    separate from itself (a tie, or a spread too wide to tell: listed with their mean ± std, never as "not
+    beaten"); and which methods beat BC and %BC."""
+    headers = ["dataset", "highest mean", "beats every other", "not separated from it", "beat BC", "beat %BC"]
     out = []
     for name, (scores, paired) in all_rows(results, pen).items():
         label = lambda ms: ", ".join(METHODS[m][1] for m in ms) or "none"  # noqa: E731
-        unbeaten = [m for m in scores if not any(beats(scores[o], scores[m], paired) for o in scores if o != m)]
+        leader = max(scores, key=lambda m: float(np.mean(scores[m])))
+        unseparated = [m for m in scores if m != leader and not beats(scores[leader], scores[m], paired)]
         beat = {base: [m for m in scores if m != base and beats(scores[m], scores[base], paired)]
                 for base in IMITATION if base in scores}
-        out.append([name, label(unbeaten)] + [label(beat.get(base, [])) for base in IMITATION])
+        out.append([name, f"{METHODS[leader][1]} {mean_pm_std(scores[leader])}", "no" if unseparated else "yes",
+                    ", ".join(f"{METHODS[m][1]} {mean_pm_std(scores[m])}" for m in unseparated) or "none"]
+                   + [label(beat.get(base, [])) for base in IMITATION])
     return headers, out
 
 

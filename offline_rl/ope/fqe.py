@@ -1,0 +1,279 @@
+"""Fitted Q evaluation (FQE): the value of a policy pi, learned from a log that another policy wrote.
+
+FQE is the TD regression of Q-learning with the one change that makes it *evaluation*: the next action comes
+from the evaluated policy pi, never from the log and never from a max. With its own Polyak target network Q':
+
+    discrete:    y = r + gamma * (1 - terminal) * sum_a' pi(a' | s') Q'(s', a')
+    continuous:  y = r + gamma * (1 - terminal) * Q'(s', pi(s'))
+    L(Q) = E_(s,a,r,s')~D [ (Q(s, a) - y)^2 ],          Q' <- (1 - tau) Q' + tau Q after each step
+
+Its fixed point is Q^pi = r + gamma P^pi Q^pi on the (s, a) the log covers: the expected discounted return of
+taking a in s and following pi afterwards. The estimate of pi's value is the mean over the log's initial
+states (the first observation of every episode) of
+
+    V^pi(s0) = sum_a pi(a | s0) Q(s0, a)       (continuous: Q(s0, pi(s0)))
+
+and its 95% interval is a bootstrap over episodes: resample the E initial values with replacement, take the
+mean, read the 2.5% and 97.5% percentiles of those means. It measures how much the estimate depends on which
+start states the log happened to hold; it does not contain the error of the fitted Q itself (a biased Q gives
+a narrow interval around a wrong value), which only refitting on resampled logs would show.
+
+Compared with the algorithms' TD losses (offline_rl.algos.naive_dqn: y = r + gamma * max_a' Q'(s', a')):
+- a max there makes Q the value of the greedy policy of Q itself (Q-learning), not of pi;
+- the logged next action a'_log there gives SARSA on the log: the value of the behaviour policy;
+- the terminal mask (1 - terminal) stops the bootstrap where the episode ended (a time-out is not terminal);
+- without Q' the target moves with every step of Q, which the fitted evaluation is meant to hold still.
+
+The policy is fixed, so pi(. | s') (or pi(s')) is computed once for every transition before the loop; the loop
+then touches only tensors on the device, and syncs with the host once per `log_every` steps for the bar.
+
+    estimate = fit_fqe(policy_from_agent(agent), dataset, FQEConfig(steps=5000))
+    print(estimate.value, estimate.ci_low, estimate.ci_high)
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from offline_rl.data import EpochSampler, OfflineDataset
+from offline_rl.networks import ObsNormalizer, make_adam, mlp, polyak_update
+from offline_rl.ope.policy import check_continuous_actions, check_discrete_probs, check_policy_kind
+from offline_rl.utils import get_device, progress_bar
+
+POLICY_CHUNK = 8192  # observations per call of the policy when its outputs are computed before the loop
+
+
+@dataclass
+class FQEConfig:
+    """Every setting of fitted Q evaluation.
+
+    `target_tau`: Polyak rate of Q'. Value travels through the target with a time constant of about
+    1 / (tau (1 - gamma)) steps (2000 at tau 0.05 and gamma 0.99), so `steps` should be a few of those.
+    `hidden=()` is a linear Q, exact on one-hot (tabular) observations. The defaults are the ones measured on
+    CartPole's 70/30 log (exercise 4). There the behaviour policy's TD loss settles (~0.3) at these settings and
+    its estimate is right (39.5 against the log's 38.4), while for the heuristic, a policy that leaves the log's
+    states, the TD loss keeps climbing (47 -> 65 over the last 2000 of 6000 steps; to ~180 at the lessons' tau 0.1
+    with (256, 256) and lr 3e-4). Watch `td_loss_curve`: a TD loss that keeps rising is FQE extrapolating.
+    """
+
+    gamma: float = 0.99
+    steps: int = 5000
+    batch_size: int = 256
+    lr: float = 1e-3
+    target_tau: float = 0.05
+    hidden: tuple[int, ...] = (64, 64)
+    normalize_obs: bool = True  # (s - mean) / std with the log's statistics, inside Q
+    bootstrap: int = 1000  # resamples of the episodes for the interval (0: no interval)
+    seed: int = 0
+    device: str = "cpu"
+    log_every: int = 100  # steps between syncs with the host: the bar's TD loss, the loss curve
+
+    def __post_init__(self) -> None:
+        self.hidden = tuple(int(h) for h in self.hidden)
+        checks = [("gamma", 0.0 <= self.gamma < 1.0, "a number in [0, 1), e.g. 0.99"),
+                  ("steps", isinstance(self.steps, int) and self.steps >= 1, "a whole number >= 1"),
+                  ("batch_size", isinstance(self.batch_size, int) and self.batch_size >= 1, "a whole number >= 1"),
+                  ("lr", self.lr > 0 and math.isfinite(self.lr), "a number > 0, e.g. 3e-4"),
+                  ("target_tau", 0.0 < self.target_tau <= 1.0, "a number in (0, 1], e.g. 0.1 (1: no averaging)"),
+                  ("bootstrap", isinstance(self.bootstrap, int) and self.bootstrap >= 0, "a whole number >= 0"),
+                  ("log_every", isinstance(self.log_every, int) and self.log_every >= 1, "a whole number >= 1")]
+        for name, ok, what in checks:
+            if not ok:
+                raise ValueError(f"FQEConfig.{name} must be {what}; got {getattr(self, name)!r}")
+
+
+class FittedQ(nn.Module):
+    """The Q^pi that FQE fits: Q(s, .) with one output per action (discrete), or Q(s, a) -> one value
+    (continuous), on normalised observations. Takes RAW observations, as the policy does."""
+
+    def __init__(self, obs_dim: int, discrete: bool, n_actions: int | None, action_dim: int,
+                 hidden: Sequence[int], normalizer: ObsNormalizer):
+        super().__init__()
+        self.discrete = discrete
+        self.normalizer = normalizer
+        self.net = mlp(obs_dim, n_actions, hidden) if discrete else mlp(obs_dim + action_dim, 1, hidden)
+
+    def q_all(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q(s, .) of shape (B, A) (discrete only)."""
+        return self.net(self.normalizer(obs))
+
+    def q(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Q(s, a) of shape (B,): at the given actions ((B,) long, or (B, act_dim) float)."""
+        if self.discrete:
+            return self.q_all(obs).gather(1, actions.long().view(-1, 1)).squeeze(1)
+        return self.net(torch.cat([self.normalizer(obs), actions], -1)).squeeze(-1)
+
+    def value(self, obs: torch.Tensor, pi: torch.Tensor) -> torch.Tensor:
+        """V^pi(s) of shape (B,): sum_a pi(a | s) Q(s, a) given pi's (B, A) probabilities, or Q(s, pi(s)) given
+        pi's (B, act_dim) actions."""
+        return (pi * self.q_all(obs)).sum(-1) if self.discrete else self.q(obs, pi)
+
+
+@dataclass
+class FQEEstimate:
+    """FQE's estimate of a policy's value: the mean of V^pi(s0) over the log's episodes, with its bootstrap
+    interval (95%, over episodes; NaN when `bootstrap` is 0)."""
+
+    value: float
+    ci_low: float
+    ci_high: float
+    initial_values: np.ndarray  # V^pi(s0) of each episode, (E,)
+    steps: int
+    final_td_loss: float  # mean TD loss of the last `log_every` steps
+    seconds: float
+    gamma: float = 0.99
+    td_loss_curve: list[tuple[int, float]] = field(default_factory=list)  # (step, mean TD loss of its window)
+    q_function: FittedQ | None = None  # the fitted Q^pi (for doubly robust estimates and diagnostics)
+
+    def summary(self) -> dict[str, Any]:
+        """The numbers, as JSON-ready values (no arrays of the episodes, no network)."""
+        return {"value": self.value, "ci_low": self.ci_low, "ci_high": self.ci_high,
+                "episodes": int(len(self.initial_values)), "steps": self.steps, "final_td_loss": self.final_td_loss,
+                "seconds": self.seconds, "gamma": self.gamma}
+
+
+def fqe_target(q_next: torch.Tensor, next_pi: torch.Tensor, rewards: torch.Tensor, terminations: torch.Tensor,
+               gamma: float) -> torch.Tensor:
+    """y = r + gamma * (1 - terminal) * V'(s'), with V'(s') = sum_a' pi(a' | s') Q'(s', a') for `q_next` (B, A)
+    and `next_pi` (B, A) probabilities, or V'(s') = Q'(s', pi(s')) when `next_pi` is None and `q_next` is (B,)."""
+    v_next = q_next if next_pi is None else (next_pi * q_next).sum(-1)
+    return rewards + gamma * (1.0 - terminations) * v_next
+
+
+def check_log(dataset: OfflineDataset, where: str) -> None:
+    """A ValueError when the log cannot be evaluated on: no transitions, or NaN/inf in what the estimators read."""
+    if len(dataset) == 0 or dataset.n_episodes == 0:
+        raise ValueError(f"{where}: the log is empty (0 transitions); evaluate on a dataset with episodes")
+    for name in ("observations", "next_observations", "rewards") + (() if dataset.discrete else ("actions",)):
+        if not bool(torch.isfinite(getattr(dataset, name)).all()):
+            raise ValueError(f"{where}: the log's '{name}' hold NaN or inf; clean the data (drop or repair those "
+                             "steps) before evaluating on it")
+
+
+def policy_outputs(policy: Any, observations: torch.Tensor, dataset: OfflineDataset, where: str) -> torch.Tensor:
+    """pi's answer for every row of `observations`, checked: (N, A) probabilities (discrete) or (N, act_dim)
+    actions (continuous), computed in chunks without gradients, on the log's device."""
+    check_policy_kind(policy, dataset.discrete)
+    parts = []
+    with torch.no_grad():
+        for chunk in observations.split(POLICY_CHUNK):
+            out = policy.probs(chunk) if dataset.discrete else policy.actions(chunk)
+            if dataset.discrete:
+                out = check_discrete_probs(out, chunk.shape[0], int(dataset.n_actions), where)
+            else:
+                out = check_continuous_actions(out, chunk.shape[0], dataset.action_dim, where)
+            parts.append(out.to(observations.device))
+    return torch.cat(parts)
+
+
+def logged_next_actions(dataset: OfflineDataset) -> torch.Tensor:
+    """The action the log took at s', for every transition (N,): the next row's action within the episode (at an
+    episode's last step, where the log has none, its own action; the terminal mask or the time-out ends it)."""
+    nxt = torch.arange(len(dataset), device=dataset.device) + 1
+    last = dataset.timesteps == dataset.episode_lengths[dataset.episode_ids] - 1
+    nxt = torch.where(last, nxt - 1, nxt)
+    return dataset.actions[nxt]
+
+
+TargetFn = Callable[..., torch.Tensor]  # a learner's target (exercise 4): keyword arguments, see `fit_fqe`
+
+
+def fit_fqe(policy: Any, dataset: OfflineDataset, config: FQEConfig | None = None, progress: bool = True,
+            target_fn: TargetFn | None = None) -> FQEEstimate:
+    """Fit Q^pi on the log by FQE (the module docstring's equations) and estimate V^pi at the initial states.
+
+    `policy`: a TargetPolicy (`offline_rl.ope.policy`) of the log's action space, taking raw observations.
+    `target_fn` (discrete logs only; exercise 4) replaces `fqe_target`: it is called with the keyword arguments
+    q_next_online (B, A) Q(s', .) of the network being trained (detached), q_next_target (B, A) Q'(s', .),
+    next_policy_probs (B, A) pi(. | s'), next_logged_actions (B,) the log's action at s', rewards (B,),
+    terminations (B,), gamma, and returns the (B,) target y.
+    """
+    config = config or FQEConfig()
+    check_log(dataset, "fit_fqe")
+    if target_fn is not None and not dataset.discrete:
+        raise ValueError("fit_fqe: target_fn is for discrete logs (exercise 4); a continuous log uses fqe_target")
+    t0 = time.perf_counter()
+    device = get_device(config.device)
+    data = dataset.to(device)
+    c = config
+    # pi is fixed: its answer at every s' (and s0) is computed once, before the loop.
+    next_pi = policy_outputs(policy, data.next_observations, data, "fit_fqe")
+    initial_obs = data.observations[data.episode_starts]
+    initial_pi = policy_outputs(policy, initial_obs, data, "fit_fqe")
+    next_logged = logged_next_actions(data) if target_fn is not None else None
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(c.seed)  # the networks' initialisation, without touching the caller's random state
+        mean, std = data.obs_stats()
+        normalizer = ObsNormalizer(mean, std, enabled=c.normalize_obs)
+        q = FittedQ(data.obs_dim, data.discrete, data.n_actions, data.action_dim, c.hidden, normalizer).to(device)
+    q_target = copy.deepcopy(q).requires_grad_(False)
+    optimizer = make_adam(q.net.parameters(), c.lr)
+    sampler = EpochSampler(data, c.batch_size, seed=c.seed)
+    curve: list[tuple[int, float]] = []
+    window: list[torch.Tensor] = []
+    bar = progress_bar(total=c.steps, desc="FQE", dynamic_ncols=True, mininterval=1.0) if progress else None
+    try:
+        for step in range(1, c.steps + 1):
+            idx = sampler.sample_indices()
+            obs, next_obs = data.observations[idx], data.next_observations[idx]
+            rewards, terminations = data.rewards[idx], data.terminations[idx]
+            with torch.no_grad():
+                if not data.discrete:  # y = r + gamma (1 - d) Q'(s', pi(s'))
+                    y = fqe_target(q_target.q(next_obs, next_pi[idx]), None, rewards, terminations, c.gamma)
+                elif target_fn is None:  # y = r + gamma (1 - d) sum_a' pi(a'|s') Q'(s', a')
+                    y = fqe_target(q_target.q_all(next_obs), next_pi[idx], rewards, terminations, c.gamma)
+                else:
+                    y = target_fn(q_next_online=q.q_all(next_obs), q_next_target=q_target.q_all(next_obs),
+                                  next_policy_probs=next_pi[idx], next_logged_actions=next_logged[idx],
+                                  rewards=rewards, terminations=terminations, gamma=c.gamma)
+            loss = (q.q(obs, data.actions[idx]) - y).pow(2).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            polyak_update(q_target, q, c.target_tau)
+            window.append(loss.detach())
+            if step % c.log_every == 0 or step == c.steps:
+                mean_loss = float(torch.stack(window).mean())  # one sync per window
+                window = []
+                curve.append((step, mean_loss))
+                if not math.isfinite(mean_loss):
+                    raise FloatingPointError(f"fit_fqe: the TD loss became {mean_loss} by step {step}; lower lr, "
+                                             "or check the rewards' scale")
+                if bar is not None:
+                    bar.update(step - bar.n)
+                    bar.set_postfix(td_loss=f"{mean_loss:.4g}", refresh=False)
+    finally:
+        if bar is not None:
+            bar.close()
+    with torch.no_grad():
+        initial_values = q.value(initial_obs, initial_pi).double().cpu().numpy()
+    low, high = bootstrap_interval(initial_values, c.bootstrap, c.seed)
+    return FQEEstimate(value=float(initial_values.mean()), ci_low=low, ci_high=high, initial_values=initial_values,
+                       steps=c.steps, final_td_loss=curve[-1][1], seconds=time.perf_counter() - t0, gamma=c.gamma,
+                       td_loss_curve=curve, q_function=q.eval())
+
+
+def bootstrap_interval(values: np.ndarray, resamples: int, seed: int = 0, level: float = 0.95
+                       ) -> tuple[float, float]:
+    """The percentile bootstrap interval of the mean of `values` (one per episode): resample them with
+    replacement `resamples` times, and read the (1 - level)/2 and (1 + level)/2 quantiles of the means.
+    (NaN, NaN) when `resamples` is 0."""
+    values = np.asarray(values, dtype=np.float64)
+    if resamples == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    means = values[rng.integers(len(values), size=(resamples, len(values)))].mean(1)
+    low, high = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(low), float(high)
+
+
+__all__ = ["FQEConfig", "FQEEstimate", "FittedQ", "bootstrap_interval", "check_log", "fit_fqe", "fqe_target",
+           "logged_next_actions", "policy_outputs"]
