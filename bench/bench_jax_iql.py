@@ -42,7 +42,7 @@ networks, losses and optimizer (the official IQL is JAX):
    gcc into a temporary folder at run time and loaded with LD_PRELOAD, so oneMKL runs its AVX-512 sgemm on an
    AMD CPU that has AVX-512 (issue 30). Written to bench/results/jax_iql_mkl_shim.json.
 
-    python bench/bench_jax_iql.py                  # about 12 minutes on an idle 2-core machine
+    python bench/bench_jax_iql.py                  # about 10 minutes idle (3 rounds of 5 s at load 7: 18 min)
     python bench/bench_jax_iql.py --mkl-shim       # the same with oneMKL's AVX-512 sgemm forced on
 Writes bench/results/jax_iql.json; `--update-readme` rewrites the section between the jax-iql markers of
 bench/README.md from it (`--table-only` does that from an existing JSON, running nothing).
@@ -133,8 +133,9 @@ def compile_times(r: dict[str, Any]) -> str:
                      f"{r['jax_scan10_compile_seconds']:.1f} s")
     else:
         parts.append(f"the two JAX jits {r['jax_compile_seconds']:.1f} s")
-    return (f"First-call compile times (wall seconds, not in the rates; Inductor cache: "
-            f"{r.get('inductor_cache', 'not recorded')}): {', '.join(parts)}.")
+    return (f"First-call compile times (wall seconds, not in the rates; CPU-s: this process only, without "
+            f"Inductor's compile workers; Inductor cache: {r.get('inductor_cache', 'not recorded')}): "
+            f"{', '.join(parts)}.")
 
 
 # ---------------------------------------------------------------------------------------------------- the JAX IQL

@@ -4,7 +4,8 @@
 # A Decision Transformer reads a trajectory as tokens $R_1, s_1, a_1, R_2, s_2, a_2, \ldots$ where
 # $R_t = r_t + r_{t+1} + \dots + r_T$ is the return still to come, and learns to predict the action from what
 # came before it. Told a return when acting, it tries to earn it. Almost all of it is ordinary
-# supervised learning; four places are not, and the newsletter's own sketch got all four wrong. You write
+# supervised learning; four places are not. The newsletter's own sketch got three of them wrong (its mask was
+# right, but it also handed the whole sequence to the decoder as unmasked memory, which undid it). You write
 # them (the `# YOUR CODE HERE` parts; each raises NotImplementedError until you do):
 #
 # 1. `window_returns_to_go`: the model is trained on windows of K steps cut out of whole episodes. What

@@ -258,8 +258,11 @@ report.save()
 #   behaviour gets about 478). That is the deadly triad: a second cause of the symptom, which needs no
 #   unseen action.
 # - **With a target network that lets Q converge** (Polyak 0.1), Q still passes 100 on all three datasets.
-#   On the narrow data it reaches 1e7 and the action the data hardly ever took is valued (a hair) above the
-#   one it took; the greedy choice is then a coin flip between two inflated values (0.50 of the states).
+#   On the narrow data it reaches 1e7, and both actions are inflated alike: the action the data hardly ever
+#   took is valued within 0.05-0.33% of the one it took (`rarely_taken_actions_valued_above_data_actions`
+#   asks for a 10% gap and fails), and the greedy choice is a coin flip between two inflated values (0.50 of
+#   the states). So this run does not show the max picking out the unseen action's value; it shows Q
+#   bootstrapping its own errors along the long narrow episodes (next bullet).
 #   On the broad data, where both actions are common, it reaches 261 to 2830: not grounded either (the
 #   earlier record's "grounded" 15.6-19.1 was the slow default target, Polyak 0.005, whose time constant of
 #   20,000 steps lets an honest Q reach only about 14 in 3000 steps).

@@ -197,6 +197,8 @@ report.save()
 # 0.7 and 0.08-0.11 at 0.5), and the trained IQL does what it predicts in every seed: 3 at tau 0.5 and 0.7, 10 at 0.9.
 # Its V is within 0.07 of the exact one at every state for tau 0.5 and 0.7; at 0.9 within 0.30-0.51, so
 # `iql_0.9_learns_the_exact_backup` (below 0.5 in 4 of 5 seeds) is false by two seeds at 0.50 and 0.51, while
-# the action it takes is right. CQL enters in every seed; BC and %BC exit in every seed; the DT enters in 3 of
+# the action it takes is right. Naive DQN, the full max with nothing else (added to the record of 2026-12-25,
+# whose other rows are the same as the 2026-12-18 run's), and CQL enter in every seed: any full-max backup
+# stitches here, and IQL only at the tau the exact backup asks for; BC and %BC exit in every seed; the DT enters in 3 of
 # 5 (`dt_beats_filtered_bc` false): the return token of 10, seen only inside the corridor, sometimes carries
 # over to the start.

@@ -282,6 +282,9 @@ def dataset_info_lines(ds) -> list[str]:
     info = ds.describe()
     width = max(map(len, info))
     lines = [f"{k:<{width}}  {_number(v)}" for k, v in info.items()]
+    if not info.get("env_id"):
+        lines.append("no environment is recorded with it: `train` turns evaluation off, `offline-rl select` chooses "
+                     "among runs from the log, and `offline-rl evaluate DIR --env ENV_ID` evaluates where you can")
     p = ds.profile()
     quantiles = ", ".join(f"q{round(100 * q)} {_number(v)}" for q, v in p["return_quantiles"].items())
     best, length = p["best_quarter"], p["episode_length"]

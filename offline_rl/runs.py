@@ -551,12 +551,14 @@ def _train_seeds(config: RunConfig, seeds: list[int], recorded: dict[int, dict] 
             results.append(_seed_result(folder, s, 0 if res.ok else 1, res.diverged))
         mode = "sequential"
     else:
+        eval_env = evaluation_env(spec, config, out / "seed_N")  # no environment: said before the first step
         print(f"training {len(seeds)} seeds of {config.algo} stacked in one process on {config.dataset} "
               f"({len(ds)} transitions) for {config.steps} steps; writing to {out}/seed_N")
         kept = episode_filter_of(samplers[0])  # the seeds share one filtered dataset
         if kept:
             print(episode_filter_text(kept))
-        results = _train_stacked_runs(config, seeds, agents, samplers, spec, device, out, resuming=recorded is not None)
+        results = _train_stacked_runs(config, seeds, agents, samplers, spec, device, out,
+                                      resuming=recorded is not None, eval_env=eval_env)
         mode = "stacked"
     wall = time.perf_counter() - t_start
     summary = seeds_summary(config.algo, config.dataset, seeds, results, mode, config.steps)
@@ -605,7 +607,7 @@ def _why_not_stacked(agents, samplers) -> str | None:
 
 
 def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device, out: Path,
-                        resuming: bool) -> list[dict]:
+                        resuming: bool, eval_env: Callable[..., Any] | None) -> list[dict]:
     """The stacked training of `train_seeds`, writing each seed's run folder as `train_run` does."""
     from offline_rl.training import train_agents
     from offline_rl.utils import prepare_out_dir, write_json
@@ -616,7 +618,6 @@ def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device
         prepare_out_dir(d, overwrite=config.overwrite, resume=resuming)
         write_json(d / "run.json", run_record(c, agent.config, spec, device, episode_filter=episode_filter_of(sampler)))
     # Ctrl-C (TrainingInterrupted) propagates to the caller, which says what was saved and how to continue
-    eval_env = evaluation_env(spec, config, out / "seed_N")
     res = train_agents(agents, samplers, config.steps, seeds=seeds, out_dirs=dirs, eval_env=eval_env,
                         eval_every=config.eval_every, eval_episodes=config.eval_episodes,
                         final_episodes=config.final_episodes, log_every=config.log_every,

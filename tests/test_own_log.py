@@ -139,6 +139,7 @@ def test_dataset_info_prints_the_return_quantiles_and_the_case(logs, capsys):
     assert f"q50 {median:.4g}" in out and "q0 " in out and "q100 " in out
     assert "best quarter" in out and "episode lengths: min" in out and "actions (count per action): 0:" in out
     assert "lesson 6's case: " in out and "cannot show quality within episodes" in out
+    assert "no environment is recorded with it" in out
     std = float(ds.episode_returns().double().std(unbiased=False))
     line = next(x for x in out.splitlines() if x.startswith("return_std"))
     assert line.split()[-1] == f"{std:.4g}", "a std to 4 significant digits, not 16"
@@ -188,3 +189,15 @@ def test_the_course_preset_of_the_dt_is_lesson_6s():
     settings = dict(which_method.DT_SETTINGS)
     lesson = dt.make_agent(spec, preset=settings.pop("preset"), **settings).config
     assert dataclasses.asdict(dt.make_agent(spec, preset="course").config) == dataclasses.asdict(lesson)
+
+
+def test_stacked_seeds_on_a_log_without_environment(logs, tmp_path, capsys):
+    out = tmp_path / "cql"
+    result = runs.train_seeds(RunConfig("cql", "robot/log-v0", out=str(out), steps=10, log_every=5,
+                                        minari_path=str(logs)), [0, 1])
+    printed = capsys.readouterr().out
+    assert result.ok and printed.index("records no environment") < printed.index("training 2 seeds")
+    for seed in (0, 1):
+        summary = json.loads((out / f"seed_{seed}" / "summary.json").read_text())
+        assert summary["evaluation"] == runs.NO_ENVIRONMENT and "q_check" in summary
+        assert f"seed {seed}: Q check: " in printed

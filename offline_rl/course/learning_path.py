@@ -38,7 +38,7 @@ SHOWS = {
     "ex2": "sweep `cql_alpha` and test the U-shape against the seed spread",
     "3": "IQL: V as an expectile of in-data Q, advantage-weighted extraction, against BC, CQL and naive DQN",
     "3b": "stitching: a chain whose best path no logged episode walked; IQL's expectile against its exact backup, "
-          "CQL, BC, %BC and the DT",
+          "naive DQN and CQL (the full max), BC, %BC and the DT",
     "4": "the Decision Transformer: returns-to-go, causal attention, a policy told the return you want",
     "ex3": "write the Decision Transformer's four hard parts, each checked on hand-computed tensors; then its return "
            "dial",
