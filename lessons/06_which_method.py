@@ -242,8 +242,8 @@ report.save()
 #   each state, and where that action is the good heuristic's it generalises far past every logged episode:
 #   in the record %BC scores 347-405 on the default mix, whose best episodes return 171-262, and 195-421 on the
 #   weak mix (best 92-154). The DT, asked for the data's best return, can go past it too: at 125 steps it did
-#   in 3 of 3 seeds on the default mix (214, 338, 403 against 186, 262, 171), and fell back under it as it
-#   trained on (183, 223, 170 at 1000 steps). What caps an imitator is the quality of the actions it copies,
+#   in 3 of 3 seeds on the default mix (214, 338, 403 against 186, 262, 171), and fell back to about it as it
+#   trained on (185, 240, 170 at 1000 steps). What caps an imitator is the quality of the actions it copies,
 #   not the return of the episodes they came from.
 # - BC copies the data's most frequent action in each state: strong where that action is good (the default
 #   mix, 30% of a good heuristic; the pen's expert data), weak where it is not (the weak mix).
@@ -261,22 +261,26 @@ report.save()
 #   eight by chance, so a win by a few points (as IQL's 318 against %BC's 303 on the weak mix) is weak evidence
 #   even when its claim holds.
 #
-# What the recorded full run says (`bench/results/lesson6_full_summary.json`, 2026-12-18, 3 seeds; the pen rows
-# from `bench/results/pen_datasets.json`):
+# What the recorded full run says (`bench/results/lesson6_full_summary.json`, rerun 2026-12-25 on an AVX-512 CPU,
+# 3 seeds: every number as in the AVX2 run of 2026-12-18 but the DT's, which moved by a few points with the
+# kernels; the pen rows from `bench/results/pen_datasets.json`):
 # - **default** (the data's most frequent action is the good heuristic's): BC 470 ± 34 and IQL 500 in every
 #   seed; IQL beats BC and %BC in every seed at 4000 steps, but not at the smaller budgets (BC's curve wanders
 #   between 329 and 470). %BC (370 ± 25) is below BC, a quarter of the data with the same mode, and still far
-#   above the data's best episodes (171-262). The DT ends at 192 ± 23, about the best episode.
+#   above the data's best episodes (171-262). The DT ends at 198 ± 30, about the best episode.
 # - **weak** (the mode is poor, and so is every episode: the best returns 92-154): BC 105; %BC (303) and every
 #   value-based method beat it (naive DQN 190, CQL 384, IQL 318). CQL and IQL peak at 1000-2000 steps (about
 #   480 and 460, against %BC's 208-241 there) and fall by 4000, where only IQL is above %BC in every seed (by
 #   4-31 points): a single budget would have told either story. The DT (97) stays near the best episode.
-# - **few_expert** (4 whole expert episodes): %BC, CQL, IQL and the DT (457-484) all beat BC (334) in every
+# - **few_expert** (4 whole expert episodes): %BC, CQL, IQL and the DT (465-484) all beat BC (334) in every
 #   seed, and no method beats %BC.
 # - **the pen**: expert data, BC, IQL and the DT are not separated (98-103) and %BC is lowest (it keeps 6 of 25
 #   episodes); `mixed-v0`, %BC and the DT lead; `switch-v0`, no method is separated from the others beyond the
 #   spread but the DT from BC. The DT beats IQL beyond the spread only on `mixed-v0` (63.9 ± 6.8 against
 #   41.7 ± 5.5); on the expert and switch sets the spreads (15.9 and 14.4 points) are too wide to say it does not.
+#   So the newsletter's statement holds on 1 of 6 datasets, fails on the 3 CartPole ones and is open on 2: with
+#   those 2 it could reach half, so `dt_often_beats_value_based` is not resolved (it read `false` when an open
+#   pen row counted as a loss).
 #
 # The rule these rows support, as far as 3 seeds and these budgets carry it: **expert data: BC. Whole good
 # episodes among poor ones: filter (%BC, or the DT asked for the best return); offline RL ties on few_expert
