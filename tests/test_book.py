@@ -67,10 +67,15 @@ def test_lesson_page_has_prose_code_output_figures_and_its_claims(quick_book, nu
     assert "<p>" in page and '<pre class="code' in page and '<pre class="out">' in page  # prose, code, output
     assert "lesson_args" in page and "QUICK" in page
     assert page.count("<img ") >= 1 and "--quick" in page  # figures, and the quick banner
-    rows = re.findall(r'<tr><td><code>([^<]+)</code></td><td class="(true|false)">(true|false)</td><td>(.*?)</td>',
-                      page)
-    assert {html.unescape(name): holds == "true" for name, holds, _, _ in rows} == summary["claims"]
-    assert all(cls == text and detail.strip() for _, cls, text, detail in rows)
+    # each claim's verdict (holds / fails / not resolved), then, in a quick book, the recorded full run's, then
+    # the numbers behind it
+    cell = r'<td class="(?:true|false|open)">(holds|fails|not resolved)</td>|<td>(not in the record)</td>'
+    rows = re.findall(rf'<tr><td><code>([^<]+)</code></td>(?:{cell})(?:{cell})<td>(.*?)</td>', page)
+    assert {html.unescape(r[0]): r[1] for r in rows} == summary["verdicts"]
+    recorded = {k: v or None for k, v in summary["recorded_claims"].items()}
+    assert {html.unescape(r[0]): r[3] or None for r in rows} == recorded
+    assert all(r[5].strip() for r in rows)
+    assert "claims come out differently from the recorded full run" in page
 
 
 @pytest.mark.slow

@@ -91,9 +91,14 @@ def test_why_not_functional_names_what_does_not_fit(pen, cartpole):
 
 
 @pytest.mark.slow
-def test_compiled_functional_update_equals_train_step(pen):
+def test_compiled_functional_update_equals_train_step(pen, tmp_path, monkeypatch):
     """The whole update under torch.compile(fullgraph=True) (Inductor's kernels) equals train_step over 20 steps
-    (a one-layer network keeps the cold compile short)."""
+    (a one-layer network keeps the cold compile short).
+
+    A cache of its own: CI runs this test twice, with ATEN_CPU_CAPABILITY=avx2 and natively, and on an AVX-512 CPU
+    the native run aborted inside the kernels Inductor's FX graph cache had kept from the AVX2 run (torch 2.13:
+    that setting is not part of the cache key). Each run compiles cold here."""
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))
     _assert_functional_equals_train_step("iql", *pen, compile=True, hidden=(16,))
 
 

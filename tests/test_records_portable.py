@@ -29,11 +29,16 @@ def test_the_scan_finds_a_machine_path():
         assert not MACHINE_PATH.search(text), text
 
 
-@pytest.mark.parametrize("path", _text_files(RESULTS), ids=lambda p: str(p.relative_to(RESULTS)))
+ROOT = RESULTS.parent.parent
+# the records, and the pages whose tables are generated from them
+PAGES = [*_text_files(RESULTS), ROOT / "README.md", ROOT / "bench" / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+@pytest.mark.parametrize("path", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_record_names_a_machine_path(path: Path):
     for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
         hit = MACHINE_PATH.search(line)
-        assert hit is None, (f"{path.relative_to(RESULTS.parent.parent)}:{number} names a machine path "
+        assert hit is None, (f"{path.relative_to(ROOT)}:{number} names a machine path "
                              f"({line[max(hit.start() - 30, 0):hit.end() + 30]!r}): write records with "
                              "offline_rl.utils.write_record, which makes paths relative")
 
