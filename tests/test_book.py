@@ -91,7 +91,7 @@ def test_exercise_pages_give_the_instructions_and_what_to_write(quick_book):
     pages = _pages(quick_book.out)
     for ex in course.EXERCISES:
         page = pages[f"exercise_{ex.number}.html"]
-        assert ex.title.split()[0] in page and f"offline-rl check {ex.number}" in page
+        assert html.escape(ex.title.split()[0]) in page and f"offline-rl check {ex.number}" in page
         assert "YOUR CODE HERE" in page and ('<pre class="doc">' in page or '<div class="instructions">' in page)
 
 
