@@ -370,6 +370,11 @@ except (RuntimeError, ValueError) as e:  # no OpenGL (or no MP4 writer) here: sa
 #   numbers; on the pen's raw rewards they spread over tens, so from beta 1 up the weights are close to a
 #   switch at A = log(100)/beta (section 6 measures how close). Scale the rewards, or choose beta from the
 #   spread of A, before tuning it.
+#
+# Every choice in this lesson (BC or IQL, which beta and tau, which dataset's method) was made from online
+# returns: rolling the policy out in the simulator, 20 or 100 episodes at a time. That is a simulator luxury,
+# as the tutorial's own evaluation loop is: a hospital's or a robot's log comes without one. Lesson 7 measures
+# how well the same choices can be made from the log alone, and on the pen with which regret.
 
 # %% tags=["harness"]
 report.save()

@@ -44,10 +44,14 @@
 # each method, and each claim says whether its verdict is the same at the smaller ones. `--quick` cuts every
 # budget to a few dozen steps (the pipeline, not the verdicts).
 #
-# How the claims are decided (3 seeds): on CartPole, "A beats B" means A's return is higher than B's in
-# every seed, seed by seed, $R_A^{(k)} > R_B^{(k)}$ for every seed $k$ (paired: seed $k$ of both trained on
-# the same data and evaluated on the same episodes). On the pen, where the record's seeds share one dataset,
-# it means $\bar R_A - \sigma_A > \bar R_B + \sigma_B$, with $\bar R$ the mean and $\sigma$ the std over seeds.
+# How the claims are decided (3 seeds), each with three verdicts: on CartPole, "A beats B" holds when A's
+# return is higher than B's in every seed, seed by seed, $R_A^{(k)} > R_B^{(k)}$ for every seed $k$ (paired:
+# seed $k$ of both trained on the same data and evaluated on the same episodes); it fails when A cannot be 25
+# points ahead (5% of CartPole's 500) even at the edge of the spread of the per-seed differences
+# $d_k = R_A^{(k)} - R_B^{(k)}$, $\bar d + \sigma_d < 25$; otherwise it is not resolved, with the smallest gap
+# the seeds could have detected. On the pen, where the record's seeds share one dataset, it holds when
+# $\bar R_A - \sigma_A > \bar R_B + \sigma_B$, with $\bar R$ the mean and $\sigma$ the std over seeds, and fails
+# when A cannot be 10 normalized points ahead at the edge of the spreads.
 
 # %%
 import numpy as np
@@ -83,11 +87,13 @@ show_source(wm.run_job, wm.few_expert_dataset, wm.beats_paired)
 # (`offline_rl.parallel.run_parallel`); the slow DT runs first so the cores stay busy.
 
 # %%
-# Each finished run is kept in OUT/runs/ (one JSON file per run): a lesson stopped half-way resumes there, and
-# a rerun with another --pen-from only rebuilds the tables. Delete that folder to train everything again.
+# Each finished run is kept in OUT/runs/ (one JSON file per run, and its networks at every budget, which
+# lesson 7 evaluates without the environment): a lesson stopped half-way resumes there, and a rerun with
+# another --pen-from only rebuilds the tables. Delete that folder to train everything again.
 cache_dir = args.out / "runs"
 jobs = [dict(method=m, dataset=d, seed=s, budgets=BUDGET.of(m), eval_episodes=BUDGET.eval_episodes,
-             quick=args.quick, device=args.device, batch_size=BUDGET.batch_size, cache_dir=str(cache_dir))
+             quick=args.quick, device=args.device, batch_size=BUDGET.batch_size, cache_dir=str(cache_dir),
+             keep_policies=True)
         for m in sorted(wm.METHODS, key=lambda m: m != "dt") for d in wm.DATASETS for s in SEEDS]
 # --quick runs them one after another in this process: a worker's start (importing torch) costs more than
 # a quick job. The results are the same either way (each job seeds itself).
@@ -182,24 +188,28 @@ report.claim("few_expert_data_is_mostly_poor",
                          f"mean {f['behaviour_return_mean']:.0f}" for f in fe))
 
 
-def paired_claim(name: str, d: str, a: str, b: str) -> bool:
-    """A beats B on CartPole dataset d at the largest budget (every seed), with the verdict at every budget."""
-    holds, wins = wm.beats_paired(results[d][a], results[d][b])
+def paired_claim(name: str, d: str, a: str, b: str) -> claims.Verdict:
+    """A beats B on CartPole dataset d at the largest budget: holds if higher in every seed, fails if A cannot be
+    wm.RETURN_EFFECT ahead even at the edge of the per-seed differences' spread, else not resolved; with whether A
+    is higher in every seed at each smaller budget."""
+    verdict = claims.paired_verdict(results[d][a], results[d][b], effect=wm.RETURN_EFFECT)
+    _, wins = wm.beats_paired(results[d][a], results[d][b])
     _, losses = wm.beats_paired(results[d][b], results[d][a])
     at = wm.beats_at_each_budget(curves[d][a], curves[d][b])
     budgets = "/".join(f"{x}-{y}" if x != y else str(x) for x, y in wm.aligned_budgets(curves[d][a], curves[d][b]))
-    report.claim(name, holds,
+    report.claim(name, verdict,
                  f"{wm.METHODS[a][1]} {wm.mean_pm_std(results[d][a])} vs {wm.METHODS[b][1]} "
                  f"{wm.mean_pm_std(results[d][b])}: higher in {wins} of {len(SEEDS)} seeds, lower in {losses} (holds "
-                 f"if higher in every seed); at budgets {budgets} steps: "
-                 + ", ".join("holds" if v else "not" for v in at))
-    return holds
+                 f"if higher in every seed; fails if the per-seed differences' mean + std is under "
+                 f"{wm.RETURN_EFFECT:g}); higher in every seed at budgets {budgets} steps: "
+                 + ", ".join("yes" if v else "no" for v in at))
+    return verdict
 
 
 dt_wins_on = []  # the verdict of "the DT beats the best value-based method" per dataset
 for d in wm.DATASETS:
     best_v = max(wm.VALUE_BASED, key=lambda m: np.mean(results[d][m]))
-    dt_wins_on.append(claims.Verdict.of(paired_claim(f"dt_beats_best_value_based_on_{d}", d, "dt", best_v)))
+    dt_wins_on.append(paired_claim(f"dt_beats_best_value_based_on_{d}", d, "dt", best_v))
     for m in ("filtered_bc", *wm.VALUE_BASED, "dt"):
         paired_claim(f"{m}_beats_bc_on_{d}", d, m, "bc")
     for m in ("cql", "iql", "dt"):

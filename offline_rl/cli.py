@@ -5,22 +5,27 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import runpy
+import shlex
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
-from offline_rl import course
+from offline_rl import course, runs
 from offline_rl.arguments import DefaultsHelpFormatter, add_loop_options, float_in, int_at_least
+from offline_rl.config_source import algorithm_modules, help_text
 from offline_rl.course import learning_path
 from offline_rl.course.lesson_options import OWN_OPTIONS, add_common_options, own_options_help
+from offline_rl.runs import RunConfig, RunSetupError, load_run, spec_with_env
 from offline_rl.sweep import add_parser as add_sweep_parser
 from offline_rl.sweep import parse_seeds, seeds_option
-from offline_rl.utils import StrictParser, TeeStream
+from offline_rl.utils import StrictParser, TeeStream, configure_threads, write_json
 
-if TYPE_CHECKING:
-    from offline_rl.runs import RunConfig
+# `offline-rl --help`, `train ALGO --help` and a usage error answer before torch (seconds) has loaded: what
+# imports torch or matplotlib (training, evaluation, data, algos, collect, video, ope, selection, the course's
+# lesson runners) is imported inside the command that uses it.
 
 COMMANDS = ["lessons", "lesson", "notebook", "book", "exercise", "solution", "check", "train", "evaluate", "dataset"]
 
@@ -96,8 +101,6 @@ def _lesson_argv(args) -> list[str]:
 
 def _lesson_command(args) -> str:
     """The `offline-rl lesson N ...` command that reruns this one (its options, defaults left out)."""
-    import shlex
-
     words = ["offline-rl", "lesson", str(args.number)] + (["--quick"] if args.quick else [])
     words += (["--seed", str(args.seed)] if args.seed else []) + (["--device", args.device] if args.device != "cpu"
                                                                   else [])
@@ -331,13 +334,10 @@ def parse_overrides(items: Sequence[str] | None) -> dict:
     return out
 
 
-def _run_config(args) -> "RunConfig":
+def _run_config(args) -> RunConfig:
     """The RunConfig of `offline-rl train`'s options (no --resume): one-line usage errors for what is missing."""
-    from offline_rl import algos
-    from offline_rl.runs import RunConfig
-
     if not args.algo:
-        _fail(f"train needs an algorithm ({', '.join(algos.ALGOS)}) and --dataset ID, or --resume DIR")
+        _fail(f"train needs an algorithm ({', '.join(algorithm_modules())}) and --dataset ID, or --resume DIR")
     if not args.dataset:
         _fail("train needs --dataset ID (or --resume DIR)")
     try:
@@ -375,8 +375,6 @@ def _check_resume(args, run_dir: Path, run: dict) -> None:
 
 def cmd_train(args) -> int:
     """`offline-rl train`: parse into `offline_rl.runs` (train_run, resume, train_seeds, resume_seeds)."""
-    from offline_rl import runs
-
     options = {"device": args.device, "compile": args.compile, "clip_actions": args.clip_actions,
                "tensorboard": args.tensorboard, "minari_path": args.minari_path}  # (a resume's: where the data is now)
     try:
@@ -418,9 +416,7 @@ def episode_lengths(lengths: Sequence[int], cap: int | None) -> str:
 
 def cmd_evaluate(args) -> int:
     from offline_rl.evaluation import evaluate
-    from offline_rl.runs import RunSetupError, load_run, spec_with_env
     from offline_rl.training import eval_seed
-    from offline_rl.utils import configure_threads, write_json
 
     if args.video:  # before the evaluation, not after it
         from offline_rl.video import check_video_path
@@ -471,7 +467,6 @@ def cmd_select(args) -> int:
     """`offline-rl select RUN [RUN ...] --dataset ID`: parse into `offline_rl.selection.select_runs`."""
     from offline_rl.ope import FQEConfig
     from offline_rl.selection import SelectionError, select_runs
-    from offline_rl.utils import configure_threads
 
     configure_threads()
     try:
@@ -492,7 +487,7 @@ def cmd_select(args) -> int:
 # ---------------------------------------------------------------------- parser
 class _TrainHelp(argparse.Action):
     """`train --help`; after an algorithm (`train cql --help`) also its config fields with their defaults and
-    comments, and its presets, read from the algorithm's source (`offline_rl.algos.config_fields`)."""
+    comments, and its presets, read from the algorithm's source (`offline_rl.config_source`, torch-free)."""
 
     def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
@@ -501,8 +496,6 @@ class _TrainHelp(argparse.Action):
         parser.print_help()
         algo = getattr(namespace, "algo", None)
         if algo:
-            from offline_rl.algos.config_fields import help_text
-
             try:
                 text = help_text(algo)
             except ValueError as e:
@@ -690,8 +683,6 @@ def interrupted_message(args: argparse.Namespace, argv: Sequence[str]) -> str:
     Training writes a checkpoint when the signal arrives (`training.StopOnSignal`) and every JSON file
     atomically, so a run folder holds a whole checkpoint and never a half-written summary.json.
     """
-    import shlex
-
     run_dir = getattr(args, "run_dir", None)
     if args.command == "sweep" and run_dir:
         again = ["offline-rl", *argv] + ([] if "--resume" in argv else ["--resume"])
@@ -704,7 +695,7 @@ def interrupted_message(args: argparse.Namespace, argv: Sequence[str]) -> str:
     checkpoints = [f / "checkpoint.pt" for f in folders if (f / "checkpoint.pt").is_file()]
     again = shlex.join(["offline-rl", "train", "--resume", str(out)] + (["--seeds", seeds] if seeds else []))
     if checkpoints:  # (after the last step too: --resume then redoes only the final evaluation and summary)
-        from offline_rl.training import load_checkpoint
+        from offline_rl.checkpoints import load_checkpoint
 
         steps = "/".join(str(x) for x in sorted({int(load_checkpoint(c)["step"]) for c in checkpoints}))
         where = (f"checkpoints saved in {out}/seed_N ({len(checkpoints)} of {len(folders)} seeds)" if seeds
@@ -727,8 +718,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return _main(argv)
     except BrokenPipeError:  # `offline-rl train cql --help | head`: the reader left; say nothing more
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at interpreter exit
         return 1
 

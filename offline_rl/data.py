@@ -7,6 +7,7 @@ the state still had a future) are kept apart, because treating a time-out as ter
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import shutil
@@ -16,8 +17,13 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import gymnasium as gym
+import minari
 import numpy as np
 import torch
+from minari.data_collector import EpisodeBuffer
+
+from offline_rl import gridworld  # noqa: F401 - registers offline_rl/GridWorld-v0 and the chain, which data may name
+from offline_rl.utils import did_you_mean
 
 _FIELDS = ("observations", "actions", "rewards", "terminations", "truncations")
 PROFILE_QUANTILES = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0)  # the return quantiles `OfflineDataset.profile` gives
@@ -595,8 +601,6 @@ def local_dataset_ids(root: Path | None = None) -> list[str]:
 def _not_found_message(dataset_id: str, reason: str) -> str:
     """What to do about a dataset id that is not stored locally: the close local ids for a typo, the datasets
     that are there, and (for a dataset of Minari's server only) how to download it."""
-    from offline_rl.utils import did_you_mean
-
     root = _minari_root()
     ids = local_dataset_ids(root)
     listed = ", ".join(ids[:20]) + (f", ... ({len(ids)} in all)" if len(ids) > 20 else "")
@@ -619,8 +623,6 @@ def load_minari(dataset_id: str, minari_path: str | os.PathLike | None = None, d
     An id that is not stored locally is downloaded only when it is one of Minari's server
     (`is_remote_dataset`); otherwise DatasetNotFoundError lists the local datasets and the close ids.
     """
-    import minari
-
     if minari_path is not None and not Path(minari_path).is_dir():
         raise DatasetNotFoundError(f"--minari-path {minari_path} is not a directory")
     with _with_minari_path(minari_path):
@@ -650,9 +652,6 @@ def write_minari(dataset_id: str, episodes: list[dict[str, np.ndarray]], env=Non
 
     `seeds`: the env reset seed of each episode (stored as the episode's `seed` attribute), when known.
     """
-    import minari
-    from minari.data_collector import EpisodeBuffer
-
     with _with_minari_path(minari_path):
         target = _minari_root() / dataset_id
         for i, ep in enumerate(episodes):  # Minari itself would store a malformed episode silently
@@ -777,8 +776,6 @@ class DatasetSpec:
             try:
                 env_spec = gym.spec(ds.metadata["env_id"])
                 if ds.metadata.get("max_episode_steps"):
-                    import copy
-
                     env_spec = copy.deepcopy(env_spec)
                     env_spec.max_episode_steps = ds.metadata["max_episode_steps"]
             except gym.error.Error:
@@ -800,8 +797,6 @@ class DatasetSpec:
         """The evaluation environment recorded with the data (its episode length included)."""
         if self.env_spec_json is None:
             raise ValueError("this run has no recorded environment spec; cannot build an evaluation env")
-        if "offline_rl" in self.env_spec_json:
-            import offline_rl.gridworld  # noqa: F401 - registers the gridworld
         spec = gym.envs.registration.EnvSpec.from_json(self.env_spec_json)
         return gym.make(spec, **kwargs)
 

@@ -17,6 +17,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from offline_rl.utils import progress_bar
+
 
 class Policy(Protocol):
     def act(self, obs: np.ndarray) -> np.ndarray: ...
@@ -110,8 +112,6 @@ def evaluate(policy: Policy, env: str | Callable[[], gym.Env], episodes: int = 1
     lengths: list[list[int]] = [[] for _ in range(n)]
     bar = None
     if progress:
-        from offline_rl.utils import progress_bar
-
         bar = progress_bar(total=episodes, desc="evaluate", leave=False)
     t0 = time.perf_counter()
     try:

@@ -12,12 +12,13 @@ import torch.nn.functional as F
 
 
 def mlp(in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256), activation: type[nn.Module] = nn.ReLU,
-        dropout: float = 0.0, output_activation: type[nn.Module] | None = None) -> nn.Sequential:
-    """in -> [Linear, activation, (Dropout)] * len(hidden) -> Linear -> out."""
+        dropout: float = 0.0, output_activation: type[nn.Module] | None = None,
+        layer_norm: bool = False) -> nn.Sequential:
+    """in -> [Linear, (LayerNorm), activation, (Dropout)] * len(hidden) -> Linear -> out."""
     layers: list[nn.Module] = []
     d = in_dim
     for h in hidden:
-        layers += [nn.Linear(d, h), activation()]
+        layers += [nn.Linear(d, h), nn.LayerNorm(h), activation()] if layer_norm else [nn.Linear(d, h), activation()]
         if dropout > 0:
             layers.append(nn.Dropout(dropout))
         d = h

@@ -28,9 +28,15 @@ import subprocess
 import sys
 import tempfile
 import threading
+import traceback
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable, Sequence
+
+import torch
+
+import offline_rl
+from offline_rl.utils import progress_bar
 
 
 class JobFailed(RuntimeError):
@@ -127,8 +133,6 @@ def run_parallel(fn: Callable, jobs: Sequence[dict[str, Any]], workers: int | No
         raise ValueError(f"workers must be >= 1, got {workers}")
     bar = None
     if progress and len(jobs) > 1:
-        from offline_rl.utils import progress_bar
-
         bar = progress_bar(total=len(jobs), desc=desc, dynamic_ncols=True)
     try:
         if executor == "ray":
@@ -166,10 +170,6 @@ def _thread_env(threads: int) -> dict[str, str]:
 
 def _ray_task(name: str, job: dict[str, Any], threads: int) -> tuple[bool, Any]:
     """What a Ray task runs: one job on `threads` torch threads; (ok, result or traceback)."""
-    import traceback
-
-    import torch
-
     torch.set_num_threads(threads)  # Ray reuses its worker processes: set it for every task
     try:
         return True, _resolve(name)(**job)
@@ -190,8 +190,6 @@ def _run_ray(fn: Callable, jobs: list[dict[str, Any]], workers: int, threads: in
     if started:
         runtime_env: dict[str, Any] = {"env_vars": _thread_env(threads)}
         if address is not None:  # a cluster: ship this package's code to its nodes with the tasks
-            import offline_rl
-
             runtime_env["py_modules"] = [offline_rl]
         ray.init(address=address, num_cpus=workers if address is None else None, runtime_env=runtime_env,
                  include_dashboard=False, log_to_driver=False, configure_logging=False)
@@ -216,8 +214,6 @@ def _run_ray(fn: Callable, jobs: list[dict[str, Any]], workers: int, threads: in
 
 def _worker_main(job_file: str, out_file: str) -> int:
     """Entry point of a worker: run one pickled job, pickle (ok, result or traceback) to `out_file`."""
-    import traceback
-
     name, job = pickle.loads(Path(job_file).read_bytes())
     try:
         result = (True, _resolve(name)(**job))

@@ -39,6 +39,7 @@ from typing import Callable, Sequence
 import gymnasium as gym
 import gymnasium_robotics  # noqa: F401 - registers the Adroit envs (imported first: its warning precedes our lines)
 import numpy as np
+from tqdm.auto import tqdm
 
 from offline_rl.data import write_minari
 
@@ -261,8 +262,6 @@ def build_standins(out: str | os.PathLike, dataset_ids: Sequence[str] | None = N
 
     A set already in `out` is an error (FileExistsError, before anything is built): delete it first.
     """
-    from tqdm.auto import tqdm
-
     recipes = [recipe_of(i) for i in (dataset_ids or list(STANDIN_SETS))]
     out = Path(out)
     for r in recipes:

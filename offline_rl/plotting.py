@@ -7,19 +7,21 @@
   corner of its panel, or outside it on the right when no corner is free (matplotlib's "best" only
   minimizes overlap, and ignores the inside of shaded bands); names under bars that run into each
   other are turned 30 degrees;
-- with the environment variable OFFLINE_RL_CHECK_FIGURES=1 (the test suite sets it) it checks what a
-  reader needs: every panel has a title, labelled axes, a legend that covers no data, tick labels and
-  text labels that do not overlap, tick labels of at most 4 significant digits. A figure that fails
-  raises `FigureCheckError` (after it was written), naming the panel and the problem (=warn: a warning);
-  `check_figure(fig)` returns the problems as a list.
+- with the environment variable OFFLINE_RL_CHECK_FIGURES set to a Python file that defines
+  `check_figure(fig) -> list[str]` (the test suite sets it to tests/figure_lint.py, which checks what a reader
+  needs: titles, labelled axes, legends off the data, readable tick labels), a figure with problems raises
+  `FigureCheckError` after it was written, naming the panel and the problem.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import runpy
 import warnings
+from functools import cache
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import matplotlib
 
@@ -29,22 +31,23 @@ if not in_notebook():  # a kernel keeps its inline backend; scripts and tests ar
     matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.collections import Collection, PathCollection, PolyCollection  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.image import AxesImage  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 from matplotlib.text import Text  # noqa: E402
 from matplotlib.transforms import Bbox  # noqa: E402
 
-CHECK_ENV = "OFFLINE_RL_CHECK_FIGURES"  # "1": save() raises FigureCheckError on a figure a reader can't trust;
-# "warn": it only warns
+CHECK_ENV = "OFFLINE_RL_CHECK_FIGURES"  # a .py file with check_figure(fig) -> problems; save() raises on any
 _BEST = 0  # matplotlib's legend code for loc="best"
 _CORNERS = ["upper right", "upper left", "lower left", "lower right", "upper center", "lower center",
             "center left", "center right"]
 
 
 class FigureCheckError(ValueError):
-    """A saved figure lacks a title or axis label, or its legend or labels cover something."""
+    """The figure check (OFFLINE_RL_CHECK_FIGURES) found problems in a saved figure."""
 
 
 def new_figure(ncols: int = 1, nrows: int = 1, width: float = 5.0, height: float = 3.6):
@@ -53,20 +56,17 @@ def new_figure(ncols: int = 1, nrows: int = 1, width: float = 5.0, height: float
     The figure is not pyplot's: a notebook shows it once, finished, where `save()` writes it (not also
     half-drawn at the end of the cell that created it), and nothing accumulates in pyplot's figure list.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(width * ncols, height * nrows))
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, squeeze=False)
     return fig, axes.ravel() if axes.size > 1 else axes[0, 0]
 
 
-def save(fig, path: str | Path, check: bool | None = None) -> Path:
+def save(fig, path: str | Path, check: Callable[[Figure], list[str]] | None = None) -> Path:
     """Lay out, fix "best" legends that cover data, save as PNG, show inline in a notebook, close.
 
-    `check` (default: OFFLINE_RL_CHECK_FIGURES=1 in the environment) raises FigureCheckError after saving
-    when `check_figure` finds a problem.
+    `check(fig)` (default: the `check_figure` of the file OFFLINE_RL_CHECK_FIGURES names; none when it is
+    unset) lists the figure's problems; a figure with any raises FigureCheckError after it was saved.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -75,26 +75,34 @@ def save(fig, path: str | Path, check: bool | None = None) -> Path:
     if any(ax.get_legend() is not None for ax in fig.axes):
         _free_best_legends(fig)
     fig.savefig(path, dpi=110)
-    mode = _check_mode() if check is None else ("error" if check else "")
-    problems = check_figure(fig) if mode else []
+    check = check or figure_check_from_env()
+    problems = check(fig) if check is not None else []
     if in_notebook():
         from IPython.display import Image, display
 
         display(Image(filename=str(path)))  # the very file that was written
     plt.close(fig)
-    if problems and mode == "warn":
-        warnings.warn(f"figure {path}: " + "; ".join(problems), stacklevel=2)
-    elif problems:
+    if problems:
         raise FigureCheckError(f"figure {path}: " + "; ".join(problems))
     return path
 
 
-def _check_mode() -> str:
-    """'error' (OFFLINE_RL_CHECK_FIGURES=1), 'warn' (=warn) or '' (unset: no check)."""
-    value = os.environ.get(CHECK_ENV, "").strip().lower()
-    if value == "warn":
-        return "warn"
-    return "error" if value in ("1", "true", "yes", "on", "error") else ""
+def figure_check_from_env() -> Callable[[Figure], list[str]] | None:
+    """The `check_figure` of the file OFFLINE_RL_CHECK_FIGURES names (None when it is unset)."""
+    path = os.environ.get(CHECK_ENV, "").strip()
+    return _check_in_file(path) if path else None
+
+
+@cache
+def _check_in_file(path: str) -> Callable[[Figure], list[str]]:
+    """`check_figure` of the Python file at `path`, run once per process (runpy: the file is no package module)."""
+    if not Path(path).is_file():
+        raise FigureCheckError(f"{CHECK_ENV}={path}: no such file; set it to a Python file that defines "
+                               "check_figure(fig) (tests/figure_lint.py), or unset it")
+    check = runpy.run_path(path).get("check_figure")
+    if not callable(check):
+        raise FigureCheckError(f"{CHECK_ENV}={path}: the file defines no check_figure(fig)")
+    return check
 
 
 def _tight_layout(fig) -> None:
@@ -103,46 +111,14 @@ def _tight_layout(fig) -> None:
         fig.tight_layout()
 
 
-# ---------------------------------------------------------------------- what a reader needs of a figure
-def _data_axes(fig) -> list:
-    """The panels that show data: visible, not colorbars, with at least one plotted artist."""
-    out = []
-    for ax in fig.axes:
-        if not ax.get_visible() or not ax.axison or ax.get_label() == "<colorbar>":
-            continue
-        if ax.lines or ax.collections or ax.patches or ax.images:
-            out.append(ax)
-    return out
-
-
-def _panel_name(ax, i: int) -> str:
-    title = next((ax.get_title(loc) for loc in ("center", "left", "right") if ax.get_title(loc)), "")
-    return f"panel {i + 1}" + (f" '{title}'" if title else "")
-
-
-def _has_label(ax, which: str) -> bool:
-    """An axis label on this panel, or on a panel sharing the axis (sharex/sharey label one of them)."""
-    shared = ax.get_shared_x_axes() if which == "x" else ax.get_shared_y_axes()
-    for other in shared.get_siblings(ax):
-        label = other.get_xlabel() if which == "x" else other.get_ylabel()
-        if label.strip():
-            return True
-    return False
-
-
-def _categorical(axis) -> bool:
+# ---------------------------------------------------------------------- labels and legends a reader can read
+def categorical_axis(axis) -> bool:
     """Tick labels that are names (a bar per method), not numbers: they label the axis themselves."""
-    import re
-
-    texts = [_plain(t.get_text()) for t in axis.get_ticklabels() if t.get_visible() and t.get_text().strip()]
+    texts = [plain_text(t.get_text()) for t in axis.get_ticklabels() if t.get_visible() and t.get_text().strip()]
     return bool(texts) and not any(re.match(r"\s*[-+]?[0-9.]", t) for t in texts)
 
 
-def _shows_ticks(axis) -> bool:
-    return any(t.get_visible() and t.get_text().strip() for t in axis.get_ticklabels())
-
-
-def _visible_tick_labels(axis) -> list[Text]:
+def visible_tick_labels(axis) -> list[Text]:
     lo, hi = sorted(axis.get_view_interval())
     span = max(hi - lo, 1e-300)
     out = []
@@ -156,41 +132,13 @@ def _visible_tick_labels(axis) -> list[Text]:
     return out
 
 
-_MAX_TICK_DIGITS = 4
-
-
-def _plain(label: str) -> str:
+def plain_text(label: str) -> str:
     """A tick label's mathtext as plain text: "$\\mathdefault{1.1\\times10^{0}}$" -> "1.1x10^0"."""
     text = label.replace("\\mathdefault", "").replace("$", "").replace("{", "").replace("}", "")
     return text.replace("\u2212", "-").replace("\\times", "x").replace("×", "x")
 
 
-def _significant_digits(label: str) -> int:
-    """Significant digits of a tick label's number ("1.10254x10^0" -> 6, "500" -> 1, "0.025" -> 2)."""
-    import re
-
-    text = _plain(label)
-    m = re.match(r"\s*[-+]?([0-9]*\.?[0-9]+)", text)
-    if not m:
-        return 0
-    digits = m.group(1).replace(".", "").lstrip("0").rstrip("0")
-    return len(digits)
-
-
-def _overlapping(boxes: list[tuple[str, Bbox]], tol: float = 1.0) -> list[tuple[str, str]]:
-    """Pairs of named boxes that overlap by more than `tol` pixels in both directions."""
-    pairs = []
-    for i in range(len(boxes)):
-        for j in range(i + 1, len(boxes)):
-            (na, a), (nb, b) = boxes[i], boxes[j]
-            w = min(a.x1, b.x1) - max(a.x0, b.x0)
-            h = min(a.y1, b.y1) - max(a.y0, b.y0)
-            if w > tol and h > tol:
-                pairs.append((na, nb))
-    return pairs
-
-
-def _label_overlaps(labels: list[Text], renderer, tol: float = 1.0) -> list[tuple[str, str]]:
+def tick_label_overlaps(labels: list[Text], renderer, tol: float = 1.0) -> list[tuple[str, str]]:
     """Pairs of tick labels that overlap, turned labels included: each label is the rectangle of its text
     (length w, height h, angle theta) around the centre of its drawn box; two with the same angle overlap
     when they are closer than (w1 + w2) / 2 along the text and (h1 + h2) / 2 across it."""
@@ -204,7 +152,7 @@ def _label_overlaps(labels: list[Text], renderer, tol: float = 1.0) -> list[tupl
             w = max((box.width - h * s) / c, 0.0)
         else:
             w = max(box.height - h * c, 0.0)
-        rects.append((_plain(t.get_text()), np.array([(box.x0 + box.x1) / 2, (box.y0 + box.y1) / 2]), w, h, theta))
+        rects.append((plain_text(t.get_text()), np.array([(box.x0 + box.x1) / 2, (box.y0 + box.y1) / 2]), w, h, theta))
     pairs = []
     for i in range(len(rects)):
         for j in range(i + 1, len(rects)):
@@ -266,65 +214,22 @@ def legend_covers(ax, legend, renderer) -> list[str]:
     return covered
 
 
-def _draw(fig):
+def draw_renderer(fig):
     """Draw `fig` and return its renderer (an Agg canvas is attached when the figure's backend has none)."""
     if not hasattr(fig.canvas, "get_renderer"):
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-
         FigureCanvasAgg(fig)  # becomes fig.canvas
     fig.canvas.draw()
     return fig.canvas.get_renderer()
-
-
-def check_figure(fig) -> list[str]:
-    """What a reader could not trust or read in `fig` (empty when it is fine); see the module docstring."""
-    renderer = _draw(fig)
-    problems = []
-    panels = _data_axes(fig)
-    suptitle = fig._suptitle.get_text().strip() if getattr(fig, "_suptitle", None) is not None else ""
-    if not panels:
-        return ["no panel shows any data"]
-    for i, ax in enumerate(panels):
-        name = _panel_name(ax, i)
-        titled = any(ax.get_title(loc).strip() for loc in ("center", "left", "right"))
-        if not titled and not (suptitle and len(panels) == 1):
-            problems.append(f"{name} has no title")
-        for which, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
-            if _shows_ticks(axis) and not _has_label(ax, which) and not _categorical(axis):
-                problems.append(f"{name} has no {which} axis label")
-            labels = _visible_tick_labels(axis)
-            long = [_plain(t.get_text()) for t in labels if _significant_digits(t.get_text()) > _MAX_TICK_DIGITS]
-            if long:
-                problems.append(f"{name}: {which} tick label(s) {', '.join(repr(t) for t in long[:3])} have more "
-                                f"than {_MAX_TICK_DIGITS} significant digits (a symlog axis over a narrow range?)")
-            for a, b in _label_overlaps(labels, renderer):
-                problems.append(f"{name}: {which} tick labels '{a}' and '{b}' overlap")
-        texts = [(t.get_text(), t.get_window_extent(renderer)) for t in ax.texts
-                 if t.get_visible() and t.get_text().strip()]
-        for a, b in _overlapping(texts):
-            problems.append(f"{name}: text labels '{a}' and '{b}' overlap")
-        legend = ax.get_legend()
-        if legend is not None and legend.get_visible():
-            covered = legend_covers(ax, legend, renderer)
-            if covered:
-                problems.append(f"{name}: the legend covers {', '.join(sorted(set(covered)))}")
-    for legend in fig.legends:
-        for i, ax in enumerate(panels):
-            covered = legend_covers(ax, legend, renderer)
-            if covered:
-                problems.append(f"the figure legend covers {', '.join(sorted(set(covered)))} in "
-                                f"{_panel_name(ax, i)}")
-    return problems
 
 
 def _untangle_tick_labels(fig) -> None:
     """Names under bars that run into each other (a bar per method) are turned 30 degrees to fit."""
     renderer, turned = None, False
     for ax in fig.axes:
-        if not ax.get_visible() or not _categorical(ax.xaxis):
+        if not ax.get_visible() or not categorical_axis(ax.xaxis):
             continue
-        renderer = renderer or _draw(fig)
-        if _label_overlaps(_visible_tick_labels(ax.xaxis), renderer):
+        renderer = renderer or draw_renderer(fig)
+        if tick_label_overlaps(visible_tick_labels(ax.xaxis), renderer):
             for label in ax.get_xticklabels():
                 label.set_rotation(30)
                 label.set_horizontalalignment("right")
@@ -337,7 +242,7 @@ def _untangle_tick_labels(fig) -> None:
 def _free_best_legends(fig) -> None:
     """Move every legend at loc="best" that covers data to a free corner, else outside its panel (right)."""
     for _ in range(2):  # a legend moved outside changes the layout: look once more after re-laying out
-        renderer = _draw(fig)
+        renderer = draw_renderer(fig)
         moved_outside = False
         for ax in fig.axes:
             legend = ax.get_legend()

@@ -24,6 +24,7 @@ A multi-seed run writes `DIR/seed_N/` run folders and `DIR/summary.json` (`seeds
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import sys
 import time
@@ -31,7 +32,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import gymnasium as gym
 import numpy as np
+
+from offline_rl.utils import (
+    check_out_dir,
+    configure_threads,
+    get_device,
+    prepare_out_dir,
+    read_json,
+    seed_everything,
+    versions,
+    write_json,
+)
+
+# `offline-rl --help` imports this module (through `sweep` and `arguments`, for RunConfig's defaults), so what
+# imports torch (algos, data, training, checkpoints, stacked) or matplotlib (plotting) is imported inside the
+# functions that train, load or plot: the help answers before torch (seconds) has loaded.
 
 # The options of a run that run.json records under "args" (and `resume` restores).
 RUN_ARGS = ("dataset", "minari_path", "preset", "steps", "seed", "eval_every", "eval_episodes", "final_episodes",
@@ -87,8 +104,6 @@ class RunConfig:
 
     def argv(self) -> list[str]:
         """The `offline-rl train` arguments of this run (what a user types to train the same thing)."""
-        import json
-
         words = ["train", self.algo, "--dataset", self.dataset, "--steps", str(self.steps), "--seed", str(self.seed)]
         defaults = RunConfig(self.algo, self.dataset)
         for name in ("preset", "batch", "minari_path", "eval_every", "eval_episodes", "final_episodes", "log_every",
@@ -131,8 +146,6 @@ class SeedsResult:
 # ---------------------------------------------------------------------- one run
 def read_run(run_dir: str | Path) -> dict[str, Any]:
     """run.json of a run folder (RunSetupError when the folder is not one)."""
-    from offline_rl.utils import read_json
-
     run_file = Path(run_dir) / "run.json"
     if not run_file.exists():
         raise RunSetupError(f"{run_dir}: no run.json there, so it is not a run folder of `offline-rl train`; start "
@@ -169,7 +182,7 @@ def resume(run_dir: str | Path, steps: int | None = None, **options: Any) -> Run
     run_dir = Path(run_dir)
     run = read_run(run_dir)
     if steps is not None:
-        from offline_rl.training import load_checkpoint
+        from offline_rl.checkpoints import load_checkpoint
 
         ckpt = run_dir / "checkpoint.pt"
         done = int(load_checkpoint(ckpt)["step"]) if ckpt.exists() else 0
@@ -198,7 +211,7 @@ def with_data_folder(config: RunConfig) -> RunConfig:
 
 
 def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
-    from offline_rl import algos, training, utils
+    from offline_rl import algos, training
     from offline_rl.data import DatasetSpec, OfflineDataset
 
     config = with_data_folder(config)
@@ -207,12 +220,12 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
     check_tensorboard(config.tensorboard)
     try:  # every check that needs no data comes before anything is written
         algo = algos.get_algo(config.algo)
-        device = utils.get_device(config.device)
-        utils.check_out_dir(out, overwrite=config.overwrite, resume=resuming)
+        device = get_device(config.device)
+        check_out_dir(out, overwrite=config.overwrite, resume=resuming)
     except (ValueError, FileExistsError) as e:
         raise RunSetupError(str(e)) from None
-    utils.configure_threads()
-    utils.seed_everything(config.seed)
+    configure_threads()
+    seed_everything(config.seed)
 
     ds = OfflineDataset.from_minari(config.dataset, minari_path=config.minari_path, device=device,
                                     clip_actions=config.clip_actions)
@@ -236,8 +249,8 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
     if config.compile:  # torch.compile the whole update, or the loss (compile_agent); eager stays the default
         training.compile_agent(agent)
     kept = episode_filter_of(sampler)
-    utils.prepare_out_dir(out, overwrite=config.overwrite, resume=resuming)
-    utils.write_json(out / "run.json", run_record(config, agent.config, spec, device, episode_filter=kept))
+    prepare_out_dir(out, overwrite=config.overwrite, resume=resuming)
+    write_json(out / "run.json", run_record(config, agent.config, spec, device, episode_filter=kept))
     print(f"training {config.algo} on {config.dataset} ({len(ds)} transitions, {ds.n_episodes} episodes) for "
           f"{config.steps} steps on {device}; writing to {out}")
     if kept:
@@ -268,7 +281,7 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
         summary["holdout"] = heldout_record(heldout, res["log"])
         h = summary["holdout"]
         print(f"held-out loss: {h['final_loss']:.4g} at the end, lowest {h['best_loss']:.4g} at step {h['best_step']}")
-    utils.write_json(out / "summary.json", summary)
+    write_json(out / "summary.json", summary)
     plot_run(out, res["log"], config.algo, possible=possible_returns(ds, spec.max_episode_steps),
              final_returns=final.get("returns"), final_step=config.steps, q_check=q_check)
     print(f"done: {training.result_line(res)}\nsummary: {out / 'summary.json'}")
@@ -400,8 +413,6 @@ def summary_record(config: RunConfig, agent_config, spec, device, res: dict[str,
     (`final_episodes` episodes after the last step); `last_eval_*` is the last periodic evaluation
     (`last_eval_episodes` episodes at step `last_eval_step`), where the curve of training_curves.png ends.
     """
-    from offline_rl.utils import versions
-
     final = res["final"] or {}
     last = res.get("last_eval") or {}
     speed_and_last_eval = {
@@ -435,9 +446,8 @@ def plot_run(out: Path, log: dict, title: str, possible: tuple[float, float] | N
 def load_run(run_dir: str | Path, device=None):
     """Rebuild a finished run's agent from its folder: (agent, spec, run dict)."""
     from offline_rl import algos
+    from offline_rl.checkpoints import load_checkpoint
     from offline_rl.data import DatasetSpec
-    from offline_rl.training import load_checkpoint
-    from offline_rl.utils import get_device
 
     run_dir = Path(run_dir)
     if not (run_dir / "run.json").exists():
@@ -454,11 +464,7 @@ def spec_with_env(spec, env_id: str):
     """`spec` (a run's DatasetSpec) evaluated in the environment `env_id` instead of the one recorded with the
     data (`offline-rl evaluate DIR --env ID`, for a log that records none). RunSetupError when the id is unknown
     or its spaces do not fit the agent's (observation size, action count or size)."""
-    import gymnasium as gym
-
-    if env_id.startswith("offline_rl/"):
-        import offline_rl.gridworld  # noqa: F401 - registers the package's environments
-    try:
+    try:  # the package's own environments (offline_rl/...) are registered by importing offline_rl
         env = gym.make(env_id)
     except gym.error.Error as e:
         raise RunSetupError(f"--env {env_id}: {e}") from None
@@ -508,7 +514,6 @@ def resume_seeds(folder: str | Path, seeds: Sequence[int], steps: int | None = N
 def _train_seeds(config: RunConfig, seeds: list[int], recorded: dict[int, dict] | None) -> SeedsResult:
     from offline_rl import algos
     from offline_rl.data import DatasetSpec, OfflineDataset
-    from offline_rl.utils import configure_threads, get_device, versions, write_json
 
     out = seeds_dir(config, seeds)
     config = with_data_folder(config)
@@ -580,7 +585,6 @@ def _seeds_label(seeds: list[int]) -> str:
 def _build_seeds(algo, config: RunConfig, seeds, ds, spec, device, recorded):
     """Each seed's agent and sampler, built as `train_run` builds them for that seed."""
     from offline_rl import algos
-    from offline_rl.utils import seed_everything
 
     agents, samplers = [], []
     for s in seeds:
@@ -610,7 +614,6 @@ def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device
                         resuming: bool, eval_env: Callable[..., Any] | None) -> list[dict]:
     """The stacked training of `train_seeds`, writing each seed's run folder as `train_run` does."""
     from offline_rl.training import train_agents
-    from offline_rl.utils import prepare_out_dir, write_json
 
     dirs = [out / f"seed_{s}" for s in seeds]
     seed_configs = [dataclasses.replace(config, seed=s, out=str(d)) for s, d in zip(seeds, dirs)]
@@ -645,8 +648,6 @@ def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device
 
 def _seed_result(folder: Path, seed: int, rc: int, message: str | None = None) -> dict[str, Any]:
     """One seed's line in DIR/summary.json (read from its run folder)."""
-    from offline_rl.utils import read_json
-
     row: dict[str, Any] = {"seed": seed, "dir": folder.name, "status": "ok" if rc == 0 else "failed",
                            "final_return_mean": None, "final_normalized_score": None, "train_steps_per_s": None,
                            "train_seconds": None, "steps": None}

@@ -82,6 +82,16 @@ def why_not_stackable(agent: Any) -> str | None:
     return None
 
 
+def clip_grad_norm_per_copy(params: Any, max_norm: float) -> None:
+    """torch.nn.utils.clip_grad_norm_ for each of the K stacked copies on its own: the gradients of (K, ...)
+    tensors scaled, slice k by min(1, max_norm / (||g_k|| + 1e-6)) with ||g_k|| the norm over all of copy k's."""
+    grads = [p.grad for p in params if p.grad is not None]
+    norms = torch.stack([g.pow(2).flatten(1).sum(1) for g in grads]).sum(0).sqrt()  # (K,)
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    for g in grads:
+        g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
+
+
 class StackedAgents:
     """K agents of one kind (built with K seeds) trained as one: see the module docstring.
 
@@ -186,11 +196,7 @@ class StackedAgents:
 
     def _clip_per_seed(self, max_norm: float) -> None:
         """torch.nn.utils.clip_grad_norm_ for each seed's own gradient norm."""
-        grads = [p.grad for p in self.params.values() if p.grad is not None]
-        norms = torch.stack([g.pow(2).flatten(1).sum(1) for g in grads]).sum(0).sqrt()  # (K,)
-        scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
-        for g in grads:
-            g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
+        clip_grad_norm_per_copy(self.params.values(), max_norm)
 
     @torch.no_grad()
     def sync_agents(self) -> None:

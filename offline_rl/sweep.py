@@ -38,6 +38,7 @@ import itertools
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 import time
@@ -49,7 +50,10 @@ import numpy as np
 from offline_rl import runs
 from offline_rl.arguments import DefaultsHelpFormatter, add_loop_options, int_at_least
 from offline_rl.runs import RunConfig, aggregate
-from offline_rl.utils import TeeStream
+from offline_rl.utils import TeeStream, atomic_write_bytes, prepare_out_dir, versions, write_json
+
+# `offline-rl --help` imports this module (for the sweep command's parser), so what imports torch (algos, data,
+# parallel, training) or matplotlib (plotting) is imported inside the functions that run or plot a sweep.
 
 # ---------------------------------------------------------------------- parsing the command line
 
@@ -151,8 +155,6 @@ def _run_captured(run, target: Path, pack: bool) -> dict[str, Any]:
         sys.stderr = old_err
     res: dict[str, Any] = {"rc": rc, "error": None if rc == 0 else err.tail()}
     if pack:
-        import shutil
-
         res["files"] = _pack(target)
         shutil.rmtree(target, ignore_errors=True)
     return res
@@ -180,8 +182,6 @@ def _pack(folder: Path) -> dict[str, bytes]:
 
 
 def _unpack(files: dict[str, bytes], folder: Path) -> None:
-    from offline_rl.utils import atomic_write_bytes
-
     for rel, data in files.items():
         atomic_write_bytes(folder / rel, data)
 
@@ -225,7 +225,6 @@ def _check_settings(args, settings: list[dict[str, str]]) -> None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     """`offline-rl sweep`: every (setting, seed) combination, then sweep.json / sweep.csv / sweep.png."""
     from offline_rl.parallel import default_workers, run_parallel
-    from offline_rl.utils import prepare_out_dir, versions, write_json
 
     seeds = parse_seeds(args.seeds)
     grid = parse_grid(args.set)

@@ -20,9 +20,7 @@ import copy
 import csv
 import dataclasses
 import importlib.util
-import io
 import math
-import pickle
 import signal
 import time
 from dataclasses import dataclass, field
@@ -32,11 +30,11 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
+from offline_rl.checkpoints import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from offline_rl.evaluation import EvalResult, evaluate
 from offline_rl.functional_step import FunctionalStep, why_not_functional
-from offline_rl.utils import atomic_write_bytes, rng_state, set_rng_state
-
-CHECKPOINT_FORMAT = 3  # 2: RNG states as tensors, loaded with weights_only=True; 3: the one agent state layout
+from offline_rl.stacked import StackedAgents, StackedSampler
+from offline_rl.utils import progress_bar, rng_state, set_rng_state
 
 
 class TrainingDiverged(RuntimeError):
@@ -45,44 +43,6 @@ class TrainingDiverged(RuntimeError):
 
 class TrainingInterrupted(KeyboardInterrupt):
     """SIGINT/SIGTERM arrived; a checkpoint was written before stopping."""
-
-
-def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
-    """torch.save into memory, then an atomic rename: a crash leaves the previous checkpoint intact."""
-    buf = io.BytesIO()
-    torch.save(payload, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Load a checkpoint; a missing, truncated, corrupt or unsafe file gives an error that names it.
-
-    Checkpoints hold only tensors, plain containers, numbers and strings, and are read with
-    `torch.load(..., weights_only=True)`: a file that carries any other pickled object (which could run
-    code when unpickled) is refused, not executed.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as e:
-        if "weights_only" in str(e) or "Weights only" in str(e):
-            raise ValueError(f"checkpoint {path} holds pickled Python objects, not only tensors and plain data; "
-                             "it was not written by offline-rl and is refused, because unpickling it could run "
-                             "arbitrary code. Only open checkpoints you trust") from None
-        raise ValueError(f"checkpoint {path} is corrupt or truncated and cannot be loaded "
-                         f"({type(e).__name__}); delete it or resume from an earlier copy") from None
-    except Exception as e:  # noqa: BLE001 - torch/zip errors all mean "unreadable file"
-        raise ValueError(f"checkpoint {path} is corrupt or truncated and cannot be loaded "
-                         f"({type(e).__name__}); delete it or resume from an earlier copy") from None
-    if isinstance(payload, dict) and payload.get("format") == 2:
-        raise ValueError(f"checkpoint {path} was written by an earlier offline-rl (checkpoint format 2, whose agent "
-                         "states have another layout): train the run again, or resume it with the version that "
-                         "wrote it")
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"checkpoint {path} is not an offline-rl checkpoint (format {CHECKPOINT_FORMAT})")
-    return payload
 
 
 def eval_seed(seed: int, step: int) -> int:
@@ -476,8 +436,6 @@ def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, 
     if k_seeds == 1:
         updater, sampler = _OneAgent(agents[0]), samplers[0]
     else:
-        from offline_rl.stacked import StackedAgents, StackedSampler
-
         updater, sampler = StackedAgents(agents), StackedSampler(samplers)
     diverged: list[str | None] = [None] * k_seeds
     normalized = ref_min_score is not None and ref_max_score is not None
@@ -500,8 +458,6 @@ def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, 
              for d, log in zip(out_dirs, logs)] if out_dirs is not None else []
     bar = None
     if progress:
-        from offline_rl.utils import progress_bar
-
         bar = progress_bar(total=steps, initial=start, desc="train" if k_seeds == 1 else f"train {k_seeds} seeds "
                            "stacked", dynamic_ncols=True, mininterval=1.0)
     window: list[dict[str, torch.Tensor]] = []

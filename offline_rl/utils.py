@@ -9,15 +9,21 @@ import os
 import platform
 import random
 import re
+import shutil
 import sys
 import tempfile
+from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from offline_rl import __version__
 
 if TYPE_CHECKING:
     import torch
 
-# torch and NumPy are imported inside the functions that use them: the CLI imports this module, and
+# torch and tqdm are imported inside the functions that use them: the CLI imports this module, and
 # `offline-rl --help` or an argument error should answer before torch (seconds) has loaded.
 
 
@@ -65,7 +71,6 @@ def configure_threads(n: int | None = None) -> None:
 
 def seed_everything(seed: int) -> None:
     """Seed Python, NumPy and torch (CPU and CUDA) so a run repeats exactly on the CPU."""
-    import numpy as np
     import torch
 
     random.seed(seed)
@@ -75,7 +80,6 @@ def seed_everything(seed: int) -> None:
 
 def rng_state() -> dict[str, Any]:
     """Every global RNG state as tensors, numbers and strings (so a checkpoint loads with weights_only=True)."""
-    import numpy as np
     import torch
 
     version, internal, gauss = random.getstate()
@@ -90,7 +94,6 @@ def rng_state() -> dict[str, Any]:
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
-    import numpy as np
     import torch
 
     py, npy = state["python"], state["numpy"]
@@ -135,8 +138,6 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 
 
 def _jsonable(x: Any) -> Any:
-    import numpy as np
-
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
@@ -341,8 +342,6 @@ def versions() -> dict[str, str]:
     Read from the installed distributions' metadata (`importlib.metadata`), never by importing them:
     importing gymnasium-robotics only to read its version printed its registration warnings on every command.
     """
-    from importlib import metadata
-
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     for key, dist in _DISTRIBUTIONS.items():
         try:
@@ -356,8 +355,6 @@ def versions() -> dict[str, str]:
         # turns that round-off into other returns, so a result reproduces exactly only on the same kind
         out["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
     out["cpu"] = cpu_model()
-    from offline_rl import __version__
-
     out["offline_rl"] = __version__
     return out
 
@@ -390,8 +387,6 @@ def prepare_out_dir(out: str | Path, overwrite: bool = False, resume: bool = Fal
     out = Path(out)
     check_out_dir(out, overwrite=overwrite, resume=resume)
     if out.exists() and overwrite and not resume:
-        import shutil
-
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     return out

@@ -7,10 +7,12 @@ or OSMesa (`MUJOCO_GL=osmesa`) where EGL is missing. MP4 needs the `imageio-ffmp
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 from typing import Any
 
+import imageio.v2 as imageio
 import numpy as np
 
 VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov")
@@ -25,9 +27,7 @@ def check_video_path(path: str | os.PathLike) -> Path:
         return path
     if suffix not in VIDEO_SUFFIXES:
         raise ValueError(f"unknown video format '{suffix or path.name}' for {path}; use .mp4 or .gif")
-    import importlib.util
-
-    try:
+    try:  # the ffmpeg extra: looked up, not imported
         found = importlib.util.find_spec("imageio_ffmpeg") is not None
     except ValueError:  # a module set to None in sys.modules (how tests hide it)
         found = False
@@ -38,8 +38,6 @@ def check_video_path(path: str | os.PathLike) -> Path:
 
 
 def _frames_to_file(frames: list[np.ndarray], path: Path, fps: int) -> Path:
-    import imageio.v2 as imageio
-
     check_video_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".gif":

@@ -4,8 +4,9 @@ import os
 os.environ.setdefault("OFFLINE_RL_THREADS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # Every figure saved while the tests run (lessons run as scripts or notebooks inherit this) is checked by
-# offline_rl.plotting.save: a title, labelled axes, a legend off the data, readable tick labels.
-os.environ.setdefault("OFFLINE_RL_CHECK_FIGURES", "1")
+# offline_rl.plotting.save with tests/figure_lint.py: a title, labelled axes, a legend off the data, readable ticks.
+os.environ.setdefault("OFFLINE_RL_CHECK_FIGURES", os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                                               "figure_lint.py"))
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
@@ -15,7 +16,7 @@ torch.set_num_threads(1)
 SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
 
 # The lessons the notebook and book tests run as notebooks (all of them), once per session (--quick, two side by side).
-NOTEBOOK_LESSONS = [0, "0b", 1, 2, 3, "3b", 4, 5, 6]
+NOTEBOOK_LESSONS = [0, "0b", 1, 2, 3, "3b", 4, 5, 6, 7]
 BOOK_MODULES = ("jupytext", "nbclient", "nbformat", "ipykernel", "markdown_it")
 
 

@@ -85,3 +85,31 @@ def test_all_of_and_verdict_of():
         claims.Verdict(claims.NOT_RESOLVED)  # a not-resolved verdict must say what its test could detect
     with pytest.raises(ValueError):
         claims.Verdict("maybe")
+
+
+def test_bound_verdict_reads_the_whole_band_against_the_limit():
+    # regrets of 2, 4, 6 % (mean 4, std 1.63): the whole band under 10
+    assert claims.bound_verdict([2.0, 4.0, 6.0], 10.0).outcome == claims.HOLDS
+    # 20, 30, 40: the whole band over 10
+    assert claims.bound_verdict([20.0, 30.0, 40.0], 10.0).outcome == claims.FAILS
+    # 0 and 20: mean 10, std 10: not resolved, and the std is the gap it could have told
+    open_ = claims.bound_verdict([0.0, 20.0], 10.0)
+    assert open_.outcome == claims.NOT_RESOLVED and abs(open_.detectable_gap - 10.0) < 1e-12
+    # above: Spearman 0.7, 0.8, 0.9 against the goal 0.6
+    assert claims.bound_verdict([0.7, 0.8, 0.9], 0.6, below=False).outcome == claims.HOLDS
+    assert claims.bound_verdict([0.1, 0.2, 0.3], 0.6, below=False).outcome == claims.FAILS
+    # an undefined statistic in one seed cannot make a claim hold
+    assert claims.bound_verdict([0.9, float("nan")], 0.6, below=False).outcome == claims.NOT_RESOLVED
+    with pytest.raises(ValueError):
+        claims.bound_verdict([], 1.0)
+
+
+def test_paired_verdict_holds_in_every_seed_fails_short_of_the_effect():
+    assert claims.paired_verdict([500, 480, 490], [400, 470, 300], effect=25).outcome == claims.HOLDS
+    # a tie: differences 0, +5, -5 (mean 0, std 4.1): a cannot be 25 ahead
+    assert claims.paired_verdict([100, 105, 95], [100, 100, 100], effect=25).outcome == claims.FAILS
+    # ahead on average but behind in one seed, with a wide spread: not resolved
+    v = claims.paired_verdict([500, 500, 100], [300, 300, 300], effect=25)
+    assert v.outcome == claims.NOT_RESOLVED and v.detectable_gap == pytest.approx(np.std([200, 200, -200]))
+    with pytest.raises(ValueError):
+        claims.paired_verdict([1, 2], [1], effect=25)

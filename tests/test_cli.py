@@ -25,7 +25,7 @@ def test_help_and_lessons_list():
     from offline_rl import course
 
     rows = {line.split()[1]: line for line in lines if line.startswith("lesson ")}
-    assert list(rows) == ["0", "0b", "1", "2", "3", "3b", "4", "5", "6"]  # every lesson, in order
+    assert list(rows) == ["0", "0b", "1", "2", "3", "3b", "4", "5", "6", "7"]  # every lesson, in order
     starts = {rows[str(lesson.number)].index(lesson.title) for lesson in course.LESSONS}
     assert starts == {head.index("title")}, starts  # one column for the titles, "0b" and "3b" included
 

@@ -9,8 +9,9 @@ import sys
 import pytest
 
 from offline_rl.algos import ALGOS
-from offline_rl.algos.config_fields import DOCS_PAGE, config_classes, docs_page, help_text
+from offline_rl.algos.config_fields import DOCS_PAGE, docs_page
 from offline_rl.cli import main
+from offline_rl.config_source import algorithm_modules, config_classes, help_text
 
 
 @pytest.mark.parametrize("algo", list(ALGOS))
@@ -38,7 +39,7 @@ def test_the_agent_s_config_is_the_class_found():
     ds = collect_dataset("CartPole-v1", episodes=2, seed=0)
     spec = DatasetSpec.from_dataset(ds)
     for algo in ("naive-dqn", "cql", "iql", "bc"):
-        agent = importlib.import_module(ALGOS[algo]).make_agent(spec, dataset=ds)
+        agent = ALGOS[algo].make_agent(spec, dataset=ds)
         assert type(agent.config).__name__ in [c.name for c in config_classes(algo)]
 
 
@@ -63,11 +64,16 @@ def test_train_algo_help_lists_fields_defaults_and_comments(capsys):
 
 
 def test_listing_the_fields_imports_no_torch():
-    code = ("import sys; from offline_rl.algos.config_fields import help_text; "
+    code = ("import sys; from offline_rl.config_source import help_text; "
             "[help_text(a) for a in ('naive-dqn', 'cql', 'iql', 'bc', 'dt')]; "
             "assert 'torch' not in sys.modules, 'torch imported'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_the_registry_read_as_text_is_the_imported_one():
+    """config_source parses offline_rl/algos/__init__.py's ALGOS: the same names, each the imported module's."""
+    assert {name: module.__name__ for name, module in ALGOS.items()} == algorithm_modules()
 
 
 def test_help_text_names_every_field_once():

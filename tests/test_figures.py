@@ -1,6 +1,6 @@
-"""What a learner needs of a figure, checked by `offline_rl.plotting.save` (OFFLINE_RL_CHECK_FIGURES=1, which
-tests/conftest.py sets, so every figure a lesson saves while the tests run is checked too), and the
-training-curves figure of `offline-rl train`."""
+"""What a learner needs of a figure, checked by tests/figure_lint.py (which `offline_rl.plotting.save` runs on
+every figure: tests/conftest.py sets OFFLINE_RL_CHECK_FIGURES to it, so every figure a lesson saves while the
+tests run is checked too), and the training-curves figure of `offline-rl train`."""
 
 import os
 import sys
@@ -8,9 +8,10 @@ import sys
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from figure_lint import check_figure
 
 from offline_rl import plotting
-from offline_rl.plotting import FigureCheckError, check_figure
+from offline_rl.plotting import FigureCheckError
 
 
 def _good(ax, n=100):
@@ -96,7 +97,7 @@ def test_save_moves_a_best_legend_off_the_data(tmp_path):
     ax.scatter(rng.uniform(0, 99, 300), rng.uniform(40, 460, 300), s=4, color="k")
     ax.set(title="t", xlabel="x", ylabel="y")
     ax.legend()  # loc="best"
-    plotting.save(fig, tmp_path / "f.png", check=True)  # raises if the legend still covered data
+    plotting.save(fig, tmp_path / "f.png", check=check_figure)  # raises if the legend still covered data
     assert (tmp_path / "f.png").stat().st_size > 5000
 
 
@@ -122,7 +123,7 @@ def test_save_turns_bar_names_that_run_into_each_other(tmp_path):
     fig, ax = plotting.new_figure(width=3.0)
     plotting.bars(ax, {f"a long method name {k}": [k, k + 1] for k in range(5)}, ylabel="return", title="t")
     assert any("overlap" in p for p in check_figure(fig))
-    plotting.save(fig, tmp_path / "bars.png", check=True)  # raises if they still overlapped
+    plotting.save(fig, tmp_path / "bars.png", check=check_figure)  # raises if they still overlapped
     assert ax.get_xticklabels()[0].get_rotation() == 30
 
 
@@ -181,7 +182,7 @@ def test_bars_stay_within_what_is_possible():
 def test_the_suite_checks_every_saved_figure(tmp_path):
     """conftest.py turns the check on, so a lesson whose figure fails makes its test fail; the file is
     still written, and the error names the problem."""
-    assert os.environ.get(plotting.CHECK_ENV) == "1"
+    assert os.path.samefile(os.environ[plotting.CHECK_ENV], os.path.join(os.path.dirname(__file__), "figure_lint.py"))
     fig, ax = plotting.new_figure()
     ax.plot([0, 1], [0, 1])
     with pytest.raises(FigureCheckError, match="has no title"):

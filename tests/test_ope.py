@@ -29,7 +29,7 @@ from offline_rl.ope import (
     tabular_policy,
     weighted_doubly_robust,
 )
-from offline_rl.ope.fqe import bootstrap_interval, logged_next_actions
+from offline_rl.ope.fqe import bootstrap_interval, logged_next_actions, td_loss_trend
 from offline_rl.ope.importance_sampling import followed_argmax, pdis_values
 from offline_rl.ope.proxies import action_log_likelihood, heldout_td_error, own_initial_q
 
@@ -147,6 +147,51 @@ def test_fqe_continuous_constant_rewards():
     policy = ContinuousPolicy(lambda obs: torch.zeros(obs.shape[0], 1), action_dim=1)
     est = fit_fqe(policy, log, FQEConfig(gamma=0.5, steps=1500, lr=3e-3, hidden=(32,), bootstrap=50), progress=False)
     assert est.value == pytest.approx(1.5, abs=0.02)
+
+
+def test_clip_target_holds_q_within_the_value_bounds(chain):
+    """A target of 1000 everywhere, far above what the chain's rewards allow (goal reward 10, upper bound
+    10 / (1 - 0.9) = 100): clipped, the tabular fit converges to the bound itself; unclipped, it runs past it."""
+    _, log = chain
+    upper = log.value_bounds(GAMMA)["upper"]
+    pi = tabular_policy(torch.tensor(POLICIES["stochastic"]))
+
+    def too_high(rewards, **_):
+        return torch.full_like(rewards, 1000.0)
+
+    config = dict(TABULAR_FQE, batch_size=len(log), bootstrap=0, lr=0.2, steps=2000)  # Adam moves ~lr per step
+    clipped = fit_fqe(pi, log, FQEConfig(**config, clip_target=True), progress=False, target_fn=too_high)
+    free = fit_fqe(pi, log, FQEConfig(**config), progress=False, target_fn=too_high)
+    np.testing.assert_allclose(clipped.initial_values, upper, atol=0.01)
+    assert upper == pytest.approx(100.0) and free.initial_values.min() > upper + 10.0
+
+
+def test_reward_scale_layer_norm_and_grad_clip_keep_the_fixed_point(chain):
+    """Q = net / reward_scale is the same Q^pi in the log's units (and its TD loss is reported in them); layer norm
+    and gradient clipping change the fit's path, not its fixed point: each still matches exact evaluation."""
+    env, log = chain
+    exact = exact_values(env, POLICIES["stochastic"], GAMMA)[log.observations[log.episode_starts].argmax(-1).numpy()]
+    pi = tabular_policy(torch.tensor(POLICIES["stochastic"]))
+    base = dict(TABULAR_FQE, batch_size=len(log), bootstrap=0)
+    scaled = fit_fqe(pi, log, FQEConfig(**{**base, "lr": 0.005}, reward_scale=0.1), progress=False)
+    np.testing.assert_allclose(scaled.initial_values, exact, atol=1e-3)
+    assert scaled.q_function.reward_scale == 0.1 and scaled.final_td_loss < 1e-5
+    clipped = fit_fqe(pi, log, FQEConfig(**{**base, "steps": 1600}, max_grad_norm=0.5), progress=False)
+    np.testing.assert_allclose(clipped.initial_values, exact, atol=0.01)
+    normed = fit_fqe(pi, log, FQEConfig(gamma=GAMMA, steps=3000, lr=3e-3, target_tau=0.2, hidden=(32,),
+                                        batch_size=len(log), bootstrap=0, layer_norm=True), progress=False)
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in normed.q_function.net)
+    np.testing.assert_allclose(normed.initial_values, exact, atol=0.05)
+
+
+def test_td_loss_trend():
+    flat = [(i, 2.0) for i in range(40)]
+    rising = [(i, 1.0 + i) for i in range(40)]
+    assert td_loss_trend(flat) == pytest.approx(1.0)
+    assert td_loss_trend(rising) == pytest.approx(np.mean([36.0, 37, 38, 39, 40]) / np.mean([31.0, 32, 33, 34, 35]))
+    assert math.isnan(td_loss_trend(flat[:3]))
+    with pytest.raises(ValueError, match="last must be in"):
+        td_loss_trend(flat, last=0.0)
 
 
 # ---------------------------------------------------------------------- importance sampling
@@ -311,6 +356,12 @@ def test_clear_errors_for_bad_input(chain):
         FQEConfig(gamma=1.0)
     with pytest.raises(ValueError, match="FQEConfig.target_tau"):
         FQEConfig(target_tau=0.0)
+    with pytest.raises(ValueError, match="FQEConfig.reward_scale"):
+        FQEConfig(reward_scale=0.0)
+    with pytest.raises(ValueError, match="FQEConfig.max_grad_norm"):
+        FQEConfig(max_grad_norm=-1.0)
+    with pytest.raises(ValueError, match="FQEConfig.clip_target"):
+        FQEConfig(clip_target="yes")
 
 
 def test_collector_probabilities_need_a_known_collector():

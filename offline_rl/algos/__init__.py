@@ -5,21 +5,25 @@ Each module provides
                **overrides) -> agent     (see offline_rl.training for what an agent is)
 and optionally `PRESETS: dict[str, dict]` and `make_sampler(dataset, agent, seed)` (default: an
 EpochSampler over transitions with the agent's `config.batch_size`).
+
+`offline-rl train ALGO --help` reads `ALGOS` below as text (offline_rl.config_source), without importing torch:
+keep it a dict literal of `"name": module`, each module imported at the top of this file.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import importlib
 from types import ModuleType
-from typing import Any
 
-ALGOS: dict[str, str] = {
-    "naive-dqn": "offline_rl.algos.naive_dqn",
-    "cql": "offline_rl.algos.cql",
-    "iql": "offline_rl.algos.iql",
-    "bc": "offline_rl.algos.bc",
-    "dt": "offline_rl.algos.decision_transformer",
+from offline_rl.algos import bc, cql, decision_transformer, iql, naive_dqn
+from offline_rl.algos.config import make_config
+from offline_rl.data import EpochSampler
+
+ALGOS: dict[str, ModuleType] = {
+    "naive-dqn": naive_dqn,
+    "cql": cql,
+    "iql": iql,
+    "bc": bc,
+    "dt": decision_transformer,
 }
 
 
@@ -29,9 +33,10 @@ def available() -> list[str]:
 
 
 def get_algo(name: str) -> ModuleType:
+    """The module of algorithm `name` (ValueError naming the available ones for an unknown name)."""
     if name not in ALGOS:
         raise ValueError(f"unknown algorithm '{name}'; available: {', '.join(available())}")
-    return importlib.import_module(ALGOS[name])
+    return ALGOS[name]
 
 
 def sampler_for(algo: ModuleType, dataset, agent, seed: int = 0):
@@ -39,22 +44,7 @@ def sampler_for(algo: ModuleType, dataset, agent, seed: int = 0):
     else an EpochSampler over the transitions (every transition once per epoch) with the agent's batch size."""
     if hasattr(algo, "make_sampler"):
         return algo.make_sampler(dataset, agent, seed)
-    from offline_rl.data import EpochSampler
-
     return EpochSampler(dataset, agent.config.batch_size, seed=seed)
 
 
-def make_config(cls, preset: str | None, presets: dict[str, dict], overrides: dict[str, Any],
-                name: str = "", base: dict[str, Any] | None = None):
-    """`cls(**base, **presets[preset], **overrides)` (defaults < preset < overrides), with a clear error
-    for an unknown preset or field. JSON lists (how `offline-rl evaluate` reads tuples back) become tuples.
-    """
-    name = name or cls.__name__
-    if preset is not None and preset not in presets:
-        raise ValueError(f"unknown {name} preset '{preset}'; presets: {', '.join(presets) or 'none'}")
-    fields = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"unknown {name} config field(s) {', '.join(unknown)}; fields: {', '.join(sorted(fields))}")
-    kwargs = {**(base or {}), **(presets.get(preset, {}) if preset else {}), **overrides}
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()})
+__all__ = ["ALGOS", "available", "get_algo", "make_config", "sampler_for"]

@@ -36,7 +36,7 @@ from typing import Any, Sequence
 import torch
 import torch.nn.functional as F
 
-from offline_rl.algos import make_config
+from offline_rl.algos.config import make_config
 from offline_rl.algos.protocol import action_bound, agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset, check_top_fraction
 from offline_rl.evaluation import TorchPolicy

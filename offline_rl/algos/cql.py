@@ -25,7 +25,7 @@ from typing import Any
 
 import torch
 
-from offline_rl.algos import make_config
+from offline_rl.algos.config import make_config
 from offline_rl.algos.naive_dqn import NaiveDQN, NaiveDQNConfig, q_metrics
 from offline_rl.data import Batch, DatasetSpec
 

@@ -47,7 +47,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from offline_rl.algos import make_config
+from offline_rl.algos.config import make_config
 from offline_rl.algos.protocol import action_bound, agent_state, load_agent_state, total_loss
 from offline_rl.data import DatasetSpec, OfflineDataset
 from offline_rl.networks import ObsNormalizer, make_adam

@@ -13,24 +13,19 @@ from the dataset's action space; the losses they share are in offline_rl.algos.i
 
 from __future__ import annotations
 
+from offline_rl.algos import iql_continuous, iql_discrete
+from offline_rl.data import EpochSampler
+
 
 def make_agent(spec, device="cpu", preset: str | None = None, dataset=None, **overrides):
     """The discrete or continuous IQL agent, chosen from the dataset's action space."""
-    if spec.discrete:
-        from offline_rl.algos.iql_discrete import make_agent as make
-    else:
-        from offline_rl.algos.iql_continuous import make_agent as make
-    return make(spec, device=device, preset=preset, dataset=dataset, **overrides)
+    module = iql_discrete if spec.discrete else iql_continuous
+    return module.make_agent(spec, device=device, preset=preset, dataset=dataset, **overrides)
 
 
 def make_sampler(dataset, agent, seed: int = 0):
     """The sampler of the chosen agent: its module's `make_sampler` if it has one, else an EpochSampler."""
-    import importlib
-
-    from offline_rl.data import EpochSampler
-
-    mod = importlib.import_module("offline_rl.algos.iql_discrete" if dataset.discrete
-                                  else "offline_rl.algos.iql_continuous")
-    if hasattr(mod, "make_sampler"):
-        return mod.make_sampler(dataset, agent, seed)
+    module = iql_discrete if dataset.discrete else iql_continuous
+    if hasattr(module, "make_sampler"):
+        return module.make_sampler(dataset, agent, seed)
     return EpochSampler(dataset, agent.config.batch_size, seed=seed)

@@ -37,7 +37,7 @@ from typing import Any, Sequence
 import torch
 import torch.nn as nn
 
-from offline_rl.algos import make_config
+from offline_rl.algos.config import make_config
 from offline_rl.algos.iql_losses import EXP_ADV_MAX, advantage_weights, expectile_loss
 from offline_rl.algos.protocol import agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset

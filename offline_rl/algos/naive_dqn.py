@@ -27,7 +27,7 @@ from typing import Any, Sequence
 
 import torch
 
-from offline_rl.algos import make_config
+from offline_rl.algos.config import make_config
 from offline_rl.algos.protocol import agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec
 from offline_rl.evaluation import TorchPolicy

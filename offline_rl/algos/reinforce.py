@@ -30,6 +30,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from offline_rl.checkpoints import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from offline_rl.evaluation import EvalResult, TorchPolicy, evaluate
 from offline_rl.networks import CategoricalActor, mlp
 from offline_rl.utils import get_device, seed_everything
@@ -207,8 +208,6 @@ def train_expert(config: ReinforceConfig | None = None, device: str | torch.devi
 
 
 def save_expert(result: ReinforceResult, path: str | Path) -> None:
-    from offline_rl.training import CHECKPOINT_FORMAT, save_checkpoint
-
     save_checkpoint(path, {"format": CHECKPOINT_FORMAT, "actor": result.actor.state_dict(),
                            "config": dataclasses.asdict(result.config), "iterations": result.iterations,
                            "seconds": result.seconds, "env_steps": result.env_steps,
@@ -216,8 +215,6 @@ def save_expert(result: ReinforceResult, path: str | Path) -> None:
 
 
 def load_expert(path: str | Path, device: str | torch.device = "cpu") -> ReinforceResult:
-    from offline_rl.training import load_checkpoint
-
     p = load_checkpoint(path, map_location=device)
     cfg = p["config"]
     cfg["hidden"] = tuple(cfg["hidden"])

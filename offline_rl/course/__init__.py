@@ -97,6 +97,8 @@ LESSONS = [
            record="lesson5_full_summary.json"),
     Lesson(6, "06_which_method.py", "Which method when: BC, %BC, naive DQN, CQL, IQL and DT on the same data",
            own_options=True, record="lesson6_full_summary.json"),
+    Lesson(7, "07_choosing_without_env.py", "Choosing without the environment: off-policy evaluation, scored",
+           own_options=True, record="lesson7_full_summary.json"),
 ]
 
 EXERCISES = [

@@ -187,6 +187,51 @@ def gap_verdict(a_mean: float, a_std: float, b_mean: float, b_std: float, effect
     return Verdict(NOT_RESOLVED, detectable_gap=spread)
 
 
+def paired_verdict(a: Sequence[float], b: Sequence[float], effect: float) -> Verdict:
+    """The verdict on "a beats b" with paired seeds (seed k of both trained on the same data, evaluated on the same
+    episodes), from the per-seed differences d_k = a_k - b_k:
+
+    - it holds when a is higher in every seed (d_k > 0 for every k: the course's CartPole rule);
+    - it fails when a cannot be `effect` ahead even at the edge of the differences' spread,
+      mean(d) + std(d) < effect;
+    - otherwise it is not resolved, and the smallest gap the seeds could have detected is
+      max(std(d), effect - mean(d)): a true lead that large would have put every seed ahead or shown beyond it.
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape or a.size == 0:
+        raise ValueError(f"a paired verdict needs results for the same seeds, got {a.shape} and {b.shape}")
+    if effect <= 0:
+        raise ValueError(f"the effect that matters must be positive, got {effect}")
+    d = a - b
+    if bool((d > 0).all()):
+        return Verdict(HOLDS)
+    m, s = float(d.mean()), float(d.std())
+    if m + s < effect:
+        return Verdict(FAILS)
+    return Verdict(NOT_RESOLVED, detectable_gap=max(s, effect - m))
+
+
+def bound_verdict(values: Sequence[float], limit: float, below: bool = True) -> Verdict:
+    """The verdict on "the mean of `values` (one per seed) is below `limit`" (above it with `below=False`).
+
+    With m and s the mean and std over seeds: it holds when the whole band [m - s, m + s] is on the claimed side
+    of the limit, fails when the whole band is on the other side, and is otherwise not resolved, with s, the
+    smallest distance from the limit that the seeds' spread could have resolved. NaN values (a seed where the
+    statistic is undefined) make it not resolved, with an infinite detectable gap."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0:
+        raise ValueError("bound_verdict needs at least one value")
+    if not np.isfinite(v).all():
+        return Verdict(NOT_RESOLVED, detectable_gap=math.inf)
+    m, s = float(v.mean()), float(v.std())
+    side = (limit - m) if below else (m - limit)  # > 0: the mean is on the claimed side
+    if side - s > 0:
+        return Verdict(HOLDS)
+    if side + s < 0:
+        return Verdict(FAILS)
+    return Verdict(NOT_RESOLVED, detectable_gap=s)
+
+
 def all_of(verdicts: Sequence[Verdict]) -> Verdict:
     """Several verdicts that must all hold: fails if one fails, holds if all hold, else not resolved (with the
     largest detectable gap among the unresolved ones)."""

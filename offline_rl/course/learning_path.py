@@ -46,12 +46,16 @@ SHOWS = {
          "datasets; IQL's beta and tau",
     "6": "which method when: BC, %BC, naive DQN, CQL, IQL and the DT on the same data, along a budget curve",
     "ex4": "write fitted Q evaluation's target: the value of a policy, estimated from a log another policy collected",
+    "7": "choosing without the environment: FQE, importance sampling and the proxies a learner tries first, each "
+         "scored against the true returns of lesson 6's 225 policies",
 }
 # What a step needs beyond `pip install -e .` (the notebook and book extras only for those ways of reading).
 NEEDS = {
     "5": "the pen data: without `--minari-path DIR` the lesson builds two local stand-in sets once, about 20 CPU s "
          "(docs/training.md; timed here with them already built)",
     "6": "the pen rows are read from `bench/results/pen_datasets.json` (in the repository)",
+    "7": "lesson 6's runs (its folder results/lesson_06/runs): the full time is the one after lesson 6; without "
+         "them the lesson trains them first, lesson 6's time without the DT",
 }
 
 

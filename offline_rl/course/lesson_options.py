@@ -65,8 +65,24 @@ def which_method_options(pen_from: str = "auto") -> argparse.ArgumentParser:
     return extra
 
 
+def choosing_options(runs_from: str = "auto", pen_from: str = "auto") -> argparse.ArgumentParser:
+    """Lesson 7's own options (`runs_from`, `pen_from`: their defaults, the lesson's first cell)."""
+    extra = argparse.ArgumentParser(add_help=False)
+    extra.add_argument("--runs-from", default=runs_from, metavar="DIR",
+                       help="the folder of lesson 6's runs whose policies are the candidates: 'auto' (results/"
+                            "lesson_06/runs, with --quick results/lesson_06_quick/runs, when it exists, else "
+                            "OUT/runs), or a folder; runs missing there are trained into it")
+    extra.add_argument("--pen-from", default=pen_from,
+                       help="the pen selection record: 'auto' (bench/results/select_pen.json when it exists and the "
+                            "run is not --quick), a file, or 'none'")
+    extra.add_argument("--workers", type=int_at_least(1), default=None,
+                       help="processes for the runs and the logs (default: every core)")
+    return extra
+
+
 # The lessons with options of their own, by lesson number (as text): the function that declares them.
-OWN_OPTIONS: dict[str, Callable[[], argparse.ArgumentParser]] = {"5": pen_options, "6": which_method_options}
+OWN_OPTIONS: dict[str, Callable[[], argparse.ArgumentParser]] = {"5": pen_options, "6": which_method_options,
+                                                                  "7": choosing_options}
 
 
 def own_options_help(number: int | str, prog: str) -> str:
@@ -81,5 +97,5 @@ def own_options_help(number: int | str, prog: str) -> str:
     return shown.format_help()
 
 
-__all__ = ["OWN_OPTIONS", "add_common_options", "own_options_help", "pen_options",
+__all__ = ["OWN_OPTIONS", "add_common_options", "choosing_options", "own_options_help", "pen_options",
            "which_method_options"]

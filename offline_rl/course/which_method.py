@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from offline_rl import algos
+from offline_rl.checkpoints import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from offline_rl.collect import collect
 from offline_rl.course import REPO_ROOT, cartpole, markdown_table
 from offline_rl.course.claims import mean_pm_std
@@ -79,6 +80,9 @@ METHOD_SETTINGS: dict[str, dict[str, Any]] = {
     **{m: {"target_tau": TARGET_TAU} for m in VALUE_BASED},
 }
 EVAL_SEED = 70_000
+# The gap in CartPole return a claim counts (5% of the largest return, 500): "A beats B" fails when A cannot be this
+# far ahead even at the edge of the seeds' spread (`claims.paired_verdict`).
+RETURN_EFFECT = 25.0
 
 
 @dataclass(frozen=True)
@@ -160,9 +164,49 @@ def data_facts(ds: OfflineDataset) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------- one run
+def policy_path(cache_dir: str | Path, method: str, dataset: str, seed: int, step: int) -> Path:
+    """Where `run_job` keeps the networks of a run at one budget of its curve (lesson 7 reads them back)."""
+    return Path(cache_dir) / f"{method}_{dataset}_seed{seed}" / f"step{int(step)}.pt"
+
+
+def save_policy(path: Path, agent: Any) -> None:
+    """The agent's networks (no optimizer state, no target copies: what acting and the agent's own Q need)."""
+    nets = {name: sd for name, sd in agent.state_dict()["nets"].items() if sd is not None and name != "q_target"}
+    save_checkpoint(path, {"format": CHECKPOINT_FORMAT, "kind": "policy", "nets": nets})
+
+
+def load_policy(path: str | Path, method: str, dataset: str, seed: int, quick: bool = False,
+                device: str = "cpu", batch_size: int | None = None) -> Any:
+    """The agent `run_job(method, dataset, seed, ...)` trained, as it was at the budget `path` holds: built as
+    run_job builds it (same data, same settings), then given the saved networks."""
+    payload = load_checkpoint(path, map_location=device)
+    if payload.get("kind") != "policy":
+        raise ValueError(f"{path} is not a policy written by which_method.save_policy")
+    agent = build_agent(method, dataset, seed, quick=quick, device=device, batch_size=batch_size)
+    for name, state in payload["nets"].items():
+        getattr(agent, name).load_state_dict(state)
+    return agent
+
+
+def build_agent(method: str, dataset: str, seed: int, quick: bool = False, device: str = "cpu",
+                batch_size: int | None = None, settings: dict[str, Any] | None = None) -> Any:
+    """The untrained agent of `run_job(method, dataset, seed, ...)`: its algorithm's `make_agent` with its defaults
+    and this lesson's settings (`METHOD_SETTINGS`, the DT's model), built after `seed_everything(seed)`."""
+    seed_everything(seed)
+    ds = make_dataset(dataset, seed, device=device)
+    spec = DatasetSpec.from_dataset(ds)
+    module = algos.get_algo(METHODS[method][0])
+    if method == "dt":
+        fields = dict(DT_QUICK_SETTINGS if quick else DT_SETTINGS)
+    else:
+        fields = {**METHOD_SETTINGS.get(method, {}), **({} if batch_size is None else {"batch_size": int(batch_size)})}
+    return module.make_agent(spec, device=device, dataset=ds, **{**fields, **(settings or {})})
+
+
 def run_job(method: str, dataset: str, seed: int, budgets: Sequence[int], eval_episodes: int,
             quick: bool = False, device: str = "cpu", batch_size: int | None = None,
-            cache_dir: str | None = None, settings: dict[str, Any] | None = None) -> dict[str, Any]:
+            cache_dir: str | None = None, settings: dict[str, Any] | None = None,
+            keep_policies: bool = False) -> dict[str, Any]:
     """Train `method` on `dataset` (collected with `seed`) up to the largest of `budgets`, evaluating it at
     every one of them; a plain, picklable result.
 
@@ -175,7 +219,9 @@ def run_job(method: str, dataset: str, seed: int, budgets: Sequence[int], eval_e
     streams, so the return at budget b is the return of a run trained for b steps (tests/test_lesson6.py checks
     it). The evaluation episodes depend on (dataset, seed) only: the same for every method and budget. With
     `cache_dir`, the result is written there as JSON and a later call with the same arguments reads it back
-    instead of training again (an interrupted lesson resumes).
+    instead of training again (an interrupted lesson resumes); with `keep_policies` too, the networks at every
+    budget are kept beside it (`policy_path`; lesson 7 evaluates them offline), and a result whose policies are
+    missing is trained again.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
@@ -187,26 +233,25 @@ def run_job(method: str, dataset: str, seed: int, budgets: Sequence[int], eval_e
            **({"settings": settings} if settings else {}),
            **({"method_settings": METHOD_SETTINGS[method]} if method in METHOD_SETTINGS else {}),
            **({"dt_settings": DT_QUICK_SETTINGS if quick else DT_SETTINGS} if method == "dt" else {})}
+    if keep_policies and not cache_dir:
+        raise ValueError("keep_policies needs a cache_dir to keep them in")
     cache = Path(cache_dir) / f"{method}_{dataset}_seed{seed}.json" if cache_dir else None
-    if cache is not None and cache.is_file():
+    kept = [policy_path(cache_dir, method, dataset, seed, b) for b in budgets] if keep_policies else []
+    if cache is not None and cache.is_file() and all(p.is_file() for p in kept):
         saved = read_json(cache)
         if saved.get("job") == job:
             return {**saved["result"], "reused": True}
     configure_threads()
-    seed_everything(seed)
+    agent = build_agent(method, dataset, seed, quick=quick, device=device, batch_size=batch_size, settings=settings)
     ds = make_dataset(dataset, seed, device=device)
     spec = DatasetSpec.from_dataset(ds)
-    module = algos.get_algo(METHODS[method][0])
-    if method == "dt":
-        fields = dict(DT_QUICK_SETTINGS if quick else DT_SETTINGS)
-    else:
-        fields = {**METHOD_SETTINGS.get(method, {}), **({} if batch_size is None else {"batch_size": int(batch_size)})}
-    agent = module.make_agent(spec, device=device, dataset=ds, **{**fields, **(settings or {})})
-    sampler = algos.sampler_for(module, ds.to(agent.device), agent, seed)
+    sampler = algos.sampler_for(algos.get_algo(METHODS[method][0]), ds.to(agent.device), agent, seed)
     eval_at = {"steps": [], "final_return": [], "returns": [], "eval_seconds": []}
 
     def evaluate_at_budget(step: int, _means: dict[str, float]) -> None:
         if step in budgets:
+            if keep_policies:
+                save_policy(policy_path(cache_dir, method, dataset, seed, step), agent)
             ev = evaluate(agent.policy(), spec.make_env, episodes=eval_episodes, num_envs=min(eval_episodes, 10),
                           seed=EVAL_SEED + 1000 * seed + list(DATASETS).index(dataset))
             for k, v in (("steps", step), ("final_return", ev.mean), ("returns", ev.returns.tolist()),

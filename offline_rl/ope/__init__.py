@@ -2,6 +2,7 @@
 
 - `policy`: what an estimator asks of the evaluated policy (`TargetPolicy`), and `policy_from_agent`.
 - `fqe`: fitted Q evaluation, `fit_fqe` (the estimate at the log's initial states, a bootstrap interval).
+- `stacked_fqe`: `fit_fqe_stacked`, FQE of K policies at once (K stacked copies of fit_fqe's network).
 - `importance_sampling`: per-decision weighted importance sampling, behaviour probabilities known or fitted.
 - `doubly_robust`: the weighted doubly robust estimate (FQE's Q as the control variate).
 - `proxies`: the signals a learner tries first (the agent's own Q, held-out TD error, log-likelihood).
@@ -25,8 +26,10 @@ from offline_rl.ope.policy import (
            tabular_policy,
 )
 from offline_rl.ope.proxies import action_log_likelihood, heldout_td_error, own_initial_q
+from offline_rl.ope.stacked_fqe import fit_fqe_stacked
 
 __all__ = ["ContinuousPolicy", "DREstimate", "DiscretePolicy", "FQEConfig", "FQEEstimate", "FittedQ", "ISEstimate",
            "TargetPolicy", "action_log_likelihood", "bootstrap_interval", "collector_behaviour_probs", "fit_fqe",
-           "fitted_behaviour_probs", "fqe_target", "greedy_probs", "heldout_td_error", "own_initial_q",
-           "per_decision_wis", "policy_from_agent", "softened_probs", "tabular_policy", "weighted_doubly_robust"]
+           "fit_fqe_stacked", "fitted_behaviour_probs", "fqe_target", "greedy_probs", "heldout_td_error",
+           "own_initial_q", "per_decision_wis", "policy_from_agent", "softened_probs", "tabular_policy",
+           "weighted_doubly_robust"]

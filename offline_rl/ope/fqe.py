@@ -62,6 +62,15 @@ class FQEConfig:
     its estimate is right (39.5 against the log's 38.4), while for the heuristic, a policy that leaves the log's
     states, the TD loss keeps climbing (47 -> 65 over the last 2000 of 6000 steps; to ~180 at the lessons' tau 0.1
     with (256, 256) and lr 3e-4). Watch `td_loss_curve`: a TD loss that keeps rising is FQE extrapolating.
+
+    Options for logs where the defaults diverge (all off by default, so CartPole's fits are unchanged; measured on
+    the pen's switch-v0 log, three trained policies, bench/results/fqe_pen_stability.json):
+    `layer_norm` normalises every hidden layer of Q, which bounds how far its output can extrapolate to actions
+    the log never took (the last layer's input has a fixed norm): with it the pen's fits stay within the value
+    bounds (TD loss ~3e3 instead of up to 1e12), and at 20000 steps their TD loss settles (`PEN_FQE`).
+    `clip_target` clips y to the values the rewards allow (`OfflineDataset.value_bounds`); alone it pins the
+    estimates at the upper bound (5717 and 6082 of 6098) instead of fixing the fit. `reward_scale` (Q = net /
+    reward_scale) and `max_grad_norm` change the optimisation's scale; reward_scale 0.01 diverged faster.
     """
 
     gamma: float = 0.99
@@ -75,6 +84,10 @@ class FQEConfig:
     seed: int = 0
     device: str = "cpu"
     log_every: int = 100  # steps between syncs with the host: the bar's TD loss, the loss curve
+    layer_norm: bool = False  # LayerNorm after every hidden Linear of Q (before its ReLU)
+    clip_target: bool = False  # y clipped to [lower, upper] of the log's `value_bounds(gamma)`
+    reward_scale: float = 1.0  # Q = net(s, a) / reward_scale: the net fits values of rewards times reward_scale
+    max_grad_norm: float | None = None  # clip the gradient's global norm to this (None: no clipping)
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -84,10 +97,23 @@ class FQEConfig:
                   ("lr", self.lr > 0 and math.isfinite(self.lr), "a number > 0, e.g. 3e-4"),
                   ("target_tau", 0.0 < self.target_tau <= 1.0, "a number in (0, 1], e.g. 0.1 (1: no averaging)"),
                   ("bootstrap", isinstance(self.bootstrap, int) and self.bootstrap >= 0, "a whole number >= 0"),
-                  ("log_every", isinstance(self.log_every, int) and self.log_every >= 1, "a whole number >= 1")]
+                  ("log_every", isinstance(self.log_every, int) and self.log_every >= 1, "a whole number >= 1"),
+                  ("layer_norm", isinstance(self.layer_norm, bool), "True or False"),
+                  ("clip_target", isinstance(self.clip_target, bool), "True or False"),
+                  ("reward_scale", self.reward_scale > 0 and math.isfinite(self.reward_scale),
+                   "a number > 0, e.g. 0.01 (1: the log's own units)"),
+                  ("max_grad_norm", self.max_grad_norm is None or (
+                      self.max_grad_norm > 0 and math.isfinite(self.max_grad_norm)), "a number > 0, or None")]
         for name, ok, what in checks:
             if not ok:
                 raise ValueError(f"FQEConfig.{name} must be {what}; got {getattr(self, name)!r}")
+
+
+# FQE on continuous control with long horizons (the Adroit pen: 45-dim observations, 24-dim actions, rewards up to
+# 61, gamma 0.99, time-outs bootstrapped): layer norm in Q, and 20000 steps, 10 of the target's time constants.
+# Measured on switch-v0 (bench/results/fqe_pen_stability.json): every fit's TD loss settles (last-quarter trend
+# 1.00-1.04) within the value bounds; at the CartPole defaults two of three estimates left them (-77228, -11043).
+PEN_FQE = FQEConfig(layer_norm=True, steps=20_000)
 
 
 class FittedQ(nn.Module):
@@ -95,21 +121,24 @@ class FittedQ(nn.Module):
     (continuous), on normalised observations. Takes RAW observations, as the policy does."""
 
     def __init__(self, obs_dim: int, discrete: bool, n_actions: int | None, action_dim: int,
-                 hidden: Sequence[int], normalizer: ObsNormalizer):
+                 hidden: Sequence[int], normalizer: ObsNormalizer, layer_norm: bool = False,
+                 reward_scale: float = 1.0):
         super().__init__()
         self.discrete = discrete
         self.normalizer = normalizer
-        self.net = mlp(obs_dim, n_actions, hidden) if discrete else mlp(obs_dim + action_dim, 1, hidden)
+        self.reward_scale = float(reward_scale)  # Q = net / reward_scale: the net's outputs are in scaled units
+        in_dim, out_dim = (obs_dim, n_actions) if discrete else (obs_dim + action_dim, 1)
+        self.net = mlp(in_dim, out_dim, hidden, layer_norm=layer_norm)
 
     def q_all(self, obs: torch.Tensor) -> torch.Tensor:
         """Q(s, .) of shape (B, A) (discrete only)."""
-        return self.net(self.normalizer(obs))
+        return self.net(self.normalizer(obs)) / self.reward_scale
 
     def q(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Q(s, a) of shape (B,): at the given actions ((B,) long, or (B, act_dim) float)."""
         if self.discrete:
             return self.q_all(obs).gather(1, actions.long().view(-1, 1)).squeeze(1)
-        return self.net(torch.cat([self.normalizer(obs), actions], -1)).squeeze(-1)
+        return self.net(torch.cat([self.normalizer(obs), actions], -1)).squeeze(-1) / self.reward_scale
 
     def value(self, obs: torch.Tensor, pi: torch.Tensor) -> torch.Tensor:
         """V^pi(s) of shape (B,): sum_a pi(a | s) Q(s, a) given pi's (B, A) probabilities, or Q(s, pi(s)) given
@@ -132,6 +161,7 @@ class FQEEstimate:
     gamma: float = 0.99
     td_loss_curve: list[tuple[int, float]] = field(default_factory=list)  # (step, mean TD loss of its window)
     q_function: FittedQ | None = None  # the fitted Q^pi (for doubly robust estimates and diagnostics)
+    diverged_at: int | None = None  # fit_fqe_stacked: the step whose TD loss was non-finite (value is then NaN)
 
     def summary(self) -> dict[str, Any]:
         """The numbers, as JSON-ready values (no arrays of the episodes, no network)."""
@@ -213,10 +243,12 @@ def fit_fqe(policy: Any, dataset: OfflineDataset, config: FQEConfig | None = Non
         torch.manual_seed(c.seed)  # the networks' initialisation, without touching the caller's random state
         mean, std = data.obs_stats()
         normalizer = ObsNormalizer(mean, std, enabled=c.normalize_obs)
-        q = FittedQ(data.obs_dim, data.discrete, data.n_actions, data.action_dim, c.hidden, normalizer).to(device)
+        q = FittedQ(data.obs_dim, data.discrete, data.n_actions, data.action_dim, c.hidden, normalizer,
+                    layer_norm=c.layer_norm, reward_scale=c.reward_scale).to(device)
     q_target = copy.deepcopy(q).requires_grad_(False)
     optimizer = make_adam(q.net.parameters(), c.lr)
     sampler = EpochSampler(data, c.batch_size, seed=c.seed)
+    bounds = data.value_bounds(c.gamma) if c.clip_target else None  # no return lies outside them
     curve: list[tuple[int, float]] = []
     window: list[torch.Tensor] = []
     bar = progress_bar(total=c.steps, desc="FQE", dynamic_ncols=True, mininterval=1.0) if progress else None
@@ -234,12 +266,17 @@ def fit_fqe(policy: Any, dataset: OfflineDataset, config: FQEConfig | None = Non
                     y = target_fn(q_next_online=q.q_all(next_obs), q_next_target=q_target.q_all(next_obs),
                                   next_policy_probs=next_pi[idx], next_logged_actions=next_logged[idx],
                                   rewards=rewards, terminations=terminations, gamma=c.gamma)
-            loss = (q.q(obs, data.actions[idx]) - y).pow(2).mean()
+                if bounds is not None:  # y = clip(y, lower, upper): a target no return allows is extrapolation
+                    y = y.clamp(bounds["lower"], bounds["upper"])
+            # The loss in the net's units, (net - reward_scale y)^2: with reward_scale 1 the TD loss itself.
+            loss = (q.q(obs, data.actions[idx]) - y).mul(c.reward_scale).pow(2).mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            if c.max_grad_norm is not None:
+                torch.nn.utils.clip_grad_norm_(q.net.parameters(), c.max_grad_norm)
             optimizer.step()
             polyak_update(q_target, q, c.target_tau)
-            window.append(loss.detach())
+            window.append(loss.detach() / c.reward_scale ** 2)  # the TD loss in the log's units
             if step % c.log_every == 0 or step == c.steps:
                 mean_loss = float(torch.stack(window).mean())  # one sync per window
                 window = []
@@ -261,6 +298,20 @@ def fit_fqe(policy: Any, dataset: OfflineDataset, config: FQEConfig | None = Non
                        td_loss_curve=curve, q_function=q.eval())
 
 
+def td_loss_trend(curve: Sequence[tuple[int, float]], last: float = 0.25) -> float:
+    """How the TD loss moved over the last `last` of a fit: the mean of the loss windows in the second half of
+    that stretch divided by the mean in its first half (> 1: still rising, FQE extrapolating; about 1: settled).
+    NaN when the curve has fewer than two windows there."""
+    if not 0.0 < last <= 1.0:
+        raise ValueError(f"td_loss_trend: last must be in (0, 1], got {last}")
+    losses = np.asarray([loss for _, loss in curve], dtype=np.float64)
+    tail = losses[len(losses) - max(int(round(last * len(losses))), 0):] if len(losses) else losses
+    if len(tail) < 2:
+        return math.nan
+    half = len(tail) // 2
+    return float(tail[half:].mean() / tail[:half].mean())
+
+
 def bootstrap_interval(values: np.ndarray, resamples: int, seed: int = 0, level: float = 0.95
                        ) -> tuple[float, float]:
     """The percentile bootstrap interval of the mean of `values` (one per episode): resample them with
@@ -275,5 +326,5 @@ def bootstrap_interval(values: np.ndarray, resamples: int, seed: int = 0, level:
     return float(low), float(high)
 
 
-__all__ = ["FQEConfig", "FQEEstimate", "FittedQ", "bootstrap_interval", "check_log", "fit_fqe", "fqe_target",
-           "logged_next_actions", "policy_outputs"]
+__all__ = ["PEN_FQE", "FQEConfig", "FQEEstimate", "FittedQ", "bootstrap_interval", "check_log", "fit_fqe", "fqe_target",
+           "logged_next_actions", "policy_outputs", "td_loss_trend"]

@@ -1,0 +1,204 @@
+# %% [markdown]
+# # Lesson 7 — Choosing without the environment: off-policy evaluation, scored against the truth
+#
+# Every verdict so far came from rolling policies out in the simulator: lesson 6 picked its methods, and its
+# budgets, by their online returns. A learner's own log comes with no simulator. Offline RL exists for the
+# case where no policy may be tried before it is chosen ("improve the policy offline, evaluate it carefully,
+# and only then let it near real users"), so the choice itself (which method, which budget, which
+# hyper-parameter) has to be made from the log. This lesson measures how well that works.
+#
+# **The candidates** are lesson 6's CartPole policies: BC, %BC, naive DQN, CQL and IQL on its three datasets
+# (default, weak, few_expert), 3 seeds each, at every budget of their curves (250 to 4000 steps): 5 methods x
+# 5 budgets = 25 candidates per log, 225 in all. Lesson 6 keeps their networks (`OUT/runs/`); this lesson reads
+# them, and trains the same runs when they are not there. The Decision Transformer is not a candidate: every
+# estimator here evaluates a policy $\pi(a \mid s)$ of the observation, and the DT acts on the episode so far.
+#
+# **The truth**: each candidate's return in lesson 6's online evaluation (20 episodes). The estimators never see
+# it; it is read only to score them. It has noise of its own (20 episodes of returns between 9 and 500).
+#
+# **The estimators**, each computed from the log a candidate trained on (`offline_rl.ope`):
+# - **FQE**, fitted Q evaluation (exercise 4): regress $Q^\pi$ on the log with the target
+#   $y = r + \gamma (1 - d) \sum_{a'} \pi(a' \mid s') Q'(s', a')$, the next action from the evaluated policy,
+#   its own target network, no max; the estimate is the mean of $V^\pi(s_0)$ over the log's initial states.
+#   All 25 candidates of a log are fitted at once, as one stacked network (`fit_fqe_stacked`). An estimate
+#   outside every value the rewards allow is not a number to rank by: such a candidate is never picked.
+# - **Per-decision weighted importance sampling** (WIS) with the behaviour $\mu$ fitted by BC on the log (the
+#   few-expert log mixes two behaviours, and a learner's log names none): re-weight the log's rewards by
+#   $\rho_t = \prod_{k \le t} \pi(a_k \mid s_k) / \mu(a_k \mid s_k)$. With the candidates' own argmax policies,
+#   and with a softened target, $\pi(a \mid s) = \mathrm{softmax}(\text{score}(s, \cdot))_a$, which keeps every
+#   weight above zero but evaluates a different, noisier policy than the one deployed.
+# - **The proxies a learner tries first**, as controls: the agent's own Q at the initial states (value-based
+#   candidates), its TD error on held-out episodes (a second log of the same behaviour; lower is better), and
+#   how often its action agrees with the log's.
+# - **Two pickers without an estimator**: "IQL at its largest budget" (lesson 6's value-based choice with the
+#   package's defaults, the most budget) and a random pick (its expected regret).
+#
+# **What is scored**, per estimator and log (then mean ± std over the 3 seeds of a dataset): the rank
+# correlation (Spearman) of its scores with the true returns; **regret@1**, the best true return among the
+# log's candidates minus the true return of the estimator's pick (in return, and in % of the best); and whether
+# the pick's true return beats BC's and %BC's at their largest budgets, the baselines of every claim.
+# The goal the course aims the estimators at: on every dataset, a pick within 10% of the best return and a
+# rank correlation of at least 0.6.
+
+# %%
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from offline_rl.course import (
+    LessonReport,
+    claims,
+    lesson_args,
+    lesson_options,
+    lesson_out_dir,
+    record_path,
+    show_source,
+)
+from offline_rl.course import choosing as ch
+from offline_rl.course import which_method as wm
+from offline_rl.parallel import run_parallel
+
+QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
+RUNS_FROM = "auto"  # lesson 6's runs: "auto" (results/lesson_06/runs when it is there, else OUT/runs), a folder
+PEN_FROM = "auto"  # the pen record: "auto" (bench/results/select_pen.json, not read under --quick), a file, "none"
+ARGS = ""  # any other option, as on the command line (all of them: offline-rl lesson 7 --help)
+args = lesson_args(7, quick=QUICK, options=lesson_options.choosing_options(RUNS_FROM, PEN_FROM), first_cell=ARGS)
+report = LessonReport(args)
+opts = args.options
+BUDGET = wm.QUICK if args.quick else wm.FULL
+SEEDS = [args.seed + i for i in range(1 if args.quick else 3)]
+FQE = ch.FQE_QUICK if args.quick else ch.FQE_FULL
+print(f"{'quick' if args.quick else 'full'} run: {BUDGET}; seeds {SEEDS}; FQE {FQE}")
+
+# %% [markdown]
+# ## The candidates: lesson 6's runs, read back
+# The same jobs as lesson 6 (`wm.run_job`), so its finished runs are read back from its folder; a run it
+# has not kept (or kept without its networks) is trained here, into the same folder.
+
+# %%
+lesson6_runs = lesson_out_dir(6, args.quick) / "runs"
+cache_dir = (lesson6_runs if lesson6_runs.is_dir() else args.out / "runs") if opts.runs_from == "auto" \
+    else Path(opts.runs_from)
+jobs = ch.candidate_jobs(BUDGET, SEEDS, cache_dir, args.quick, args.device)
+runs = run_parallel(wm.run_job, jobs, workers=opts.workers or (1 if args.quick else None), desc="candidate runs")
+n_reused = sum(bool(r.get("reused")) for r in runs)
+print(f"{n_reused} of {len(runs)} runs read back from {cache_dir}, {len(runs) - n_reused} trained here")
+candidates = ch.candidates_of(runs, cache_dir)
+print(f"{len(candidates)} candidates: {len(ch.CANDIDATE_METHODS)} methods x {len(BUDGET.steps)} budgets x "
+      f"{len(wm.DATASETS)} datasets x {len(SEEDS)} seeds")
+
+# %% [markdown]
+# ## The code that scores one log
+# For one log (dataset, seed): load its candidates, fit FQE for all of them at once, fit the behaviour by BC for
+# importance sampling, and compute each proxy. Nothing here reads a true return.
+
+# %%
+show_source(ch.score_log, ch.log_metrics)
+
+# %%
+log_jobs = [dict(dataset=d, seed=s,
+                 candidates=[dataclasses.asdict(c) for c in candidates if c.dataset == d and c.seed == s],
+                 fqe=FQE, behaviour_steps=ch.BEHAVIOUR_STEPS["quick" if args.quick else "full"], quick=args.quick,
+                 device=args.device, batch_size=BUDGET.batch_size)
+            for d in wm.DATASETS for s in SEEDS]
+logs = run_parallel(ch.score_log, log_jobs, workers=opts.workers or (1 if args.quick else None), desc="logs scored")
+for x in logs:
+    print(f"{x['dataset']:10s} seed {x['seed']}: {len(x['rows'])} candidates scored in {x['seconds']['total']:.0f} s "
+          f"(FQE {x['seconds']['fqe']:.0f} s); the fitted behaviour agrees with the log's actions on "
+          f"{x['behaviour_agreement']:.0%} of steps; {sum(r['fqe_possible'] for r in x['rows'])} FQE estimates "
+          f"within the value bounds [{x['value_bounds']['lower']:.0f}, {x['value_bounds']['upper']:.0f}]")
+
+# %% [markdown]
+# ## How each estimator did
+# One row per dataset and picker. The oracle's row gives the best true return (its regret is 0 by definition);
+# the random pick's, what choosing blindly costs on average.
+
+# %%
+summary = ch.summarize(logs)
+headers, rows = ch.summary_rows(summary)
+report.table(headers, rows)
+report.figure(ch.plot_estimates(logs, args.out / "fqe_vs_truth.png"),
+              "whether the candidates FQE ranks high are the ones with high true returns, dataset by dataset; a "
+              "hollow dot at the right edge is an estimate outside the value bounds")
+report.figure(ch.plot_spearman(summary, args.out / "rank_correlation.png"),
+              "which offline signal ranks the candidates in the order of their true returns (above the dashed "
+              "goal), and which ranks them in no order or backwards")
+for d, s in summary.items():
+    gains = s["budget_gain_per_seed"]
+    print(f"{d:10s} FQE picking each run's budget, against its largest budget: {np.mean(gains):+.0f} return "
+          f"(per seed {np.round(gains, 0).tolist()}); WIS with an argmax target keeps a weight on "
+          f"{np.mean(s['wis_greedy_alive_share']):.1%} of the episodes")
+
+# %% [markdown]
+# ## The claims, measured
+# Each claim names its statistic; the seeds of a dataset are its unit (mean ± std over them), so a claim holds
+# only when the whole band is on its side, fails when the whole band is on the other, and is otherwise not
+# resolved, with the smallest gap the spread could have resolved.
+
+# %% tags=["harness"]
+report.add("budget", {"steps": list(BUDGET.steps), "eval_episodes": BUDGET.eval_episodes,
+                      "batch_size": BUDGET.batch_size or "each method's default"})
+report.add("fqe", FQE)
+report.add("seeds", SEEDS)
+report.add("runs_read_back", n_reused)
+report.add("summary", summary)
+report.add("logs", logs)
+value_rho = {e: [r for s in summary.values() for r in s["value_based_spearman"][e]] for e in ("fqe", "own_q")}
+report.claim("fqe_ranks_better_than_own_q",
+             claims.gap_verdict(*claims.mean_std(value_rho["fqe"]), *claims.mean_std(value_rho["own_q"]), effect=0.2),
+             f"over the value-based candidates of every log (naive DQN, CQL, IQL at every budget; "
+             f"{len(value_rho['fqe'])} logs), Spearman with the true return: FQE "
+             f"{claims.mean_pm_std(value_rho['fqe'], 2)} against the agents' own Q "
+             f"{claims.mean_pm_std(value_rho['own_q'], 2)}; holds if FQE is higher beyond the spread over logs, "
+             "fails if it cannot be 0.2 higher even at the edge of the spreads")
+for d, s in summary.items():
+    fq = s["pickers"]["fqe"]
+    regret_pct = [m["regret_pct"] for m in fq["per_seed"]]
+    rho = [m["spearman"] for m in fq["per_seed"]]
+    report.claim(f"fqe_meets_the_goal_on_{d}",
+                 claims.all_of([claims.bound_verdict(regret_pct, 10.0, below=True),
+                                claims.bound_verdict(rho, 0.6, below=False)]),
+                 f"{d}: FQE's pick is {claims.mean_pm_std(regret_pct)}% below the best true return (goal: under "
+                 f"10%) and its Spearman with the truth is {claims.mean_pm_std(rho, 2)} (goal: at least 0.6), "
+                 "mean ± std over seeds; holds if both bands are on the goal's side")
+    picks = [m["pick_return"] for m in fq["per_seed"]]
+    bc = [ch.reference_return(x["rows"], "bc") for x in logs if x["dataset"] == d]
+    report.claim(f"fqe_pick_beats_bc_on_{d}", claims.gap_verdict(*claims.mean_std(picks), *claims.mean_std(bc),
+                                                                 effect=25.0),
+                 f"{d}: the true return of FQE's pick {claims.mean_pm_std(picks)} against BC at its largest budget "
+                 f"{claims.mean_pm_std(bc)}; holds beyond the seed spreads, fails if the pick cannot be 25 points "
+                 "ahead even at their edges")
+    report.claim(f"fqe_budget_beats_largest_on_{d}",
+                 claims.gap_verdict(*claims.mean_std(s["budget_gain_per_seed"]), 0.0, 0.0, effect=25.0),
+                 f"{d}: for each run, the budget FQE picks among its {len(BUDGET.steps)} against its largest "
+                 f"budget: true return {claims.mean_pm_std(s['budget_gain_per_seed'])} higher (mean over the "
+                 "5 methods, then over seeds); holds if above 0 beyond the spread, fails if it cannot be 25 points")
+alive = [a for s in summary.values() for a in s["wis_greedy_alive_share"]]
+report.claim("wis_argmax_target_keeps_almost_no_episode", claims.bound_verdict(alive, 0.05, below=True),
+             f"the share of the log's episodes whose WIS weight stays above 0 under a candidate's argmax policy: "
+             f"{claims.mean_pm_std([100 * a for a in alive])}% (mean over candidates, then ± std over the "
+             f"{len(alive)} logs); holds if under 5%: WIS then averages the rewards of almost no episode")
+
+# %% [markdown]
+# ## The pen, from the benchmark's record
+# Without `--quick`, the lesson reads the pen candidates (BC, %BC and IQL at several budgets and settings on
+# `switch-v0` and `mixed-v0`) scored the same way from `bench/results/select_pen.json`, written by
+# `bench/bench_select_pen.py`: training and evaluating them costs far more than this lesson's budget.
+
+# %%
+pen_path = record_path(opts.pen_from, ch.PEN_RECORD, args.quick)
+pen = ch.read_pen_record(pen_path) if pen_path else None
+report.add("pen_record", pen)
+if pen is None:
+    print("no pen record read (--quick, or --pen-from none)")
+else:
+    for line in ch.pen_lines(pen):
+        print(line)
+    for name, verdict, detail in ch.pen_claims(pen):
+        report.claim(name, verdict, detail)
+report.save()
+
+# %% [markdown]
+# ## What to take away
+# (written from the recorded full run; see below)

@@ -1,0 +1,369 @@
+"""Lesson 7's experiment: choosing among trained policies from the log alone, scored against the truth.
+
+The candidates are lesson 6's CartPole runs: every (method, dataset, seed) of BC, %BC, naive DQN, CQL and IQL,
+at every budget of its curve (`which_method.run_job` keeps the networks at each budget; the lesson reads lesson
+6's folder when it is there, and trains the same runs otherwise). Their true returns are lesson 6's online
+evaluations; the estimators never see them.
+
+- `candidate_jobs` / `candidates_of`: the runs, and one `Candidate` per (run, budget);
+- `score_log(dataset, seed, candidates, ...)`: every offline estimate of every candidate trained on one log
+  (a module-level job, so `offline_rl.parallel.run_parallel` spreads the 9 logs over the cores):
+  FQE (`offline_rl.ope.fit_fqe_stacked`, all candidates of the log at once), per-decision WIS with the
+  behaviour fitted by BC (an argmax target and a softened one), and the proxies a learner tries first (the
+  agent's own Q at the initial states, its TD error on held-out episodes, its agreement with the log's actions);
+- `log_metrics` / `summarize`: per estimator and log, the rank correlation with the true returns, the regret
+  of its pick, and whether the pick beats BC and %BC; `budget_choices`: each run's budget picked by FQE against
+  its largest budget;
+- `summary_rows`, `plot_estimates`, `plot_spearman`: the lesson's table and figures;
+- `read_pen_record`: the pen candidates scored the same way (bench/bench_select_pen.py's record).
+
+The truth has noise of its own: each true return is the mean of `which_method.FULL.eval_episodes` (20) online
+episodes, so two candidates a few dozen points apart may be in either order; the regret is measured against it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from offline_rl import plotting
+from offline_rl.course import which_method as wm
+from offline_rl.course.claims import mean_std, spearman
+from offline_rl.ope import (
+           FQEConfig,
+           action_log_likelihood,
+           fit_fqe_stacked,
+           fitted_behaviour_probs,
+           heldout_td_error,
+           own_initial_q,
+           per_decision_wis,
+           policy_from_agent,
+)
+from offline_rl.utils import configure_threads, read_json
+
+# The Decision Transformer is no candidate: the estimators evaluate a policy pi(a | s) of the observation, and
+# the DT acts on the episode so far (its returns-to-go and context).
+CANDIDATE_METHODS = ("bc", "filtered_bc", "naive_dqn", "cql", "iql")
+# Held-out episodes for the held-out TD error: a second log of the same behaviour, collected with another seed
+# (the runs trained on every episode of their log, as lesson 6 trains them).
+HELDOUT_SEED = 100_000
+GAMMA = 0.99  # the discount of every estimate (the candidates' own); the truth is the undiscounted return
+# FQE's settings: offline_rl.ope.FQEConfig's defaults (measured on CartPole's 70/30 log, exercise 4).
+FQE_FULL = {"steps": 5000, "bootstrap": 200}
+FQE_QUICK = {"steps": 200, "bootstrap": 20}
+BEHAVIOUR_STEPS = {"full": 1000, "quick": 100}  # BC updates fitting mu, the behaviour, for importance sampling
+WIS_TEMPERATURE = 1.0  # the softened target: softmax(score / 1) of the scores the agent takes the argmax of
+# The picker a learner without any estimator would use: lesson 6's value-based method with its defaults, at the
+# largest budget it was trained for.
+DEFAULT_PICK = "iql"
+# Each estimator: its label, and whether a higher value means a better candidate (the held-out TD error: lower).
+ESTIMATORS: dict[str, tuple[str, bool]] = {
+    "fqe": ("FQE", True),
+    "wis_soft": (f"WIS, softmax target (T={WIS_TEMPERATURE:g})", True),
+    "wis_greedy": ("WIS, argmax target", True),
+    "own_q": ("own Q at s0", True),
+    "heldout_td": ("held-out TD error", False),
+    "agreement": ("agreement with the log", True),
+}
+VALUE_ONLY = ("own_q", "heldout_td")  # proxies of the agent's own Q: value-based candidates only
+PICKERS = ("oracle", *ESTIMATORS, "largest_budget", "random")  # the order of the lesson's table
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One trained policy: a run of lesson 6 at one budget of its curve, with its true (online) return."""
+
+    method: str
+    dataset: str
+    seed: int
+    step: int
+    true_return: float
+    path: str  # its networks (`which_method.policy_path`)
+    largest: bool  # the largest budget of its run
+
+    @property
+    def label(self) -> str:
+        return f"{wm.METHODS[self.method][1]} at {self.step}"
+
+
+# ---------------------------------------------------------------------- the candidates
+def candidate_jobs(budget: wm.Budget, seeds: Sequence[int], cache_dir: str | Path, quick: bool,
+                   device: str = "cpu") -> list[dict[str, Any]]:
+    """The `which_method.run_job` jobs of every candidate run, exactly as lesson 6 writes them (so a cache of
+    lesson 6 is read back), keeping the networks at every budget."""
+    return [dict(method=m, dataset=d, seed=s, budgets=budget.of(m), eval_episodes=budget.eval_episodes, quick=quick,
+                 device=device, batch_size=budget.batch_size, cache_dir=str(cache_dir), keep_policies=True)
+            for m in CANDIDATE_METHODS for d in wm.DATASETS for s in seeds]
+
+
+def candidates_of(runs: Sequence[Mapping[str, Any]], cache_dir: str | Path) -> list[Candidate]:
+    """One Candidate per (run, budget), its true return the run's evaluation at that budget."""
+    out = []
+    for r in runs:
+        steps = r["curve"]["steps"]
+        for step, ret in zip(steps, r["curve"]["final_return"]):
+            path = wm.policy_path(cache_dir, r["method"], r["dataset"], r["seed"], step)
+            out.append(Candidate(r["method"], r["dataset"], int(r["seed"]), int(step), float(ret), str(path),
+                                 step == steps[-1]))
+    return out
+
+
+# ---------------------------------------------------------------------- the estimates of one log
+def td_trend(curve: Sequence[tuple[int, float]]) -> float:
+    """The TD loss of the last quarter of a fit over the quarter before it (> 1: still rising)."""
+    losses = np.array([loss for _, loss in curve], dtype=np.float64)
+    q = max(1, len(losses) // 4)
+    before = losses[-2 * q:-q] if len(losses) >= 2 * q else losses[:q]
+    return float(losses[-q:].mean() / max(before.mean(), 1e-12))
+
+
+def score_log(dataset: str, seed: int, candidates: Sequence[Mapping[str, Any]], fqe: Mapping[str, Any],
+              behaviour_steps: int, quick: bool = False, device: str = "cpu", batch_size: int | None = None
+              ) -> dict[str, Any]:
+    """Every offline estimate of every candidate (`Candidate` as a dict) trained on the log (dataset, seed).
+
+    Reads only the log (and, for the held-out TD error, a second log of the same behaviour), never a true
+    return. A plain, picklable result: {"dataset", "seed", "rows": one dict per candidate with its estimates,
+    "value_bounds", "behaviour_agreement", "seconds"}.
+    """
+    configure_threads()
+    t0 = time.perf_counter()
+    log = wm.make_dataset(dataset, seed, device=device)
+    heldout = wm.make_dataset(dataset, HELDOUT_SEED + seed, device=device)
+    agents = [wm.load_policy(c["path"], c["method"], dataset, seed, quick=quick, device=device, batch_size=batch_size)
+              for c in candidates]
+    greedy = [policy_from_agent(a) for a in agents]
+    t_load = time.perf_counter()
+
+    config = FQEConfig(gamma=GAMMA, seed=seed, device=device, **fqe)
+    estimates = fit_fqe_stacked(greedy, log, config, progress=False)
+    bounds = log.value_bounds(GAMMA)
+    t_fqe = time.perf_counter()
+
+    # mu(a_t | s_t) fitted by BC on the log: what a learner has (the few-expert log mixes two behaviours).
+    mu, behaviour = fitted_behaviour_probs(log, steps=behaviour_steps, seed=seed)
+    behaviour_agreement = action_log_likelihood(policy_from_agent(behaviour), log)["agreement"]
+    rows = []
+    for c, agent, pi, est in zip(candidates, agents, greedy, estimates):
+        wis_greedy = per_decision_wis(pi, mu, log, GAMMA)
+        wis_soft = per_decision_wis(policy_from_agent(agent, temperature=WIS_TEMPERATURE), mu, log, GAMMA)
+        value_based = c["method"] in wm.VALUE_BASED
+        possible = bool(math.isfinite(est.value) and bounds["lower"] <= est.value <= bounds["upper"])
+        rows.append({**c, "fqe": est.value, "fqe_ci": [est.ci_low, est.ci_high], "fqe_possible": possible,
+                     "fqe_final_td_loss": est.final_td_loss, "fqe_td_trend": td_trend(est.td_loss_curve),
+                     "wis_greedy": wis_greedy.value, "wis_greedy_alive": wis_greedy.alive_episodes,
+                     "wis_soft": wis_soft.value, "wis_soft_ess": wis_soft.ess, "n_episodes": log.n_episodes,
+                     "own_q": own_initial_q(agent, log) if value_based else math.nan,
+                     "heldout_td": heldout_td_error(agent, heldout, GAMMA) if value_based else math.nan,
+                     "agreement": action_log_likelihood(pi, log)["agreement"]})
+    t_end = time.perf_counter()
+    return {"dataset": dataset, "seed": int(seed), "rows": rows, "value_bounds": bounds,
+            "behaviour_agreement": behaviour_agreement, "fqe_config": asdict(config),
+            "seconds": {"load": t_load - t0, "fqe": t_fqe - t_load, "wis_and_proxies": t_end - t_fqe,
+                        "total": t_end - t0}}
+
+
+# ---------------------------------------------------------------------- scoring the estimators
+def oriented_scores(rows: Sequence[Mapping[str, Any]], estimator: str) -> np.ndarray:
+    """Each candidate's score under `estimator`, higher = judged better; NaN where it gives none (a proxy of the
+    agent's own Q on BC, an FQE estimate outside every value the rewards allow)."""
+    _, higher = ESTIMATORS[estimator]
+    values = np.array([r[estimator] for r in rows], dtype=np.float64)
+    if estimator == "fqe":
+        values = np.where([r["fqe_possible"] for r in rows], values, np.nan)
+    return values if higher else -values
+
+
+def reference_return(rows: Sequence[Mapping[str, Any]], method: str) -> float:
+    """The true return of `method` at its largest budget on this log: what a pick is compared with."""
+    return next(r["true_return"] for r in rows if r["method"] == method and r["largest"])
+
+
+def log_metrics(rows: Sequence[Mapping[str, Any]], picker: str) -> dict[str, Any]:
+    """How `picker` does on one log's candidates: the rank correlation of its scores with the true returns (over
+    the candidates it scores), its pick, the pick's regret (the best true return minus the pick's; for "random",
+    the mean over candidates), and whether the pick's true return beats BC's and %BC's at their largest budgets."""
+    truth = np.array([r["true_return"] for r in rows], dtype=np.float64)
+    best = float(truth.max())
+    rho = math.nan
+    if picker == "oracle":
+        pick = int(truth.argmax())
+    elif picker == "largest_budget":
+        pick = next(i for i, r in enumerate(rows) if r["method"] == DEFAULT_PICK and r["largest"])
+    elif picker == "random":
+        regret = float((best - truth).mean())
+        return {"spearman": math.nan, "pick": None, "pick_return": float(truth.mean()), "best_return": best,
+                "regret": regret, "regret_pct": 100 * regret / best, "n_scored": len(rows),
+                "beats_bc": float((truth > reference_return(rows, "bc")).mean()),
+                "beats_filtered_bc": float((truth > reference_return(rows, "filtered_bc")).mean())}
+    else:
+        scores = oriented_scores(rows, picker)
+        scored = np.isfinite(scores)
+        if scored.sum() >= 2:
+            rho = spearman(scores[scored], truth[scored])
+        pick = int(np.where(scored, scores, -np.inf).argmax()) if scored.any() else None
+    if pick is None:  # the estimator scored no candidate
+        return {"spearman": rho, "pick": None, "pick_return": math.nan, "best_return": best, "regret": math.nan,
+                "regret_pct": math.nan, "n_scored": 0, "beats_bc": math.nan, "beats_filtered_bc": math.nan}
+    pr = float(truth[pick])
+    return {"spearman": rho, "pick": rows[pick]["method"] + f"@{rows[pick]['step']}", "pick_return": pr,
+            "best_return": best, "regret": best - pr, "regret_pct": 100 * (best - pr) / best,
+            "n_scored": int(np.isfinite(oriented_scores(rows, picker)).sum()) if picker in ESTIMATORS else len(rows),
+            "beats_bc": float(pr > reference_return(rows, "bc")),
+            "beats_filtered_bc": float(pr > reference_return(rows, "filtered_bc"))}
+
+
+def value_based_spearman(rows: Sequence[Mapping[str, Any]], estimator: str) -> float:
+    """The rank correlation of `estimator` with the truth over the value-based candidates only (where the agent's
+    own Q exists, so FQE and own Q are compared on the same candidates)."""
+    sub = [r for r in rows if r["method"] in wm.VALUE_BASED]
+    scores, truth = oriented_scores(sub, estimator), np.array([r["true_return"] for r in sub])
+    ok = np.isfinite(scores)
+    return spearman(scores[ok], truth[ok]) if ok.sum() >= 2 else math.nan
+
+
+def budget_choices(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """For each run of the log (one method), the budget FQE's estimate picks against the largest budget: the true
+    return of each and their difference."""
+    out = []
+    for m in CANDIDATE_METHODS:
+        run = sorted((r for r in rows if r["method"] == m), key=lambda r: r["step"])
+        if not run:
+            continue
+        scores = oriented_scores(run, "fqe")
+        pick = run[int(np.where(np.isfinite(scores), scores, -np.inf).argmax())] if np.isfinite(scores).any() \
+            else run[-1]
+        out.append({"method": m, "fqe_step": pick["step"], "fqe_return": pick["true_return"],
+                    "largest_step": run[-1]["step"], "largest_return": run[-1]["true_return"],
+                    "gain": pick["true_return"] - run[-1]["true_return"]})
+    return out
+
+
+def summarize(logs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Per dataset, per picker: the per-seed metrics and their mean and std over seeds; the budget choices; the
+    value-based rank correlations of FQE and own Q; the share of episodes WIS with an argmax target keeps."""
+    out: dict[str, Any] = {}
+    for d in wm.DATASETS:
+        mine = sorted((x for x in logs if x["dataset"] == d), key=lambda x: x["seed"])
+        if not mine:
+            continue
+        per_picker = {}
+        for p in PICKERS:
+            seeds = [log_metrics(x["rows"], p) for x in mine]
+            per_picker[p] = {"per_seed": seeds,
+                             **{f"{k}_mean": mean_std([s[k] for s in seeds])[0]
+                                for k in ("spearman", "regret", "regret_pct", "beats_bc", "beats_filtered_bc")},
+                             **{f"{k}_std": mean_std([s[k] for s in seeds])[1] for k in ("spearman", "regret_pct")}}
+        budgets = [budget_choices(x["rows"]) for x in mine]
+        out[d] = {"seeds": [x["seed"] for x in mine], "pickers": per_picker,
+                  "budget_gain_per_seed": [float(np.mean([b["gain"] for b in bs])) for bs in budgets],
+                  "budget_choices": budgets,
+                  "value_based_spearman": {e: [value_based_spearman(x["rows"], e) for x in mine]
+                                           for e in ("fqe", "own_q")},
+                  "wis_greedy_alive_share": [float(np.mean([r["wis_greedy_alive"] / r["n_episodes"]
+                                                            for r in x["rows"]])) for x in mine],
+                  "fqe_possible_share": [float(np.mean([r["fqe_possible"] for r in x["rows"]])) for x in mine]}
+    return out
+
+
+def picker_label(p: str) -> str:
+    return {"oracle": "oracle (the true returns)", "largest_budget": f"{wm.METHODS[DEFAULT_PICK][1]} at its "
+            "largest budget", "random": "a random pick (expected)"}.get(p) or ESTIMATORS[p][0]
+
+
+def fmt(x: float, digits: int = 2) -> str:
+    return "-" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def summary_rows(summary: Mapping[str, Any]) -> tuple[list[str], list[list[Any]]]:
+    """The lesson's table: per dataset and picker, the rank correlation with the truth, regret@1 (return and % of
+    the best), and how often its pick beats BC and %BC at their largest budgets (means over seeds)."""
+    headers = ["dataset", "picker", "Spearman (mean ± std)", "regret@1 (return)", "regret@1 (% of best)",
+               "pick > BC", "pick > %BC"]
+    rows = []
+    for d, s in summary.items():
+        n = len(s["seeds"])
+        for p in PICKERS:
+            m = s["pickers"][p]
+            rho = f"{fmt(m['spearman_mean'])} ± {fmt(m['spearman_std'])}" if math.isfinite(m["spearman_mean"]) else "-"
+            beats = [f"{m[k + '_mean'] * n:.0f}/{n}" if p != "random" else f"{m[k + '_mean']:.0%}"
+                     for k in ("beats_bc", "beats_filtered_bc")]
+            rows.append([d, picker_label(p), rho, fmt(m["regret_mean"], 0),
+                         f"{fmt(m['regret_pct_mean'], 0)} ± {fmt(m['regret_pct_std'], 0)}", *beats])
+    return headers, rows
+
+
+# ---------------------------------------------------------------------- figures
+def plot_estimates(logs: Sequence[Mapping[str, Any]], path: Path) -> Path:
+    """One panel per dataset: each candidate's FQE estimate against its true return, coloured by method; an
+    estimate outside the value bounds is drawn hollow at the panel's edge."""
+    datasets = [d for d in wm.DATASETS if any(x["dataset"] == d for x in logs)]
+    fig, axes = plotting.new_figure(ncols=len(datasets), width=4.6, height=4.0)
+    axes = np.atleast_1d(axes)
+    for ax, d in zip(axes, datasets):
+        rows = [r for x in logs if x["dataset"] == d for r in x["rows"]]
+        for m in CANDIDATE_METHODS:
+            mine = [r for r in rows if r["method"] == m]
+            ok = [r for r in mine if r["fqe_possible"]]
+            ax.scatter([r["fqe"] for r in ok], [r["true_return"] for r in ok], s=18, color=wm.COLORS[m],
+                       label=wm.METHODS[m][1])
+            bad = [r for r in mine if not r["fqe_possible"]]
+            if bad:
+                upper = max(x["value_bounds"]["upper"] for x in logs if x["dataset"] == d)
+                ax.scatter([upper] * len(bad), [r["true_return"] for r in bad], s=18, facecolors="none",
+                           edgecolors=wm.COLORS[m])
+        ax.set_title(f"{d}: FQE against the truth")
+        ax.set_xlabel(f"FQE estimate of V(s0) (discounted, gamma {GAMMA:g})")
+        ax.set_ylabel("true return (online, undiscounted)")
+        ax.grid(alpha=0.3)
+    plotting.legend(axes[0])
+    return plotting.save(fig, path)
+
+
+def plot_spearman(summary: Mapping[str, Any], path: Path) -> Path:
+    """Per dataset, each estimator's rank correlation with the true returns (mean over seeds, with the seeds' std),
+    and the line of the goal (0.6)."""
+    fig, ax = plotting.new_figure(width=8.5, height=3.8)
+    est = list(ESTIMATORS)
+    width = 0.8 / len(summary)
+    for i, (d, s) in enumerate(summary.items()):
+        means = [s["pickers"][e]["spearman_mean"] for e in est]
+        stds = [s["pickers"][e]["spearman_std"] for e in est]
+        x = np.arange(len(est)) + (i - (len(summary) - 1) / 2) * width
+        ax.bar(x, np.nan_to_num(means), width, yerr=np.nan_to_num(stds), label=d, capsize=2)
+    ax.axhline(0.6, ls="--", color="k", lw=1, label="goal 0.6")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xticks(np.arange(len(est)), [ESTIMATORS[e][0] for e in est], rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("Spearman with the true return")
+    ax.set_ylim(-1, 1)
+    plotting.legend(ax, ncol=4)
+    ax.set_title("how well each offline signal ranks the candidates")
+    return plotting.save(fig, path)
+
+
+# ---------------------------------------------------------------------- the pen record
+PEN_RECORD = wm.REPO_ROOT / "bench" / "results" / "select_pen.json"
+
+
+def read_pen_record(path: str | Path) -> dict[str, Any]:
+    """The pen candidates scored offline (bench/bench_select_pen.py's record): per dataset, the candidates' FQE
+    estimates and true normalized scores, FQE's rank correlation and the regret of each picker."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file (bench/bench_select_pen.py writes it; or run the lesson with "
+                                "--pen-from none)")
+    rec = read_json(path)
+    if not isinstance(rec, dict) or not isinstance(rec.get("datasets"), dict):
+        raise ValueError(f"{path} is not the pen selection record: expected {{'datasets': {{id: ...}}}} "
+                         "(bench/bench_select_pen.py)")
+    return rec
+
+
+__all__ = ["CANDIDATE_METHODS", "Candidate", "ESTIMATORS", "PICKERS", "budget_choices", "candidate_jobs",
+           "candidates_of", "log_metrics", "oriented_scores", "plot_estimates", "plot_spearman", "read_pen_record",
+           "score_log", "summarize", "summary_rows", "td_trend", "value_based_spearman"]
