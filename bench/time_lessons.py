@@ -51,6 +51,7 @@ FULL_RECORDS: dict[str, tuple[str, str | None]] = {
     "4": ("lesson4_full_time.txt", None),
     "5": ("lesson5_full_time.txt", None),
     "6": ("lesson6_full_time.txt", None),
+    "7": ("lesson7_full_time.txt", None),
 }
 # Words of a record's header that say the machine was busy with another job (checked first), or that it was idle.
 LOADED_WORDS = ("not idle", "ran beside", "beside it", "shared the")

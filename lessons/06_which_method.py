@@ -273,7 +273,8 @@ report.save()
 #
 # What the recorded full run says (`bench/results/lesson6_full_summary.json`, rerun 2026-12-25 on an AVX-512 CPU,
 # 3 seeds: every number as in the AVX2 run of 2026-12-18 but the DT's, which moved by a few points with the
-# kernels; the pen rows from `bench/results/pen_datasets.json`):
+# kernels; trained again later that day keeping every run's networks for lesson 7, with the same returns, and its
+# claims then given three verdicts; the pen rows from `bench/results/pen_datasets.json`):
 # - **default** (the data's most frequent action is the good heuristic's): BC 470 ± 34 and IQL 500 in every
 #   seed; IQL beats BC and %BC in every seed at 4000 steps, but not at the smaller budgets (BC's curve wanders
 #   between 329 and 470). %BC (370 ± 25) is below BC, a quarter of the data with the same mode, and still far
@@ -283,7 +284,8 @@ report.save()
 #   480 and 460, against %BC's 208-241 there) and fall by 4000, where only IQL is above %BC in every seed (by
 #   4-31 points): a single budget would have told either story. The DT (97) stays near the best episode.
 # - **few_expert** (4 whole expert episodes): %BC, CQL, IQL and the DT (465-484) all beat BC (334) in every
-#   seed, and no method beats %BC.
+#   seed, and no method beats %BC: against it CQL, IQL and the DT are not resolved (3 seeds could tell only
+#   gaps above 23-46 points).
 # - **the pen**: expert data, BC, IQL and the DT are not separated (98-103) and %BC is lowest (it keeps 6 of 25
 #   episodes); `mixed-v0`, %BC and the DT lead; `switch-v0`, no method is separated from the others beyond the
 #   spread but the DT from BC. The DT beats IQL beyond the spread only on `mixed-v0` (63.9 ± 6.8 against
@@ -295,11 +297,15 @@ report.save()
 # The rule these rows support, as far as 3 seeds and these budgets carry it: **expert data: BC. Whole good
 # episodes among poor ones: filter (%BC, or the DT asked for the best return); offline RL ties on few_expert
 # and falls below on the pen's `mixed-v0`. Data whose good actions are scattered over mediocre episodes, so
-# that no episode is worth copying: a value-based method (here CQL or IQL), at a budget where its curve has
-# not fallen; %BC can still do well there when the good actions are a consistent mode, and the DT stays near
-# the best episode.** Lesson 3b's chain is the extreme case of the last. Which budget "has not fallen" is read
-# here from online returns, a simulator luxury a learner's log does not have: choosing it from the log alone is
-# a question of off-policy evaluation, which this course does not yet answer.
+# that no episode is worth copying: a value-based method (here CQL or IQL); %BC can still do well there when
+# the good actions are a consistent mode, and the DT stays near the best episode.** Lesson 3b's chain is the
+# extreme case of the last. Every choice in this table was made from online returns, a simulator luxury a
+# learner's log does not have. Lesson 7 measures the same choices made from the log alone, on these 225
+# policies: the budget by FQE beat the largest budget on few_expert only (+46 ± 21 return; on the weak mix it
+# fails, on the default mix it is not resolved), and no offline criterion found the best policy reliably, while
+# IQL at its largest budget with these settings was 0%, 35% and 4% below the best candidate. So the offline
+# criterion behind this rule's last branch is the plain one: **IQL, the lessons' settings, the largest budget**;
+# the budget curves here are its online check.
 
 # %%
 report.table(which_headers, which_rows)

@@ -201,4 +201,41 @@ report.save()
 
 # %% [markdown]
 # ## What to take away
-# (written from the recorded full run; see below)
+# What the recorded full run says (`bench/results/lesson7_full_summary.json`, 2026-12-25, 3 seeds x 3 CartPole
+# datasets, 25 candidates per log; the pen from `bench/results/select_pen.json`, one seed, 12 candidates per
+# dataset). It ran in 5 minutes on 2 idle cores after lesson 6 (FQE 36-57 s per log for its 25 candidates).
+# - **The agent's own Q ranks backwards.** Over the value-based candidates, its Spearman with the true return is
+#   -0.17 ± 0.23 over the 9 logs, and FQE's 0.75 ± 0.14 (`fqe_ranks_better_than_own_q` holds). Lessons 1-2's
+#   warning in numbers: the policies that claim the most are the ones whose Q ran away.
+# - **FQE is the only signal positively correlated with the truth on every CartPole dataset** (0.42 ± 0.14 on the
+#   default mix, 0.69 ± 0.07 on the weak one, 0.65 ± 0.14 on few_expert), and still **its pick misses the goal**:
+#   39 ± 15%, 31 ± 18% and 8 ± 4% below the best candidate. The goal (within 10% and a rank correlation of at
+#   least 0.6) fails on the default and weak mixes and is not resolved on few_expert. Its pick beats BC where BC
+#   is weak (weak mix, few_expert) and not on the default mix (307 against BC's 470); it beats %BC in 1 of 3
+#   seeds or fewer on every dataset.
+# - **Choosing each run's budget by FQE** beat taking the largest budget on few_expert (+46 ± 21 return),
+#   not on the weak mix (-5 ± 26: fails) and not resolved on the default mix (-7 ± 63).
+# - **The picker with no estimator did as well.** "IQL at its largest budget", the lessons' settings, was 0%,
+#   35 ± 21% and 4 ± 2% below the best: a lower mean regret than FQE's pick on two datasets, about the same on
+#   the weak mix. A random pick costs 34%, 56% and 28% on average.
+# - **The other signals**: the held-out TD error picks nearly the worst candidate everywhere (97-98% below the
+#   best: in every seed of every dataset it picks IQL at 250 steps, a policy that has barely trained, and whose Q
+#   fits its own target best); agreement with the log's actions ranks
+#   well only where the log's mode is good (0.48 on the default mix, 0.01 on the weak one); importance sampling
+#   with the candidates' argmax policies keeps a weight on no episode at all (`wis_argmax_target_keeps_almost_no_
+#   episode` holds: 0.0%), so what it sums are the first steps before each episode leaves the argmax; softened
+#   (T = 1), WIS ranks about as well as FQE (0.62-0.68) but evaluates a noisier policy than the one deployed.
+# - **The pen**: FQE with layer norm (the setting under which its fits stay within the value bounds there) ranks
+#   the 12 candidates at -0.15 on `switch-v0` and 0.45 on `mixed-v0`, and its picks are 16.2 and 56.7 normalized
+#   points below the best: the goal fails on both. No rule of the record was good on both: the log-likelihood
+#   picked the best on `switch-v0` (and 59.4 below it on `mixed-v0`), the own Q the best on `mixed-v0` (30.6 below
+#   on `switch-v0`); IQL's defaults at 20k were 7.8 and 31.9 below; a random pick 19.8 and 45.9.
+#
+# So, read from these records: **on CartPole FQE does better than what a learner would try first (the agent's
+# own Q and the held-out TD error did worse than a random pick), but no offline criterion finds the best
+# policy**: with 3 seeds on CartPole and one on the pen, none met the goal on every dataset (FQE's means meet it
+# on few_expert only, 7.9% and 0.65, within its seeds' spread), and the most reliable choice was the lessons'
+# settings at the largest budget, the rule lesson 6 gives. One reason to suspect, not tested here: FQE estimates
+# the discounted value (gamma 0.99), under which a policy that lasts 300 steps and one that lasts 500 are worth
+# 95.1 and 99.3, 4.2 apart, so an error of a few points in a fit reorders them. Check any pick online where you can; `offline-rl select` ranks a
+# learner's own runs the same way, with an interval, and says so.

@@ -465,13 +465,13 @@ def selection_table(result) -> str:
 
 def cmd_select(args) -> int:
     """`offline-rl select RUN [RUN ...] --dataset ID`: parse into `offline_rl.selection.select_runs`."""
-    from offline_rl.ope import FQEConfig
     from offline_rl.selection import SelectionError, select_runs
 
     configure_threads()
     try:
-        fqe = FQEConfig(gamma=args.gamma, steps=args.fqe_steps, bootstrap=args.bootstrap, seed=args.seed)
-        result = select_runs(args.runs, args.dataset, minari_path=args.minari_path, fqe=fqe,
+        given = {"gamma": args.gamma, "bootstrap": args.bootstrap, "seed": args.seed,
+                 **({} if args.fqe_steps is None else {"steps": args.fqe_steps})}
+        result = select_runs(args.runs, args.dataset, minari_path=args.minari_path, fqe_overrides=given,
                              all_episodes=args.all_episodes, device=args.device)
     except SelectionError as e:
         _fail(str(e))
@@ -630,8 +630,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("runs", nargs="+", metavar="RUN", help="run folders of `offline-rl train` (its --out)")
     s.add_argument("--dataset", required=True, help="the Minari dataset id the runs were trained on")
     s.add_argument("--minari-path", default=None, help="a folder of Minari datasets (default MINARI_DATASETS_PATH)")
-    s.add_argument("--fqe-steps", type=int_at_least(1), default=5000,
-                   help="FQE training steps per run (default 5000: five of its target's time constants)")
+    s.add_argument("--fqe-steps", type=int_at_least(1), default=None,
+                   help="FQE training steps per run (default 5000 for discrete actions: five of its target's time "
+                        "constants; 20000 for continuous ones, with layer norm in Q, as measured on the pen)")
     s.add_argument("--gamma", type=float_in(0, 0.999999), default=0.99, help="discount of the estimate (0.99)")
     s.add_argument("--bootstrap", type=int_at_least(0), default=1000,
                    help="bootstrap resamples over episodes for the 95%% interval (0: none)")

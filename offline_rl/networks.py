@@ -190,5 +190,12 @@ class TanhNormalActor(nn.Module):
 @torch.no_grad()
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- (1 - tau) * target + tau * source, for every parameter, in one fused call."""
-    t_params, s_params = list(target.parameters()), list(source.parameters())
-    torch._foreach_lerp_(t_params, s_params, tau)
+    polyak_update_tensors(list(target.parameters()), list(source.parameters()), tau)
+
+
+@torch.no_grad()
+def polyak_update_tensors(targets: list[torch.Tensor], sources: list[torch.Tensor], tau: float) -> None:
+    """targets[i] <- (1 - tau) * targets[i] + tau * sources[i], in one fused call, without autograd: an in-place
+    lerp from parameters that require gradients, run outside no_grad, would chain every step's target to the
+    last one's graph (memory growing with every step)."""
+    torch._foreach_lerp_(targets, sources, tau)

@@ -40,6 +40,7 @@ import torch
 
 from offline_rl.data import OfflineDataset
 from offline_rl.ope import FQEConfig, fit_fqe, policy_from_agent
+from offline_rl.ope.fqe import PEN_FQE
 from offline_rl.runs import RunSetupError, load_run, read_run
 from offline_rl.utils import read_json, write_record
 
@@ -155,18 +156,27 @@ def evaluation_episodes(runs: Sequence[dict[str, Any]], dataset: OfflineDataset)
                      "transitions": len(dataset)}
 
 
+def default_fqe(discrete: bool) -> FQEConfig:
+    """FQE's settings for a log: `FQEConfig()` (measured on CartPole) for discrete actions; for continuous ones
+    `PEN_FQE` (layer norm in Q and 20000 steps: the setting under which FQE stayed within the value bounds and its
+    TD loss settled on the pen, where the CartPole defaults diverged; bench/results/fqe_pen_stability.json)."""
+    return FQEConfig() if discrete else PEN_FQE
+
+
 def select_runs(run_dirs: Sequence[str | Path], dataset_id: str, minari_path: str | None = None,
                 fqe: FQEConfig | None = None, all_episodes: bool = False, device: str | None = None,
-                progress: bool = True, log=print) -> Selection:
+                progress: bool = True, log=print, fqe_overrides: dict[str, Any] | None = None) -> Selection:
     """Rank trained runs by FQE on the log `dataset_id` (the module docstring): checks every run first
-    (`check_runs`, SelectionError), then fits one FQE per run with `fqe` (default `FQEConfig()`; every run the
-    same settings and seed), on the held-out episodes the runs share unless `all_episodes`. `log` gets one line
-    per fit. Ctrl-C (KeyboardInterrupt) propagates, with nothing written."""
+    (`check_runs`, SelectionError), then fits one FQE per run with `fqe` (default `default_fqe` of the log's
+    actions; every run the same settings and seed), on the held-out episodes the runs share unless
+    `all_episodes`; `fqe_overrides` replace fields of it (the command line's --gamma, --fqe-steps, ...). `log`
+    gets one line per fit. Ctrl-C (KeyboardInterrupt) propagates, with nothing written."""
     t0 = time.perf_counter()
-    fqe = fqe or FQEConfig()
+    dataset = OfflineDataset.from_minari(dataset_id, minari_path=minari_path,
+                                         device=device or (fqe.device if fqe else "cpu"))
+    fqe = dataclasses.replace(fqe or default_fqe(dataset.discrete), **(fqe_overrides or {}))
     if device is not None:
         fqe = dataclasses.replace(fqe, device=device)
-    dataset = OfflineDataset.from_minari(dataset_id, minari_path=minari_path, device=fqe.device)
     runs = check_runs(run_dirs, dataset_id, dataset)
     if all_episodes:
         part, episodes = dataset, {"which": "all (asked for)", "episodes": dataset.n_episodes,

@@ -43,6 +43,7 @@ from torch.func import functional_call, vmap
 
 from offline_rl.algos import protocol
 from offline_rl.data import Batch
+from offline_rl.networks import polyak_update_tensors
 
 ELEMENTWISE_OPTIMIZERS = (torch.optim.Adam, torch.optim.AdamW, torch.optim.SGD)
 
@@ -189,8 +190,7 @@ class StackedAgents:
             self._clip_per_seed(self.grad_clip)
         self.optimizer.step()
         if self.targets:
-            with torch.no_grad():
-                torch._foreach_lerp_([t for t, _ in self.targets], [s for _, s in self.targets], self.tau)
+            polyak_update_tensors([t for t, _ in self.targets], [s for _, s in self.targets], self.tau)
         self.steps += 1
         return {k: v.detach() for k, v in metrics.items()}
 

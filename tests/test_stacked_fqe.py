@@ -166,3 +166,16 @@ def test_clear_errors_name_the_wrong_policy():
     empty = log.episodes_where(torch.zeros(log.n_episodes, dtype=torch.bool))
     with pytest.raises(ValueError, match="the log is empty"):
         fit_fqe_stacked([good], empty, quick, progress=False)
+
+
+def test_polyak_of_parameter_lists_records_no_graph():
+    """The stacked Polyak step must not chain the targets into autograd's graph (memory grew ~2 MB a step when
+    it did): after it, the targets are leaves without a grad_fn and need no gradient."""
+    from offline_rl.networks import polyak_update_tensors
+
+    online = [torch.randn(3, 4, requires_grad=True)]
+    (online[0] * 2).sum().backward()
+    targets = [online[0].detach().clone().zero_()]
+    polyak_update_tensors(targets, online, 0.5)
+    assert targets[0].grad_fn is None and not targets[0].requires_grad
+    assert torch.allclose(targets[0], 0.5 * online[0].detach())

@@ -33,7 +33,7 @@ import numpy as np
 
 from offline_rl import plotting
 from offline_rl.course import which_method as wm
-from offline_rl.course.claims import mean_std, spearman
+from offline_rl.course.claims import FAILS, HOLDS, NOT_RESOLVED, Verdict, all_of, mean_std, spearman
 from offline_rl.ope import (
            FQEConfig,
            action_log_likelihood,
@@ -358,12 +358,83 @@ def read_pen_record(path: str | Path) -> dict[str, Any]:
         raise FileNotFoundError(f"{path}: no such file (bench/bench_select_pen.py writes it; or run the lesson with "
                                 "--pen-from none)")
     rec = read_json(path)
-    if not isinstance(rec, dict) or not isinstance(rec.get("datasets"), dict):
-        raise ValueError(f"{path} is not the pen selection record: expected {{'datasets': {{id: ...}}}} "
-                         "(bench/bench_select_pen.py)")
+    tables = rec.get("datasets") if isinstance(rec, dict) else None
+    if not isinstance(tables, list) or not all(isinstance(t, dict) and {"dataset", "candidates", "picks"} <= set(t)
+                                               for t in tables):
+        raise ValueError(f"{path} is not the pen selection record: expected {{'datasets': [{{'dataset', "
+                         "'candidates', 'picks', ...}}, ...]}} (bench/bench_select_pen.py)")
     return rec
 
 
+PEN_RULES = {"fqe": "FQE (trusted fits)", "own_q": "own Q (IQL only)", "log_likelihood": "log-likelihood of the log",
+             "defaults_at_largest_budget": "IQL defaults at the largest budget"}
+PEN_POINTS = 10.0  # the goal on the pen: a pick within 10 normalized points of the best candidate
+
+
+def pen_regret_spread(table: Mapping[str, Any], pick: str | None) -> float:
+    """The standard error of a pen regret from the truth's own noise: each true score is the mean of its final
+    evaluation's episodes, so best - pick is known to about sqrt(se_best^2 + se_pick^2)."""
+    rows = {r["candidate"]: r for r in table["candidates"]}
+    best = max(rows.values(), key=lambda r: r["true_normalized"])
+    if pick is None or pick not in rows:
+        return math.nan
+    se = [r["true_normalized_std"] / math.sqrt(max(1, r["final_episodes"])) for r in (best, rows[pick])]
+    return 0.0 if pick == best["candidate"] else float(math.hypot(*se))
+
+
+def pen_lines(pen: Mapping[str, Any]) -> list[str]:
+    """What the pen record says, a line per dataset and rule."""
+    out = [f"pen candidates ({len(pen['datasets'][0]['candidates'])} per dataset, seed {pen.get('seed')}; truth: "
+           f"{pen.get('final_episodes')} online episodes each), from {pen.get('command', 'bench/bench_select_pen.py')}"]
+    for t in pen["datasets"]:
+        best = t["picks"]["oracle"]
+        out.append(f"{t['dataset']}: Spearman(FQE, truth) {fmt(t['spearman_fqe_vs_truth'])}; {t['fits_trusted']} of "
+                   f"{t['candidates_count']} fits trusted (settled and within the value bounds); best candidate "
+                   f"{best['candidate']} ({fmt(best['true_normalized'], 1)})")
+        for rule, label in PEN_RULES.items():
+            p = t["picks"].get(rule)
+            if p:
+                out.append(f"  {label:38s} picks {p['candidate']!s:24s} true {fmt(p['true_normalized'], 1):>6s}, "
+                           f"regret {fmt(p['regret'], 1)} points")
+        out.append(f"  {'a random pick (expected)':38s} regret {fmt(t['random_pick_expected_regret'], 1)} points")
+    return out
+
+
+def pen_claims(pen: Mapping[str, Any]) -> list[tuple[str, Verdict, str]]:
+    """The pen's claims: on each dataset, FQE's pick within PEN_POINTS of the best candidate (one seed: the spread
+    is the truth's own evaluation noise), and its rank correlation at least 0.6 (one seed: no spread, so it holds
+    or fails on the number)."""
+    out = []
+    for t in pen["datasets"]:
+        name = t["dataset"].split("/")[-1].split("-")[0]
+        p = t["picks"]["fqe"]
+        spread = pen_regret_spread(t, p["candidate"])
+        regret = p["regret"]
+        if not (math.isfinite(regret) and math.isfinite(spread)):
+            near = Verdict(NOT_RESOLVED, detectable_gap=math.inf)
+        elif regret + spread < PEN_POINTS:
+            near = Verdict(HOLDS)
+        elif regret - spread > PEN_POINTS:
+            near = Verdict(FAILS)
+        else:
+            near = Verdict(NOT_RESOLVED, detectable_gap=spread)
+        rho = t["spearman_fqe_vs_truth"]
+        ranks = Verdict(HOLDS if (rho is not None and math.isfinite(rho) and rho >= 0.6) else FAILS)
+        out.append((f"fqe_meets_the_goal_on_pen_{name}", all_of([near, ranks]),
+                    f"{t['dataset']}: FQE's pick {p['candidate']} is {fmt(regret, 1)} ± {fmt(spread, 1)} normalized "
+                    f"points below the best candidate (goal: within {PEN_POINTS:g}; ± the truth's evaluation noise) "
+                    f"and FQE's Spearman with the truth is {fmt(rho)} (goal: at least 0.6; one seed, no spread); "
+                    f"read from the pen selection record"))
+        bc = t["picks"]["fqe"]
+        keys = [k for k in bc if k.startswith("beats_")]
+        out.append((f"fqe_pick_beats_bc_on_pen_{name}", Verdict.of(all(bool(bc[k]) for k in keys)) if keys
+                    else Verdict(NOT_RESOLVED, detectable_gap=math.inf),
+                    f"{t['dataset']}: FQE's pick against BC and %BC at the largest budget: "
+                    + ", ".join(f"{k} {bc[k]}" for k in keys) + " (one seed; holds if it beats both)"))
+    return out
+
+
 __all__ = ["CANDIDATE_METHODS", "Candidate", "ESTIMATORS", "PICKERS", "budget_choices", "candidate_jobs",
-           "candidates_of", "log_metrics", "oriented_scores", "plot_estimates", "plot_spearman", "read_pen_record",
-           "score_log", "summarize", "summary_rows", "td_trend", "value_based_spearman"]
+           "candidates_of", "log_metrics", "oriented_scores", "pen_claims", "pen_lines", "plot_estimates",
+           "plot_spearman", "read_pen_record", "score_log", "summarize", "summary_rows", "td_trend",
+           "value_based_spearman"]

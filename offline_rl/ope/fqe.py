@@ -111,8 +111,11 @@ class FQEConfig:
 
 # FQE on continuous control with long horizons (the Adroit pen: 45-dim observations, 24-dim actions, rewards up to
 # 61, gamma 0.99, time-outs bootstrapped): layer norm in Q, and 20000 steps, 10 of the target's time constants.
-# Measured on switch-v0 (bench/results/fqe_pen_stability.json): every fit's TD loss settles (last-quarter trend
-# 1.00-1.04) within the value bounds; at the CartPole defaults two of three estimates left them (-77228, -11043).
+# Measured on switch-v0 (bench/results/fqe_pen_stability.json): for three trained policies every fit's TD loss
+# settles (last-quarter trend 1.00-1.04) within the value bounds; at the CartPole defaults two of three estimates
+# left them (-77228, -11043). Not enough for every policy: of 24 pen candidates (bench/results/select_pen.json)
+# all 24 estimates stay within the bounds but only 12 fits settle; 40000 steps settle 2 of 3 of the rest
+# (bench/results/fqe_pen_stability_unsettled.json). Check `td_loss_trend` of every fit.
 PEN_FQE = FQEConfig(layer_norm=True, steps=20_000)
 
 

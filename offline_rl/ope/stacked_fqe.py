@@ -43,7 +43,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from offline_rl.data import EpochSampler, OfflineDataset
-from offline_rl.networks import EnsembleLinear, ObsNormalizer, make_adam
+from offline_rl.networks import EnsembleLinear, ObsNormalizer, make_adam, polyak_update_tensors
 from offline_rl.ope.fqe import (
     FittedQ,
     FQEConfig,
@@ -195,7 +195,7 @@ def fit_fqe_stacked(policies: Sequence[TargetPolicy], dataset: OfflineDataset, c
     bounds = data.value_bounds(c.gamma) if c.clip_target else None  # no return lies outside them
     curves: list[list[tuple[int, float]]] = [[] for _ in policies]
     diverged_at: list[int | None] = [None] * k_count
-    window: list[torch.Tensor] = []
+    window_sum, window_steps = torch.zeros(k_count, device=device), 0
     bar = progress_bar(total=c.steps, desc=f"FQE x{k_count}", dynamic_ncols=True, mininterval=1.0) if progress \
         else None
     try:
@@ -217,11 +217,16 @@ def fit_fqe_stacked(policies: Sequence[TargetPolicy], dataset: OfflineDataset, c
             if c.max_grad_norm is not None:
                 clip_grad_norm_per_copy(online, c.max_grad_norm)
             optimizer.step()
-            torch._foreach_lerp_(targets, online, c.target_tau)  # Q'_k <- (1 - tau) Q'_k + tau Q_k, all k at once
-            window.append(losses.detach() / c.reward_scale ** 2)  # the TD losses in the log's units
+            polyak_update_tensors(targets, online, c.target_tau)  # Q'_k <- (1 - tau) Q'_k + tau Q_k, all k at once
+            # The window's sum of TD losses, in place: a small tensor kept for a whole window per step would sit
+            # between the step's large freed blocks and grow the heap (glibc keeps what it cannot trim).
+            window_sum.add_(losses.detach())
+            window_steps += 1
             if step % c.log_every == 0 or step == c.steps:
-                means = torch.stack(window).mean(0).tolist()  # one sync per window
-                window = []
+                # the mean TD loss of the window in the log's units; one sync per window
+                means = (window_sum / (window_steps * c.reward_scale ** 2)).tolist()
+                window_sum.zero_()
+                window_steps = 0
                 for k, m in enumerate(means):
                     if diverged_at[k] is not None:
                         continue
