@@ -342,7 +342,8 @@ def markdown_mixed(rec: dict) -> str:
                 f"{rec['dt_protocol']['final_episodes']} episodes. " if pen.select_all(runs, "dt") else
                 "no DT run in this record. ")
              + "Mean ± std over seeds (population std); per-seed values in brackets.", "",
-             "| run | seeds | final normalized | final raw return | best 20-episode eval | weight on the best quarter |"
+             "| run | seeds | final normalized | final raw return | best 20-episode eval (online max, not an offline "
+             "choice) | weight on the best quarter |"
              " train time per run |",
              "|---|---|---|---|---|---|---|"]
     for algo, steps, name in (("iql", proto["steps"], "IQL `tutorial`"), ("bc", proto["steps"], "BC `tutorial`"),

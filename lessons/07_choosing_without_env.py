@@ -237,5 +237,5 @@ report.save()
 # on few_expert only, 7.9% and 0.65, within its seeds' spread), and the most reliable choice was the lessons'
 # settings at the largest budget, the rule lesson 6 gives. One reason to suspect, not tested here: FQE estimates
 # the discounted value (gamma 0.99), under which a policy that lasts 300 steps and one that lasts 500 are worth
-# 95.1 and 99.3, 4.2 apart, so an error of a few points in a fit reorders them. Check any pick online where you can; `offline-rl select` ranks a
-# learner's own runs the same way, with an interval, and says so.
+# 95.1 and 99.3, 4.2 apart, so an error of a few points in a fit reorders them. Check any pick online where you
+# can; `offline-rl select` ranks a learner's own runs the same way, with an interval, and says so.

@@ -318,3 +318,16 @@ def test_exercise_2_stub_stops_before_the_sweep_starts_its_workers(tmp_path, mon
     monkeypatch.setattr(sys, "argv", [NAMES[2], "--quick", "--out", str(tmp_path / "ex2")])
     with pytest.raises(NotImplementedError, match="train_and_evaluate"):
         runpy.run_path(str(ROOT / "exercises" / NAMES[2]), run_name="__main__")
+
+
+def test_exercise2_offline_pick_is_the_least_conservative_alpha_whose_q_stays_possible():
+    from offline_rl.course.exercise_runs.ex2 import offline_pick
+
+    alphas = [0.0, 1.0, 10.0]
+    q_max = np.array([[900.0, 80.0, 40.0], [700.0, 130.0, 45.0]])  # mean 800, 105, 42.5: only alpha 10 stays <= 100
+    returns = np.array([[100.0, 400.0, 50.0], [300.0, 200.0, 60.0]])
+    pick = offline_pick(alphas, returns, q_max)
+    assert pick["alpha"] == 10.0 and pick["returns"] == [50.0, 60.0]
+    assert pick["regret_per_seed"] == [350.0, 240.0] and pick["online_best_alpha"] == 1.0
+    # none within the bound: the most conservative alpha
+    assert offline_pick(alphas, returns, q_max * 100)["alpha"] == 10.0

@@ -81,6 +81,24 @@ def plot_sweep(alphas, res: dict[str, np.ndarray], behaviour, path, bc=None) -> 
     return plotting.save(fig, path)
 
 
+def offline_pick(alphas: Sequence[float], returns: np.ndarray, q_max: np.ndarray,
+                 bound: float = cartpole.Q_POSSIBLE_MAX) -> dict:
+    """The alpha a learner without a simulator can choose: the least conservative one whose Q stays within what the
+    rewards allow (peak q_max <= 1/(1 - gamma), lessons 1-2's warning sign), chosen on the seeds' mean peak q_max
+    (the largest alpha when none stays within); with, as its online check, its true return per seed and the regret
+    against each seed's best alpha. `returns` and `q_max`: (seeds, alphas). Read from Q alone, it can point the
+    wrong way where a grounded Q goes with a poor policy (lesson 2's misleading data: alpha 10 keeps Q at 17-32
+    and returns 78, alpha 0 overshoots and returns 390)."""
+    mean_q = np.asarray(q_max, dtype=np.float64).mean(0)
+    within = [j for j in range(len(alphas)) if mean_q[j] <= bound]
+    j = within[0] if within else len(alphas) - 1
+    returns = np.asarray(returns, dtype=np.float64)
+    regret = returns.max(1) - returns[:, j]
+    return {"alpha": float(alphas[j]), "criterion": f"the smallest alpha whose mean peak q_max <= {bound:g}",
+            "returns": returns[:, j].tolist(), "regret_per_seed": regret.tolist(), "regret_mean": float(regret.mean()),
+            "online_best_alpha": float(alphas[int(returns.mean(0).argmax())])}
+
+
 def main(train_and_evaluate: TrainAndEvaluate, u_shape: UShape, argv: Sequence[str] | None = None) -> None:
     """The sweep with the learner's train_and_evaluate, BC, the learner's u_shape verdict, sweep.json, the figure."""
     a = exercise_args(2, "Exercise 2: the cql_alpha sweep and its U-shape", DEFAULT_OUT, argv)
@@ -107,11 +125,18 @@ def main(train_and_evaluate: TrainAndEvaluate, u_shape: UShape, argv: Sequence[s
     shape["best_beats_bc"] = claims.beats(best, bc, claims.seeds_needed(len(seeds)))
     print(f"the best alpha against BC on the same data: {cartpole.mean_pm_std(best)} vs {cartpole.mean_pm_std(bc)}: "
           + ("beats it" if shape["best_beats_bc"] else "does not beat it beyond the seed spread"))
+    # The best alpha above is read from online returns (a simulator luxury, and its comparison with BC carries the
+    # winner's curse). The choice the log alone allows, with those returns as its check:
+    pick = offline_pick(ALPHAS, res["return"], res["q_max"])
+    print(f"offline choice ({pick['criterion']}): alpha {pick['alpha']:g}, return "
+          f"{cartpole.mean_pm_std(pick['returns'])}; online check: {pick['regret_mean']:.1f} below each seed's best "
+          f"alpha on average (per seed {np.round(pick['regret_per_seed'], 1).tolist()}); the best alpha by online "
+          f"return was {pick['online_best_alpha']:g}")
 
     out = Path(a.out)
     write_json(out / "sweep.json", {"alphas": ALPHAS, "seeds": seeds, **budget, **res, "data": DATA, "cql": CQL,
                                     "behaviour_return": behaviour, "bc_return": bc, "u_shape": shape,
-                                    "quick": a.quick})
+                                    "offline_pick": pick, "quick": a.quick})
     path = plot_sweep(ALPHAS, res, behaviour, out / "alpha_sweep.png", bc)  # the numbers are saved first
     print(f"figure: {path}; numbers: {out / 'sweep.json'}")
 
