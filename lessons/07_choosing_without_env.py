@@ -235,7 +235,11 @@ report.save()
 # own Q and the held-out TD error did worse than a random pick), but no offline criterion finds the best
 # policy**: with 3 seeds on CartPole and one on the pen, none met the goal on every dataset (FQE's means meet it
 # on few_expert only, 7.9% and 0.65, within its seeds' spread), and the most reliable choice was the lessons'
-# settings at the largest budget, the rule lesson 6 gives. One reason to suspect, not tested here: FQE estimates
-# the discounted value (gamma 0.99), under which a policy that lasts 300 steps and one that lasts 500 are worth
-# 95.1 and 99.3, 4.2 apart, so an error of a few points in a fit reorders them. Check any pick online where you
-# can; `offline-rl select` ranks a learner's own runs the same way, with an interval, and says so.
+# settings at the largest budget, the rule lesson 6 gives. One suspect, tested: FQE estimates the discounted
+# value (gamma 0.99), under which a policy that lasts 300 steps and one that lasts 500 are worth 95.1 and 99.3,
+# 4.2 apart, so an error of a few points in a fit reorders them. Refitting at gamma 0.998 (worth 225.8 and 316.2;
+# target rate 0.2 and 10000 steps, the same target time constant) made it worse, not better: only 1-10 of a log's
+# 25 estimates stayed within the value bounds, and the picks were 84%, 64% and 54% below the best
+# (`bench/results/fqe_gamma.json`, `python bench/bench_fqe_gamma.py --runs results/lesson_06/runs`). Check any
+# pick online where you can; `offline-rl select` ranks a learner's own runs the same way, with an interval, and
+# says so.

@@ -1,6 +1,7 @@
 """Lesson 7 (choosing without the environment): the scoring of the estimators on hand-made candidates, the
 policies lesson 6 keeps, and the quick lesson end to end."""
 
+import dataclasses
 import json
 import math
 import os
@@ -86,6 +87,11 @@ def test_kept_policy_acts_as_the_trained_agent(tmp_path):
     obs = wm.make_dataset("default", 0).observations[:50]
     fresh = wm.build_agent("cql", "default", 0, quick=True, batch_size=32)
     assert not torch.equal(agent.q_values(obs), fresh.q_values(obs))  # the saved networks, not a new init
+    # FQE alone of the run's candidates, per setting (bench/bench_fqe_gamma.py's job)
+    cands = [dataclasses.asdict(c) for c in ch.candidates_of([out], tmp_path)]
+    fits = ch.fqe_of_log("default", 0, cands, {"short": {"steps": 20}, "longer horizon": {"steps": 20, "gamma": 0.998}})
+    assert set(fits["fits"]) == {"short", "longer horizon"}
+    assert all(len(f["values"]) == len(cands) == 2 and len(f["possible"]) == 2 for f in fits["fits"].values())
     # removing a kept policy makes the run train again
     wm.policy_path(tmp_path, "cql", "default", 0, 5).unlink()
     assert not wm.run_job("cql", "default", 0, budgets=[5, 10], eval_episodes=1, quick=True, batch_size=32,

@@ -168,6 +168,26 @@ def score_log(dataset: str, seed: int, candidates: Sequence[Mapping[str, Any]], 
                         "total": t_end - t0}}
 
 
+def fqe_of_log(dataset: str, seed: int, candidates: Sequence[Mapping[str, Any]],
+               settings: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """FQE alone of every candidate of the log (dataset, seed), once per named setting (FQEConfig fields): the
+    estimates, whether each lies within the value bounds, the seconds (bench/bench_fqe_gamma.py's job)."""
+    configure_threads()
+    log = wm.make_dataset(dataset, seed)
+    policies = [policy_from_agent(wm.load_policy(c["path"], c["method"], dataset, seed)) for c in candidates]
+    fits = {}
+    for name, fields in settings.items():
+        t0 = time.perf_counter()
+        config = FQEConfig(seed=seed, bootstrap=0, **fields)
+        estimates = fit_fqe_stacked(policies, log, config, progress=False)
+        bounds = log.value_bounds(config.gamma)
+        fits[name] = {"values": [e.value for e in estimates],
+                      "possible": [bool(math.isfinite(e.value) and bounds["lower"] <= e.value <= bounds["upper"])
+                                   for e in estimates],
+                      "seconds": time.perf_counter() - t0}
+    return {"dataset": dataset, "seed": int(seed), "fits": fits}
+
+
 # ---------------------------------------------------------------------- scoring the estimators
 def oriented_scores(rows: Sequence[Mapping[str, Any]], estimator: str) -> np.ndarray:
     """Each candidate's score under `estimator`, higher = judged better; NaN where it gives none (a proxy of the
@@ -435,6 +455,6 @@ def pen_claims(pen: Mapping[str, Any]) -> list[tuple[str, Verdict, str]]:
 
 
 __all__ = ["CANDIDATE_METHODS", "Candidate", "ESTIMATORS", "PICKERS", "budget_choices", "candidate_jobs",
-           "candidates_of", "log_metrics", "oriented_scores", "pen_claims", "pen_lines", "plot_estimates",
+           "candidates_of", "fqe_of_log", "log_metrics", "oriented_scores", "pen_claims", "pen_lines", "plot_estimates",
            "plot_spearman", "read_pen_record", "score_log", "summarize", "summary_rows", "td_trend",
            "value_based_spearman"]
