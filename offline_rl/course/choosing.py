@@ -210,7 +210,7 @@ def log_metrics(rows: Sequence[Mapping[str, Any]], picker: str) -> dict[str, Any
     the mean over candidates), and whether the pick's true return beats BC's and %BC's at their largest budgets."""
     truth = np.array([r["true_return"] for r in rows], dtype=np.float64)
     best = float(truth.max())
-    rho = math.nan
+    rho, n_scored = math.nan, len(rows)  # an estimator scores only some candidates (set below)
     if picker == "oracle":
         pick = int(truth.argmax())
     elif picker == "largest_budget":
@@ -224,7 +224,8 @@ def log_metrics(rows: Sequence[Mapping[str, Any]], picker: str) -> dict[str, Any
     else:
         scores = oriented_scores(rows, picker)
         scored = np.isfinite(scores)
-        if scored.sum() >= 2:
+        n_scored = int(scored.sum())
+        if n_scored >= 2:
             rho = spearman(scores[scored], truth[scored])
         pick = int(np.where(scored, scores, -np.inf).argmax()) if scored.any() else None
     if pick is None:  # the estimator scored no candidate
@@ -233,7 +234,7 @@ def log_metrics(rows: Sequence[Mapping[str, Any]], picker: str) -> dict[str, Any
     pr = float(truth[pick])
     return {"spearman": rho, "pick": rows[pick]["method"] + f"@{rows[pick]['step']}", "pick_return": pr,
             "best_return": best, "regret": best - pr, "regret_pct": 100 * (best - pr) / best,
-            "n_scored": int(np.isfinite(oriented_scores(rows, picker)).sum()) if picker in ESTIMATORS else len(rows),
+            "n_scored": n_scored,
             "beats_bc": float(pr > reference_return(rows, "bc")),
             "beats_filtered_bc": float(pr > reference_return(rows, "filtered_bc"))}
 

@@ -28,6 +28,11 @@ def add_common_options(parser: argparse.ArgumentParser, folder: str = "lesson_NN
                              "or a full run's results with a --quick run's")
 
 
+def add_workers_option(parser: argparse.ArgumentParser, what: str) -> None:
+    """--workers, the lessons' one declaration of it: `what` the processes do; default one per core."""
+    parser.add_argument("--workers", type=int_at_least(1), default=None, help=f"{what} (default: one per core)")
+
+
 def pen_options(dataset: str | None = None, minari_path: str | None = None) -> argparse.ArgumentParser:
     """Lesson 5's own options (`dataset`, `minari_path`: their defaults, the lesson's first cell)."""
     extra = argparse.ArgumentParser(add_help=False)
@@ -49,8 +54,7 @@ def pen_options(dataset: str | None = None, minari_path: str | None = None) -> a
                             "'none': read nothing)")
     extra.add_argument("--with-dt", action="store_true", help="also train the Decision Transformer here (slow)")
     extra.add_argument("--fresh", action="store_true", help="retrain runs already finished in OUT/runs")
-    extra.add_argument("--workers", type=int_at_least(1), default=None,
-                       help="runs trained at once (default: one per core)")
+    add_workers_option(extra, "runs trained at once")
     return extra
 
 
@@ -60,8 +64,7 @@ def which_method_options(pen_from: str = "auto") -> argparse.ArgumentParser:
     extra.add_argument("--pen-from", default=pen_from,
                        help="the pen datasets record to read BC, %%BC, IQL and DT from: 'auto' (bench/results/"
                             "pen_datasets.json when it exists and the run is not --quick), a file, or 'none'")
-    extra.add_argument("--workers", type=int_at_least(1), default=None,
-                       help="processes for the runs (default: every core)")
+    add_workers_option(extra, "processes for the runs")
     return extra
 
 
@@ -75,8 +78,7 @@ def choosing_options(runs_from: str = "auto", pen_from: str = "auto") -> argpars
     extra.add_argument("--pen-from", default=pen_from,
                        help="the pen selection record: 'auto' (bench/results/select_pen.json when it exists and the "
                             "run is not --quick), a file, or 'none'")
-    extra.add_argument("--workers", type=int_at_least(1), default=None,
-                       help="processes for the runs and the logs (default: every core)")
+    add_workers_option(extra, "processes for the runs and the logs")
     return extra
 
 
@@ -97,5 +99,5 @@ def own_options_help(number: int | str, prog: str) -> str:
     return shown.format_help()
 
 
-__all__ = ["OWN_OPTIONS", "add_common_options", "choosing_options", "own_options_help", "pen_options",
-           "which_method_options"]
+__all__ = ["OWN_OPTIONS", "add_common_options", "add_workers_option", "choosing_options", "own_options_help",
+           "pen_options", "which_method_options"]
