@@ -606,7 +606,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     s.add_argument("--holdout", type=float_in(0, 1), default=0.0, metavar="F",
                    help="hold out the share F of the episodes (drawn with --seed), train on the rest and log the "
-                        "loss on them every --log-every steps (dt; summary.json's 'holdout' names the lowest)")
+                        "agent's own losses on them every --log-every steps (heldout_loss_*); summary.json's "
+                        "'holdout' names the lowest of: heldout_loss_td for naive-dqn and cql (the TD error with "
+                        "their own target), heldout_loss_q for iql (r + gamma (1 - d) V(s')), heldout_loss_bc for "
+                        "bc, heldout_loss_action for dt")
     s.add_argument("--clip-actions", action="store_true", help="clip dataset actions into the action space")
     s.add_argument("--tensorboard", action="store_true",
                    help="also write the scalars of OUT/metrics.csv as TensorBoard events in OUT/tb/ "

@@ -244,7 +244,7 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
         agent = algo.make_agent(spec, device=device, preset=config.preset, dataset=ds, **overrides)
     if heldout is not None and not hasattr(agent, "heldout_metrics"):
         raise RunSetupError(f"--holdout: {config.algo} has no loss to measure on held-out episodes (an agent's "
-                            "`heldout_metrics(dataset)`; the Decision Transformer, `dt`, has one)")
+                            "`heldout_metrics(dataset)`, which every algorithm of `offline-rl train` has)")
     sampler = algos.sampler_for(algo, ds, agent, config.seed)
     if config.compile:  # torch.compile the whole update, or the loss (compile_agent); eager stays the default
         training.compile_agent(agent)
@@ -278,9 +278,10 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
     if q_check is not None:
         summary["q_check"] = q_check
     if heldout is not None:
-        summary["holdout"] = heldout_record(heldout, res["log"])
+        summary["holdout"] = heldout_record(heldout, res["log"], key=getattr(agent, "heldout_key", None))
         h = summary["holdout"]
-        print(f"held-out loss: {h['final_loss']:.4g} at the end, lowest {h['best_loss']:.4g} at step {h['best_step']}")
+        print(f"held-out {h['metric']}: {h['final_loss']:.4g} at the end, lowest {h['best_loss']:.4g} at step "
+              f"{h['best_step']}")
     write_json(out / "summary.json", summary)
     plot_run(out, res["log"], config.algo, possible=possible_returns(ds, spec.max_episode_steps),
              final_returns=final.get("returns"), final_step=config.steps, q_check=q_check)
@@ -353,9 +354,10 @@ def q_check_record(log: dict[str, Any], dataset, agent_config) -> dict[str, Any]
             "above_data_returns": bool(above_data), "message": message}
 
 
-def heldout_record(heldout, log: dict[str, Any]) -> dict[str, Any]:
+def heldout_record(heldout, log: dict[str, Any], key: str | None = None) -> dict[str, Any]:
     """summary.json's "holdout": the split (`OfflineDataset.split_episodes`) and, of every held-out metric
-    logged, the lowest value and its step and the last value (the first metric: `best_*`, `final_loss`)."""
+    logged, the lowest value and its step and the last value (of `key`, the agent's `heldout_key`, else the first
+    metric: `metric`, `best_*`, `final_loss`)."""
     names = [k for k in log["metrics"] if k.startswith("heldout_")]
     out: dict[str, Any] = {**heldout.metadata["holdout"], "transitions_heldout": len(heldout), "metrics": {}}
     for name in names:
@@ -363,8 +365,9 @@ def heldout_record(heldout, log: dict[str, Any]) -> dict[str, Any]:
         i = int(np.nanargmin(values))
         out["metrics"][name] = {"best_step": int(log["steps"][i]), "best": float(values[i]), "final": float(values[-1])}
     if names:
-        first = out["metrics"][names[0]]
-        out.update(best_step=first["best_step"], best_loss=first["best"], final_loss=first["final"])
+        chosen = key if key in out["metrics"] else names[0]
+        first = out["metrics"][chosen]
+        out.update(metric=chosen, best_step=first["best_step"], best_loss=first["best"], final_loss=first["final"])
     return out
 
 

@@ -10,6 +10,9 @@ import torch
 
 from offline_rl import runs
 from offline_rl.algos import decision_transformer as dt
+from offline_rl.algos.bc import BehavioralCloning
+from offline_rl.algos.cql import CQLAgent
+from offline_rl.algos.naive_dqn import NaiveDQN
 from offline_rl.cli import build_parser, main
 from offline_rl.collect import collect
 from offline_rl.course import cartpole
@@ -91,7 +94,10 @@ def test_train_holdout_logs_the_heldout_loss_and_names_its_lowest(minari_root, t
     assert build_parser().parse_args(config.argv()).holdout == 0.2
 
 
-def test_holdout_with_an_agent_that_has_no_heldout_loss_is_a_setup_error(minari_root, tmp_path):
+def test_holdout_with_an_agent_that_has_no_heldout_loss_is_a_setup_error(minari_root, tmp_path, monkeypatch):
+    # every algorithm of `train` has a held-out loss (tests/test_heldout_all.py); take CQL's away
+    monkeypatch.delattr(CQLAgent, "heldout_metrics")
+    monkeypatch.delattr(NaiveDQN, "heldout_metrics")
     config = RunConfig("cql", "tiny/holdout-v0", out=str(tmp_path / "cql"), steps=5, minari_path=str(minari_root),
                        holdout=0.2)
     with pytest.raises(RunSetupError, match="held-out"):
@@ -101,7 +107,7 @@ def test_holdout_with_an_agent_that_has_no_heldout_loss_is_a_setup_error(minari_
         main(["train", "dt", "--dataset", "tiny/holdout-v0", "--minari-path", str(minari_root), "--holdout", "1.5"])
 
 
-def test_several_seeds_each_hold_out_their_own_episodes(minari_root, tmp_path):
+def test_several_seeds_each_hold_out_their_own_episodes(minari_root, tmp_path, monkeypatch):
     """`train --seeds ... --holdout F` never drops the held-out episodes silently: every seed trains through
     train_run (its own split, its held-out loss logged), and an agent without a held-out loss is refused even
     where the seeds would otherwise train stacked."""
@@ -114,6 +120,7 @@ def test_several_seeds_each_hold_out_their_own_episodes(minari_root, tmp_path):
     held = [json.loads((tmp_path / "dt" / f"seed_{s}" / "summary.json").read_text())["holdout"] for s in (0, 1)]
     assert all(len(h["metrics"]["heldout_loss_action"]) for h in held)
     assert held[0]["heldout_episodes"] != held[1]["heldout_episodes"]
+    monkeypatch.delattr(BehavioralCloning, "heldout_metrics")  # every algorithm has one: take BC's away
     bc = RunConfig("bc", "tiny/holdout-v0", out=str(tmp_path / "bc"), steps=5, minari_path=str(minari_root),
                    eval_every=0, final_episodes=0, holdout=0.2)
     with pytest.raises(RunSetupError, match="held-out"):

@@ -37,6 +37,7 @@ import torch
 import torch.nn.functional as F
 
 from offline_rl.algos.config import make_config
+from offline_rl.algos.heldout import heldout_losses
 from offline_rl.algos.protocol import action_bound, agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset, check_top_fraction
 from offline_rl.evaluation import TorchPolicy
@@ -173,6 +174,16 @@ class BehavioralCloning:
     def policy(self) -> TorchPolicy:
         """The evaluation policy; normalization (if any) happens inside `act`."""
         return TorchPolicy(self.act, device=self.device)
+
+    heldout_key = "heldout_loss_bc"  # the held-out metric `train bc --holdout F` names the lowest of
+
+    def heldout_metrics(self, dataset: OfflineDataset) -> dict[str, float]:
+        """{"heldout_loss_bc": BC's own loss on every transition of held-out episodes}, as it trains (dropout off;
+        `offline_rl.algos.heldout.heldout_losses`): discrete -mean log softmax(f(s))_a, continuous
+        -mean log pi(a | s) ("nll") or mean ||max_action * tanh(mu(s)) - a||^2 ("mse"). Under %BC
+        (`top_fraction` < 1) on the best `top_fraction` of the held-out episodes (`training_data`), the kind of
+        episode BC clones."""
+        return heldout_losses(self, training_data(dataset, self.config))
 
     @torch.no_grad()
     def action_accuracy(self, observations: torch.Tensor, actions: torch.Tensor) -> float:

@@ -26,8 +26,9 @@ from typing import Any
 import torch
 
 from offline_rl.algos.config import make_config
+from offline_rl.algos.heldout import heldout_losses
 from offline_rl.algos.naive_dqn import NaiveDQN, NaiveDQNConfig, q_metrics
-from offline_rl.data import Batch, DatasetSpec
+from offline_rl.data import Batch, DatasetSpec, OfflineDataset
 
 
 @dataclass
@@ -66,6 +67,15 @@ class CQLAgent(NaiveDQN):
         out = self.losses(batch)
         loss = out["loss_td"] + self.config.cql_alpha * out["loss_cql"]
         return loss, {"loss": loss.detach(), **{k: v.detach() for k, v in out.items()}}
+
+    def heldout_metrics(self, dataset: OfflineDataset) -> dict[str, float]:
+        """CQL's losses on every transition of held-out episodes (`offline_rl.algos.heldout.heldout_losses`):
+            heldout_loss_td  = mean ( Q(s, a) - r - gamma * (1 - terminal) * max_a' Q_target(s', a') )^2
+            heldout_loss_cql = mean ( logsumexp_a' Q(s, a') - Q(s, a) )
+            heldout_loss     = heldout_loss_td + cql_alpha * heldout_loss_cql   (the total it minimises)
+        `heldout_key` stays naive DQN's `heldout_loss_td`, the Bellman error."""
+        out = heldout_losses(self, dataset)
+        return {**out, "heldout_loss": out["heldout_loss_td"] + self.config.cql_alpha * out["heldout_loss_cql"]}
 
 
 def make_agent(spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,

@@ -38,6 +38,7 @@ import torch
 import torch.nn as nn
 
 from offline_rl.algos.config import make_config
+from offline_rl.algos.heldout import heldout_losses
 from offline_rl.algos.iql_losses import EXP_ADV_MAX, advantage_weights, expectile_loss
 from offline_rl.algos.protocol import agent_state, load_agent_state, total_loss
 from offline_rl.data import Batch, DatasetSpec, EpochSampler, OfflineDataset
@@ -165,6 +166,16 @@ class IQLContinuousAgent:
     def target_networks(self) -> list[tuple[nn.Module, nn.Module]]:
         """(Q_target, Q), which Polyak moves after each update."""
         return [(self.q_target, self.q)]
+
+    heldout_key = "heldout_loss_q"  # the held-out metric `train iql --holdout F` names the lowest of
+
+    def heldout_metrics(self, dataset: OfflineDataset) -> dict[str, float]:
+        """IQL's three losses on every transition of held-out episodes, with its own targets and the actor's
+        dropout off (`offline_rl.algos.heldout.heldout_losses`; a the data's action mapped into (-1, 1)):
+            heldout_loss_q  = mean sum_i ( r + gamma * (1 - terminal) * V(s') - Q_i(s, a) )^2   (summed over critics)
+            heldout_loss_v  = mean L2_tau( min_i Q_target_i(s, a) - V(s) )
+            heldout_loss_pi = -mean min(exp(beta * (min_i Q_target_i(s, a) - V(s))), 100) log pi(a | s)   (AWR)"""
+        return heldout_losses(self, dataset)
 
     def train_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One Adam step on V, Q and the actor, then Polyak of Q_target."""

@@ -29,9 +29,10 @@ from typing import Any, Sequence
 import torch
 
 from offline_rl.algos.config import make_config
+from offline_rl.algos.heldout import heldout_losses
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
 from offline_rl.algos.protocol import agent_state, load_agent_state, total_loss
-from offline_rl.data import Batch, DatasetSpec
+from offline_rl.data import Batch, DatasetSpec, OfflineDataset
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import CategoricalActor, DiscreteQ, ObsNormalizer, make_adam, mlp, polyak_update
 from offline_rl.utils import get_device
@@ -137,6 +138,16 @@ class IQLAgent:
     def target_networks(self) -> list[tuple[torch.nn.Module, torch.nn.Module]]:
         """(Q_target, Q), which Polyak moves after each update."""
         return [(self.q_target, self.q)]
+
+    heldout_key = "heldout_loss_q"  # the held-out metric `train iql --holdout F` names the lowest of
+
+    def heldout_metrics(self, dataset: OfflineDataset) -> dict[str, float]:
+        """IQL's three losses on every transition of held-out episodes, with its own targets
+        (`offline_rl.algos.heldout.heldout_losses`):
+            heldout_loss_q  = mean ( r + gamma * (1 - terminal) * V(s') - Q(s, a) )^2      (its TD error)
+            heldout_loss_v  = mean L2_tau( Q_target(s, a) - V(s) )                        (the expectile loss)
+            heldout_loss_pi = -mean min(exp(beta * (Q_target(s, a) - V(s))), 100) log pi(a | s)   (AWR)"""
+        return heldout_losses(self, dataset)
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """Q(s, .) for raw (unnormalized) observations, no gradient."""

@@ -28,8 +28,9 @@ from typing import Any, Sequence
 import torch
 
 from offline_rl.algos.config import make_config
+from offline_rl.algos.heldout import heldout_losses
 from offline_rl.algos.protocol import agent_state, load_agent_state, total_loss
-from offline_rl.data import Batch, DatasetSpec
+from offline_rl.data import Batch, DatasetSpec, OfflineDataset
 from offline_rl.evaluation import TorchPolicy
 from offline_rl.networks import DiscreteQ, ObsNormalizer, make_adam, polyak_update
 from offline_rl.utils import get_device
@@ -143,6 +144,15 @@ class NaiveDQN:
             polyak_update(self.q_target, self.q, self.config.target_tau)
         self.step += 1
         return metrics
+
+    heldout_key = "heldout_loss_td"  # the held-out metric `train naive-dqn --holdout F` names the lowest of
+
+    def heldout_metrics(self, dataset: OfflineDataset) -> dict[str, float]:
+        """{"heldout_loss_td": L_td on every transition of held-out episodes} with the agent's own target
+        (`offline_rl.algos.heldout.heldout_losses`):
+            mean_(s,a,r,s') ( Q(s, a) - r - gamma * (1 - terminal) * max_a' Q'(s', a') )^2,
+        Q' the target network when there is one, else Q itself (the default). CQL adds its penalty's."""
+        return heldout_losses(self, dataset)
 
     def target_networks(self) -> list[tuple[torch.nn.Module, torch.nn.Module]]:
         """(Q_target, Q), which Polyak moves after each update; none without a target network."""

@@ -7,7 +7,9 @@ and returns 390).
   losses take). An over-estimating Q scores high; a conservative one scores low, whatever the returns.
 - `heldout_td_error`: the agent's own Q against its own policy's Bellman target on episodes it never trained
   on, mean_(s,a,r,s') (Q(s, a) - r - gamma (1 - terminal) Q(s', pi(s')))^2: how self-consistent Q is, not how
-  high the return is.
+  high the return is. It takes the policy's action at s' whatever the agent trains with; the agent's own losses
+  with its own targets (CQL's target network max, IQL's V(s')) are `agent.heldout_metrics(heldout)`
+  (offline_rl.algos.heldout, what `train --holdout F` logs). For naive DQN without a target network the two agree.
 - `action_log_likelihood`: mean_t log pi(a_t | s_t) of the log's actions under the target policy (with the
   share of steps where its most likely action is the logged one): how much pi looks like the behaviour, which is
   what BC maximises, and which says nothing about whether the behaviour was good.
