@@ -12,9 +12,10 @@ environment can pay, 1 / (1 - gamma) = 100? Does its greedy policy balance the p
 
 Why this data, and not the newsletter's 70/30 mix (70% random actions, 30% the heuristic)? In that log both
 actions are common in every state (at least 35% each), so the max never meets an action the data lacks,
-and lesson 1 shows a Q-network with a target network staying low on it. Both runs here have that target
-network, so on the 70/30 mix naive and conservative would look alike. The narrow log is where the max
-meets the action the data hardly ever took: the failure the penalty is for.
+yet lesson 1's Q-network with a target network still passes 100 on it (peaks of 261-2830 in its record).
+Both runs here have that target network, so on the 70/30 mix what the penalty is for would be mixed with what
+a target network does not fix (this exercise does not measure that mix). The narrow log is where the max meets
+the action the data hardly ever took: the failure the penalty is for.
 
 Why a target rate of 0.05, when CQL's default is 0.005 (and lesson 2 uses 0.1)? A Polyak target passes value
 on with a time constant of about 1 / (tau (1 - gamma)) steps: 1 / (0.005 * 0.01) = 20,000 steps at the default,

@@ -22,7 +22,8 @@
 #
 # **Where the newsletter's sketch was wrong.** Its IQL learned V and Q and stopped there: it had no policy
 # extraction at all, so it never said how to act. The tempting shortcut, $\mathrm{argmax}_a\, Q(s, a)$, brings back
-# the `max` over actions that IQL was built to avoid; the last section measures it beside the AWR policy.
+# the `max` over actions that IQL was built to avoid; the last section measures it beside the AWR policy, on data
+# where both actions are common and on data where one of them is rare.
 
 # %%
 import numpy as np
@@ -31,13 +32,17 @@ from offline_rl import plotting
 from offline_rl.algos.iql_discrete import IQLAgent
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
 from offline_rl.course import LessonReport, cartpole, claims, lesson_args, show_source
+from offline_rl.course.which_method import RETURN_EFFECT, TOP_FRACTION
 from offline_rl.parallel import run_parallel
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 args = lesson_args(3, quick=QUICK)
 report = LessonReport(args)
 SEEDS = [args.seed + i for i in range(3 if args.quick else 5)]  # 5 seeds, as lessons 1 and 2; --quick: 3
-NEED = claims.seeds_needed(len(SEEDS))  # "in at least NEED of the seeds": 4 of 5 (quick: 3 of 3)
+# "A beats B" (claims.paired_verdict, paired by seed): holds if A is higher in every seed; fails if A cannot be
+# RETURN_EFFECT = 25 return points (5% of CartPole's 500, lesson 6's effect) ahead even at the edge of the per-seed
+# differences' spread; otherwise not resolved, with the smallest gap the seeds could have detected.
+V_EFFECT = 1.0  # "V rises with tau" counts a rise of 1 in mean V (1% of the 100 that CartPole can pay)
 TARGET_TAU = 0.1  # every Q-learner's target rate: a time constant of 1000 steps, so Q converges in 3000 (lesson 2)
 TAUS = (0.5, 0.7, 0.9)
 STEPS = 300 if args.quick else 3000
@@ -45,7 +50,9 @@ BATCH = 64 if args.quick else 256
 EVAL_EPISODES = 4 if args.quick else 20
 LOG_EVERY = 25 if args.quick else 100
 common = dict(steps=STEPS, batch_size=BATCH, log_every=LOG_EVERY, eval_episodes=EVAL_EPISODES, device=args.device)
-DATA = {"broad": {}, "misleading": cartpole.MISLEADING}  # lesson 1's broad data; lesson 2's misleading data
+# lesson 1's broad data (70% random actions) and narrow data (10% random: the heuristic's action 95% of the time in
+# every state, the other one 5%); lesson 2's misleading data (the bad action 60% of the time)
+DATA = {"broad": {}, "narrow": cartpole.NARROW, "misleading": cartpole.MISLEADING}
 datasets = {s: cartpole.dataset(seed=s) for s in SEEDS}
 facts = {d: {s: cartpole.dataset_facts(cartpole.dataset(seed=s, **kw)) for s in SEEDS} for d, kw in DATA.items()}
 behaviour = [facts["broad"][s]["behaviour_return_mean"] for s in SEEDS]
@@ -106,8 +113,12 @@ report.add("toy_expectiles", {str(k): v for k, v in toy.items()})
 AGENTS = {**{f"IQL tau={t}": ("iql", {"expectile": t, "target_tau": TARGET_TAU, "extra_policies": ("greedy",)})
              for t in TAUS},
           "CQL": ("cql", {"target_tau": TARGET_TAU}), "naive DQN": ("naive-dqn", {}),
-          "BC": ("bc", {"normalize_obs": False})}  # BC with raw observations, as in lessons 2 and 6
-ON = {"broad": list(AGENTS), "misleading": [f"IQL tau={t}" for t in TAUS] + ["BC"]}
+          "BC": ("bc", {"normalize_obs": False}),  # BC with raw observations, as in lessons 2 and 6
+          # filtered BC: BC on the episodes whose return is in the best quarter (lesson 6's %BC)
+          "%BC": ("bc", {"normalize_obs": False, "top_fraction": TOP_FRACTION})}
+ON = {"broad": ["IQL tau=0.5", "IQL tau=0.7", "IQL tau=0.9", "CQL", "naive DQN", "BC"],
+      "narrow": ["IQL tau=0.7", "BC"],
+      "misleading": [f"IQL tau={t}" for t in TAUS] + ["BC", "%BC"]}
 keys = [(d, name) for d in DATA for name in ON[d]]
 jobs = [dict(algo=AGENTS[name][0], seed=s, data=DATA[d], **AGENTS[name][1], **common)
         for d, name in keys for s in SEEDS]
@@ -135,35 +146,85 @@ report.figure(path, "on the left, the expectile lines moving from the mean of th
 # %% [markdown]
 # ## IQL against CQL, BC and the behaviour policy, and the policy the sketch did not have
 # IQL (tau = 0.7, AWR policy, beta = 3) and, from the very same trained networks, the greedy
-# argmax_a Q(s, a); CQL with cql_alpha = 1 and BC on the same data and budget. With 70% random actions both
-# actions occur in every state of this data, so the greedy argmax is not over unseen actions here; what
-# it measures is whether acting on Q's own ranking of the two actions does as well as the
-# advantage-weighted imitation of the data's good actions. The two are evaluated on the same episodes.
+# argmax_a Q(s, a); CQL with cql_alpha = 1 and BC on the same data and budget. The two IQL policies are evaluated
+# on the same episodes, so their difference in a seed is the extraction's alone. Two of lesson 1's datasets ask two
+# different questions of it:
+# - on the **broad** data (70% random actions) both actions occur in every state, so the argmax is over actions the
+#   data took often: does acting on Q's own ranking of two well-covered actions do as well as the
+#   advantage-weighted imitation of the data's good actions?
+# - on the **narrow** data (10% random actions, 20 episodes) the heuristic's action is taken in 95% of every
+#   state's visits and the other one in 5%. Wherever Q ranks that rarely taken action first, the argmax takes it;
+#   AWR only reweights the actions the data holds, in the proportions it holds them. BC is the baseline there.
+#
+# On the misleading data, where the most frequent action is the bad one, the strongest simple baseline is not BC
+# but **%BC**, BC on the best quarter of the episodes (lesson 6's filtered BC): if the better episodes took the good
+# action more often, filtering finds it without any value function.
 
 # %%
-ret = {"behaviour": behaviour, "BC": [r.final_return for r in runs[("broad", "BC")]],
-       "naive DQN": [r.final_return for r in runs[("broad", "naive DQN")]],
-       "CQL": [r.final_return for r in runs[("broad", "CQL")]], "IQL (AWR)": [r.final_return for r in iql[0.7]],
-       "IQL (greedy Q)": [r.extra_returns["greedy"] for r in iql[0.7]]}
-mis = {"behaviour": [facts["misleading"][s]["behaviour_return_mean"] for s in SEEDS],
-       "BC": [r.final_return for r in runs[("misleading", "BC")]],
-       **{f"IQL tau={t}": [r.final_return for r in runs[("misleading", f"IQL tau={t}")]] for t in TAUS}}
-for name, table in (("broad", ret), ("misleading", mis)):
+def returns_of(d: str, name: str) -> list[float]:
+    """The final evaluation return of agent `name` on dataset `d`, one per seed."""
+    return [r.final_return for r in runs[(d, name)]]
+
+
+def greedy_of(d: str) -> list[float]:
+    """The greedy argmax_a Q(s, a) of the same IQL tau=0.7 networks on dataset `d`, on the same episodes."""
+    return [r.extra_returns["greedy"] for r in runs[(d, "IQL tau=0.7")]]
+
+
+def behaviour_of(d: str) -> list[float]:
+    """The data's own mean episode return (the behaviour policy's) on dataset `d`, one per seed."""
+    return [facts[d][s]["behaviour_return_mean"] for s in SEEDS]
+
+
+ret = {"behaviour": behaviour, "BC": returns_of("broad", "BC"), "naive DQN": returns_of("broad", "naive DQN"),
+       "CQL": returns_of("broad", "CQL"), "IQL (AWR)": returns_of("broad", "IQL tau=0.7"),
+       "IQL (greedy Q)": greedy_of("broad")}
+nar = {"behaviour": behaviour_of("narrow"), "BC": returns_of("narrow", "BC"),
+       "IQL (AWR)": returns_of("narrow", "IQL tau=0.7"), "IQL (greedy Q)": greedy_of("narrow")}
+mis = {"behaviour": behaviour_of("misleading"), "BC": returns_of("misleading", "BC"),
+       "%BC": returns_of("misleading", "%BC"),
+       **{f"IQL tau={t}": returns_of("misleading", f"IQL tau={t}") for t in TAUS}}
+TABLES = {"broad": ret, "narrow": nar, "misleading": mis}
+for name, table in TABLES.items():
     for k, v in table.items():
         print(f"{name:10s} {k:15s} return {cartpole.mean_pm_std(v)}")
-awr_minus_greedy = np.array(ret["IQL (AWR)"]) - np.array(ret["IQL (greedy Q)"])
-n_awr_better = int((awr_minus_greedy > 0).sum())
-print(f"AWR policy minus greedy argmax Q, per seed: {awr_minus_greedy.round(1)}: AWR ahead in {n_awr_better} of "
-      f"{len(SEEDS)} seeds (same networks, same evaluation episodes)")
-fig, ax = plotting.new_figure(ncols=2, width=6.5, height=4.0)
-for k, (name, table) in enumerate((("broad", ret), ("misleading", mis))):
-    plotting.bars(ax[k], {label.replace(" (", "\n("): v for label, v in table.items()}, ylabel="episode return",
-                  title=f"CartPole return, {name} data ({STEPS} steps, {len(SEEDS)} seeds)", limits=(0.0, 500.0))
+awr_minus_greedy = {d: np.subtract(TABLES[d]["IQL (AWR)"], TABLES[d]["IQL (greedy Q)"]) for d in ("broad", "narrow")}
+# where the argmax of the trained Q falls: the share of the data's states where it is the behaviour's rarely taken
+# action (not the heuristic's), against that action's share of the data (cartpole.action_coverage)
+coverage = {d: [r.diagnostics["coverage"] for r in runs[(d, "IQL tau=0.7")]] for d in ("broad", "narrow")}
+for d, diff in awr_minus_greedy.items():
+    print(f"{d}: AWR policy minus greedy argmax Q, per seed: {diff.round(1)} (same networks, same evaluation "
+          f"episodes); the argmax takes the rarely taken action in "
+          f"{cartpole.mean_pm_std([c['greedy_rare_fraction'] for c in coverage[d]], 2)} of the data's states, "
+          f"where the data takes it in {cartpole.mean_pm_std([c['data_rare_fraction'] for c in coverage[d]], 2)}")
+# what %BC's filter kept of each seed's misleading data (OfflineDataset.top_episodes, as the BC agent applies it)
+kept = [cartpole.dataset(seed=s, **cartpole.MISLEADING).top_episodes(TOP_FRACTION).metadata["episode_filter"]
+        for s in SEEDS]
+print(f"%BC on the misleading data keeps {', '.join(str(k['episodes_kept']) for k in kept)} of "
+      f"{kept[0]['episodes_total']} episodes (the best {TOP_FRACTION:.0%}): mean return "
+      f"{cartpole.mean_pm_std([k['kept_return_mean'] for k in kept])} against "
+      f"{cartpole.mean_pm_std([k['return_mean'] for k in kept])} for all of them")
+
+
+def bar_label(label: str) -> str:
+    """A bar's name on two lines ("IQL\n(AWR)", "IQL\ntau=0.7"): six bars share a panel's width."""
+    return label.replace(" (", "\n(").replace("IQL tau=", "IQL\ntau=")
+
+
+labels = list(dict.fromkeys(bar_label(label) for table in TABLES.values() for label in table))
+colors = {label: f"C{i}" for i, label in enumerate(labels)}  # one colour per policy in all three panels
+fig, ax = plotting.new_figure(ncols=3, width=4.6, height=4.0)
+for k, (name, table) in enumerate(TABLES.items()):
+    plotting.bars(ax[k], {bar_label(label): v for label, v in table.items()}, ylabel="episode return",
+                  title=f"CartPole return, {name} data\n({STEPS} steps, {len(SEEDS)} seeds)", limits=(0.0, 500.0),
+                  colors=colors)
     ax[k].tick_params(axis="x", labelsize=7)
 path = plotting.save(fig, args.out / "iql_returns.png")
 report.figure(path, "on the left, the IQL bars against the behaviour's, BC's and naive DQN's, and whether the AWR "
-                    "policy and the greedy argmax Q of the same networks earn the same; on the right, BC below the "
-                    "behaviour on the misleading data, and whether a higher expectile earns more there")
+                    "policy and the greedy argmax Q of the same networks earn the same; in the middle, the same two "
+                    "policies on the narrow data, where the argmax can pick the rarely taken action, against BC; on "
+                    "the right, BC and %BC against IQL on the misleading data, and whether a higher expectile earns "
+                    "more there")
 
 # %% [markdown]
 # ## The claims, measured
@@ -171,60 +232,99 @@ report.figure(path, "on the left, the IQL bars against the behaviour's, BC's and
 # %% tags=["harness"]
 for k, v in ret.items():
     report.add(f"{k} return", v)
+report.add("narrow_returns", nar)
 report.add("expectile_positions", {str(t): positions[t] for t in TAUS})
 report.add("iql_tau_returns", {str(t): [r.final_return for r in iql[t]] for t in TAUS})
 report.add("misleading_returns", mis)
-report.add("design", {"steps": STEPS, "seeds": SEEDS, "target_tau": TARGET_TAU, "data": DATA, "agents": ON})
+report.add("misleading_filtered_bc_kept", kept)
+report.add("greedy_coverage", coverage)
+report.add("design", {"steps": STEPS, "seeds": SEEDS, "target_tau": TARGET_TAU, "data": DATA, "agents": ON,
+                      "top_fraction": TOP_FRACTION, "return_effect": RETURN_EFFECT, "v_effect": V_EFFECT})
 report.add("steps", STEPS)
 v_by_tau = np.array([[x["v_mean"] for x in positions[t]] for t in TAUS])  # (taus, seeds)
-report.claim("v_increases_with_tau", bool((np.diff(v_by_tau, axis=0) > 0).all()),
+v_rises = [claims.paired_verdict(v_by_tau[i + 1], v_by_tau[i], effect=V_EFFECT) for i in range(len(TAUS) - 1)]
+report.claim("v_increases_with_tau", claims.all_of(v_rises),
              f"mean V(s) over the data per tau {dict(zip(TAUS, [cartpole.mean_pm_std(v, 3) for v in v_by_tau]))}; "
-             "increasing in tau on every seed")
-report.claim("toy_expectile_moves_to_max", toy[0.5] < toy[0.7] < toy[0.9] <= float(g0.max()) + 1e-3
-             and abs(toy[0.5] - float(g0.mean())) < 0.05,
+             + "; ".join(f"higher at tau {TAUS[i + 1]} than at {TAUS[i]} in "
+                         f"{claims.k_of_n(v_by_tau[i + 1] > v_by_tau[i])}" for i in range(len(TAUS) - 1))
+             + f" (holds if higher in every seed at each step; fails if a step's per-seed rises have mean + std under "
+               f"{V_EFFECT:g})")
+# a deterministic computation on fixed numbers, exact either way: a true/false verdict
+report.claim("toy_expectile_moves_to_max", claims.Verdict.of(
+             toy[0.5] < toy[0.7] < toy[0.9] <= float(g0.max()) + 1e-3 and abs(toy[0.5] - float(g0.mean())) < 0.05),
              f"expectiles {toy} vs mean {float(g0.mean()):.2f}, max {float(g0.max()):.2f}")
 
 
-def beats_claim(name: str, table: dict, a: str, b: str, where: str) -> None:
-    """`a` beats `b`: higher in at least NEED seeds (4 of 5; quick: 3 of 3) and the mean difference beyond its
-    spread (`claims.beats`)."""
+def difference_text(table: dict, a: str, b: str) -> str:
+    """The per-seed comparison behind a paired claim: both sides' mean ± std, how many seeds are higher and lower,
+    and the mean ± std of the per-seed differences."""
     diff = np.subtract(table[a], table[b])
-    report.claim(name, claims.beats(table[a], table[b], NEED),
-                 f"{where} data, {len(SEEDS)} seeds: {a} {cartpole.mean_pm_std(table[a])} vs {b} "
-                 f"{cartpole.mean_pm_std(table[b])}; higher in "
-                 f"{claims.k_of_n(claims.paired_greater(table[a], table[b]))}, mean difference {diff.mean():.1f} "
-                 f"± {diff.std():.1f}")
+    return (f"{a} {cartpole.mean_pm_std(table[a])} vs {b} {cartpole.mean_pm_std(table[b])}; higher in "
+            f"{claims.k_of_n(diff > 0)}, lower in {int((diff < 0).sum())}, per-seed differences {diff.round(1)}, "
+            f"mean {diff.mean():.1f} ± {diff.std():.1f}")
+
+
+def beats_claim(name: str, table: dict, a: str, b: str, where: str) -> None:
+    """`a` beats `b` on `where` data, paired by seed (`claims.paired_verdict` with RETURN_EFFECT): holds if higher in
+    every seed, fails if the per-seed differences' mean + std is under RETURN_EFFECT, else not resolved."""
+    report.claim(name, claims.paired_verdict(table[a], table[b], effect=RETURN_EFFECT),
+                 f"{where} data, {len(SEEDS)} seeds: {difference_text(table, a, b)} (holds if higher in every seed; "
+                 f"fails if the differences' mean + std is under {RETURN_EFFECT:g} return points)")
 
 
 beats_claim("iql_beats_bc", ret, "IQL (AWR)", "BC", "broad")
 beats_claim("iql_beats_naive", ret, "IQL (AWR)", "naive DQN", "broad")
 beats_claim("cql_beats_bc", ret, "CQL", "BC", "broad")
+report.claim("broad_awr_ties_greedy",
+             claims.paired_tie_verdict(ret["IQL (AWR)"], ret["IQL (greedy Q)"], effect=RETURN_EFFECT),
+             f"broad data, {len(SEEDS)} seeds, the same networks on the same episodes: "
+             f"{difference_text(ret, 'IQL (AWR)', 'IQL (greedy Q)')} (a tie holds if the differences' mean ± std "
+             f"lies within ±{RETURN_EFFECT:g}; fails if it lies wholly beyond one side)")
+beats_claim("narrow_awr_beats_greedy", nar, "IQL (AWR)", "IQL (greedy Q)", "narrow")
+beats_claim("narrow_iql_beats_bc", nar, "IQL (AWR)", "BC", "narrow")
 beats_claim("misleading_iql_beats_bc", mis, "IQL tau=0.7", "BC", "misleading")
+beats_claim("misleading_iql_beats_filtered_bc", mis, "IQL tau=0.7", "%BC", "misleading")
 best = max((f"IQL tau={t}" for t in TAUS[1:]), key=lambda k: np.mean(mis[k]))  # the better of tau 0.7 and 0.9
 beats_claim("misleading_higher_expectile_beats_mean", mis, best, "IQL tau=0.5", "misleading")
 report.add("iql_vs_cql", f"IQL {cartpole.mean_pm_std(ret['IQL (AWR)'])} vs CQL {cartpole.mean_pm_std(ret['CQL'])}")
-report.add("awr_minus_greedy_per_seed", awr_minus_greedy.tolist())
-report.add("awr_ahead_of_greedy_in_seeds", f"{n_awr_better} of {len(SEEDS)}")
+report.add("awr_minus_greedy_per_seed", awr_minus_greedy["broad"].tolist())
+report.add("awr_ahead_of_greedy_in_seeds", f"{int((awr_minus_greedy['broad'] > 0).sum())} of {len(SEEDS)}")
+report.add("narrow_awr_minus_greedy_per_seed", awr_minus_greedy["narrow"].tolist())
 report.save()
 
 # %% [markdown]
 # ## Take-away
-# IQL's only "max" is the expectile, and it is taken over actions that exist in the data; there is
-# nothing for the Q-function to exploit at unseen actions. The price: V can only be as good as the best
-# *logged* behaviour from each state, stitched together across states. And V and Q are not yet a policy:
-# the advantage-weighted extraction is the third loss, not an afterthought.
+# IQL's only "max" is the expectile, and it is taken over actions that exist in the data; Q's target never asks
+# about an action the data lacks. The price: V can only be as good as the best *logged* behaviour from each state,
+# stitched together across states. And V and Q are not yet a policy: how the policy is read off them matters, and
+# the record shows where.
 #
-# What the recorded full run says (`bench/results/lesson3_full_summary.json`, 2026-12-18, 5 seeds, every
-# target at Polyak 0.1 so that Q converges):
-# - On the broad data IQL returns 500 in four seeds and 497 in the fifth, and **BC** comes close (482, 500,
-#   470, 451, 465): the data's most frequent action in every state is the heuristic's, so imitation recovers
-#   most of it. `iql_beats_bc` holds, by 26 +- 16 (higher in 4 of 5 seeds, tied in one); with the first 3
-#   seeds alone it did not (an earlier record): the margin is small, and 5 seeds are what resolve it. CQL
-#   does not beat BC (two seeds at 123 and 180).
-# - **The expectile moves V as the theory says** (0.1, 0.5 and 0.9 of the way from the mean to the max of
-#   Q at tau 0.5, 0.7, 0.9), and at tau 0.9 it brings the over-estimation back: mean V 467-711, against the
-#   100 that CartPole can pay. A target slow enough to hide that (Polyak 0.005) hid it in earlier records.
-# - On the misleading data, where imitation is wrong (BC returns 9), IQL returns 86-352 at every tau:
-#   beyond BC in every seed, and the expectile makes no difference beyond the seed spread (tau 0.9 above
-#   tau 0.5 in 3 of 5 seeds, by 7 +- 81). There, one step of improvement over the behaviour is enough. Data
-#   where it is not, a path whose good parts were logged in different episodes, is lesson 3b's.
+# What the recorded full run says (`bench/results/lesson3_full_summary.json`, 2026-12-25, 5 seeds, every target at
+# Polyak 0.1 so that Q converges; "A beats B" holds when A is higher in every seed, fails when A cannot be 25
+# return points ahead even at the edge of the per-seed differences' spread, and is otherwise not resolved):
+# - **The expectile moves V as the theory says**: V sits 0.0, 0.5 and 0.9 of the way from the mean to the max of
+#   the target Q at tau 0.5, 0.7 and 0.9 (`v_increases_with_tau` holds: higher at each larger tau in 5 of 5
+#   seeds), and at tau 0.9 it brings the over-estimation back: mean V 467-711, against the 100 that CartPole can pay.
+# - **Broad data** (70% random actions): IQL returns 500 in four seeds and 497 in the fifth, BC 451-500.
+#   `iql_beats_bc` is not resolved: IQL is higher in 4 seeds and tied with BC at 500 in the fifth (by 25.8 ± 16.2),
+#   and 5 seeds resolve only a gap above 16. IQL beats naive DQN (85 ± 150) in every seed; CQL against BC (123-500
+#   against 451-500) is not resolved (the test could see only a gap above 168).
+# - **AWR against the greedy argmax of the same networks, on the same episodes.** On the broad data they tie:
+#   499.3 against 499.6, per-seed differences between -3.1 and 1.6 (`broad_awr_ties_greedy` holds within ±25);
+#   there the argmax takes the heuristic's action in 86-91% of the data's states. On the **narrow** data (10% random
+#   actions: the heuristic's action in 95% of every state's visits) the argmax meets the rarely taken action: Q
+#   values it 0.5-0.8 above the heuristic's on average (both above the possible 100), the greedy policy takes it in
+#   55-75% of the data's states, and it falls within about 9 steps (9.3 ± 0.7). The AWR policy returns 35-404,
+#   ahead of the greedy argmax in every seed, by 25-393 (`narrow_awr_beats_greedy` holds). The extraction matters
+#   where one action is rare, not where both are common.
+# - On the narrow data **BC is far better than either**: 500 in every seed, against IQL's 174 ± 156
+#   (`narrow_iql_beats_bc` fails: lower in 5 of 5 seeds, by 96-465). When the data is a good controller with a
+#   little noise, copying it is the method to use. The record does not isolate why AWR falls short of BC; its
+#   weights exp(beta A) come from the same Q, which values the rare action above the heuristic's on average.
+# - **Misleading data** (the bad action 60% of the time): BC copies it (9.0). **%BC**, BC on the best quarter of
+#   the episodes (51-59 of 200, mean return 23-26 against the data's 16), returns 25.0 ± 6.6 (17-37): the filter
+#   finds the episodes that lasted longer, but cloning them earns little more. IQL returns 86-352 at every tau,
+#   above BC and %BC in every seed (`misleading_iql_beats_filtered_bc` holds, by 62-308). The expectile makes no
+#   difference that 5 seeds can see (tau 0.9 above tau 0.5 in 3 of 5 seeds, by 7 ± 81: not resolved, the test could
+#   see only a gap above 81). There, one step of improvement over the behaviour is enough. Data where it is not, a
+#   path whose good parts were logged in different episodes, is lesson 3b's.

@@ -243,3 +243,37 @@ report.save()
 # (`bench/results/fqe_gamma.json`, `python bench/bench_fqe_gamma.py --runs results/lesson_06/runs`). Check any
 # pick online where you can; `offline-rl select` ranks a learner's own runs the same way, with an interval, and
 # says so.
+
+# %% [markdown]
+# ## Closing: where offline RL earns its keep, and what this course measured of it
+# The settings that motivate offline RL share three things: a fixed log, a behaviour whose quality varies, and
+# nobody who lets you try a policy before it is chosen. Each lesson measured one of those ingredients; what a
+# real log of each kind would need is read from those records, not from new experiments.
+#
+# - **Treatment records** (the newsletter's hospital that "cannot explore"): decisions by many clinicians, good
+#   and bad ones mixed within the same patient's course, and no trial of a new policy allowed. Mixed quality
+#   within episodes is the case where imitation cannot help and a value-based method can: lesson 3b's chain,
+#   where no logged episode crosses the chain, is crossed by CQL and naive DQN in every seed, and by IQL only at
+#   the expectile its exact backup asks for (`exact_backup_enters_only_at_the_highest_tau`). The part no lesson
+#   solves is the last one: choosing without trying. This lesson's FQE picked 8-39% below the best candidate,
+#   so a deployment there needs a careful online check (a small supervised trial, or the policy run in shadow
+#   beside the clinicians) after the offline choice, never instead of it.
+# - **Driving logs and teleoperation** (D4RL's `pen/human` data, the source of lesson 5's task, are 25
+#   demonstrations by a person in a sensor glove; lesson 5's stand-ins come from an expert policy instead):
+#   mostly competent behaviour. There the baseline to beat is imitation:
+#   on lesson 5's expert set IQL scored 102.9 ± 12.7 against BC's 96.8 ± 6.1, and whether any method beats BC by
+#   10 points is not resolved (its 3 seeds could detect only a gap above 18.8). CORL's published pen table
+#   (`../shared/references.md`) has BC within 8 points of IQL on pen-human. Where a
+#   few good episodes sit among poor ones (lesson 6's few_expert), %BC is the method to beat: no value-based method
+#   was resolved above it there.
+# - **Dialogue and recommendation logs**: long episodes, sparse or delayed rewards, huge action spaces that the
+#   log covers thinly. Thin coverage is where the `max` meets actions the data never took (lesson 1) and where
+#   CQL's penalty or IQL's in-sample backup is needed (lessons 2-3); the agent's own Q is then the number least to
+#   be trusted (it ranked lesson 6's candidates backwards: `fqe_ranks_better_than_own_q`).
+#
+# **Pre-train, then adapt.** Where some interaction is allowed later, an offline policy is a starting point for
+# online fine-tuning rather than the end product. This course does not measure fine-tuning: it has no lesson that
+# lets the agent collect more data after its offline phase (lesson 0b's DAgger, which queries an expert online, is
+# the imitation side of the idea). The published record it can point to is CORL's offline-to-online table in
+# `../shared/references.md` (pen-cloned: IQL 84.2 offline, 102.0 after online fine-tuning; CQL near zero before and
+# after). Taking that step is where this course ends and an online RL course begins.

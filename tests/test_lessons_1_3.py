@@ -13,17 +13,21 @@ ROOT = Path(__file__).resolve().parent.parent
 
 EXPECTED = {
     1: {"naive_q_exceeds_possible_max", "naive_q_exceeds_data_returns", "naive_policy_worse_than_behaviour",
-        "unseen_actions_alone_inflate_q", "rarely_taken_actions_valued_above_data_actions",
+        "target_network_q_exceeds_possible_max_on_narrow_data", "rarely_taken_actions_valued_above_data_actions",
         "greedy_prefers_rarely_taken_actions", "broad_data_keeps_target_network_q_grounded",
         "thin_coverage_inflates_q_with_short_failing_episodes", "thin_coverage_inflates_q_beyond_broad_coverage",
-        "missing_target_network_inflates_q_with_full_coverage"},
+        "missing_target_network_inflates_q_with_full_coverage", "grid_q_error_larger_at_unseen_actions",
+        "grid_removing_rare_actions_inflates_q_at_data_actions", "grid_in_sample_max_removes_the_over_estimation",
+        "grid_in_sample_max_q_matches_q_star", "grid_removing_rare_actions_misleads_greedy"},
     2: {"alpha0_q_exceeds_possible_max", "cql_q_grounded", "strong_penalty_q_grounded",
         "penalty_moves_greedy_choice_to_data_actions", "misleading_bc_copies_the_bad_action"}
     | {f"{tag}{name}" for tag in ("", "misleading_") for name in (
         "penalty_improves_return", "cql_beats_naive", "cql_beats_bc", "strong_penalty_beats_bc",
-        "strong_penalty_costs_return")},
+        "strong_penalty_costs_return")}
+    | {"misleading_cql_beats_filtered_bc", "misleading_strong_penalty_beats_filtered_bc"},
     3: {"v_increases_with_tau", "toy_expectile_moves_to_max", "iql_beats_bc", "iql_beats_naive", "cql_beats_bc",
-        "misleading_iql_beats_bc", "misleading_higher_expectile_beats_mean"},
+        "misleading_iql_beats_bc", "misleading_higher_expectile_beats_mean"}
+    | {"broad_awr_ties_greedy", "narrow_awr_beats_greedy", "narrow_iql_beats_bc", "misleading_iql_beats_filtered_bc"},
 }
 FILES = {1: "01_distribution_shift.py", 2: "02_cql.py", 3: "03_iql.py"}
 

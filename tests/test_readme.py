@@ -57,7 +57,7 @@ def test_readme_shows_the_two_commands_first():
     setup = [i for i, x in enumerate(lines) if x.startswith("pip install") and x.endswith("offline-rl lesson 0")]
     tests = [i for i, x in enumerate(lines) if x.startswith("python -m pytest")]
     assert setup and tests, "the README must show the setup command and the test command"
-    assert [lines[i] for i in tests] == ["python -m pytest -q tests"], ".ci/run runs every such line"
+    assert [lines[i] for i in tests] == ["python -m pytest -q -n auto tests"], ".ci/run runs every such line"
     end = next(i for i, x in enumerate(lines) if x.startswith(learning_path.END))
     assert max(setup + tests) < end < 60, "the two commands and the learning-path table belong on the first screen"
     assert len(lines) < 150, f"the README is {len(lines)} lines: move details to docs/"

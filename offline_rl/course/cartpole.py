@@ -172,15 +172,20 @@ def evaluate_policy(policy, ds: OfflineDataset, episodes: int, seed: int) -> np.
 def run(algo: str, ds: OfflineDataset, steps: int, seed: int = 0, batch_size: int = 256, log_every: int = 100,
         eval_episodes: int = 10, device: str | torch.device = "cpu", keep_agent: bool = False,
         extra_policies: Sequence[str] = (), **overrides) -> RunResult:
-    """Train `algo` ("naive-dqn", "cql", "iql") on `ds` through the shared loop; evaluate the final policy.
+    """Train `algo` ("naive-dqn", "cql", "iql", "bc"; %BC is "bc" with `top_fraction` < 1, trained on the best
+    episodes of `ds`) on `ds` through the shared loop; evaluate the final policy.
 
     `extra_policies` names other extractions to evaluate too (IQL: "greedy"), on the same episodes.
     """
     configure_threads()  # one torch thread unless $OFFLINE_RL_THREADS says otherwise
     seed_everything(seed)
     spec = DatasetSpec.from_dataset(ds)
-    agent = algos.get_algo(algo).make_agent(spec, device=device, batch_size=batch_size, **overrides)
-    sampler = EpochSampler(ds.to(agent.device), batch_size, seed=seed)
+    module = algos.get_algo(algo)
+    agent = module.make_agent(spec, device=device, batch_size=batch_size, **overrides)
+    train_data = ds.to(agent.device)
+    if hasattr(module, "training_data"):  # BC's own choice of data: under %BC (top_fraction < 1) its best episodes
+        train_data = module.training_data(train_data, agent.config)
+    sampler = EpochSampler(train_data, batch_size, seed=seed)
     res = train(agent, sampler, steps, eval_env=spec.make_env, final_episodes=eval_episodes, seed=seed,
                 log_every=log_every, progress=False)
     extra = {}

@@ -241,3 +241,22 @@ def all_of(verdicts: Sequence[Verdict]) -> Verdict:
         return Verdict(FAILS)
     open_ = [v.detectable_gap for v in verdicts if v.outcome == NOT_RESOLVED]
     return Verdict(NOT_RESOLVED, detectable_gap=max(open_)) if open_ else Verdict(HOLDS)
+
+
+def paired_tie_verdict(a: Sequence[float], b: Sequence[float], effect: float) -> Verdict:
+    """The verdict on "a and b tie within `effect`" with paired seeds, from the per-seed differences d_k = a_k - b_k
+    (mean m, std s over seeds):
+
+    - it holds when the whole band [m - s, m + s] lies inside (-effect, effect): neither is `effect` ahead even at
+      the edge of the spread;
+    - it fails when the whole band lies beyond one side, m - s > effect or m + s < -effect: one is ahead by more
+      than `effect` beyond the spread;
+    - otherwise it is not resolved, with s, the smallest distance from ±effect the seeds' spread could resolve
+      (`bound_verdict` on both sides, `all_of` the two).
+    """
+    if len(a) != len(b) or len(a) == 0:
+        raise ValueError(f"a paired tie needs results for the same seeds (at least one), got {len(a)} and {len(b)}")
+    if not effect > 0:
+        raise ValueError(f"the tie's effect (the gap that matters) must be positive, got {effect}")
+    d = np.subtract(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    return all_of([bound_verdict(d, effect, below=True), bound_verdict(d, -effect, below=False)])

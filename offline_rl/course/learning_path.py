@@ -36,7 +36,8 @@ SHOWS = {
     "ex1": "write the TD target, the conservative penalty and the Q loss; train naive and conservative Q on the "
            "narrow data",
     "ex2": "sweep `cql_alpha` and test the U-shape against the seed spread",
-    "3": "IQL: V as an expectile of in-data Q, advantage-weighted extraction, against BC, CQL and naive DQN",
+    "3": ("IQL: V as an expectile of in-data Q, advantage-weighted extraction against the greedy argmax on broad "
+          "and narrow data, against BC, %BC, CQL and naive DQN"),
     "3b": "stitching: a chain whose best path no logged episode walked; IQL's expectile against its exact backup, "
           "naive DQN and CQL (the full max), BC, %BC and the DT",
     "4": "the Decision Transformer: returns-to-go, causal attention, a policy told the return you want",
