@@ -140,7 +140,7 @@ def speed_ab(args) -> dict:
 
     ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path)
     spec = DatasetSpec.from_dataset(ds)
-    from offline_rl.training import compile_agent
+    from offline_rl.updaters import compile_agent
 
     agents = {"ours": make_agent(spec)}
     if args.compile_ab:  # what `offline-rl train --compile` applies

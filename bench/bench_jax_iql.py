@@ -23,7 +23,7 @@ networks, losses and optimizer (the official IQL is JAX):
    - `jax_scan10`: 10 updates per call with `lax.scan` over 10 rows of pre-generated indices;
    - `eager`: our `agent.train_step(sampler.sample())`, the sampler `offline-rl train iql` uses (a gather of the
      five fields by an epoch permutation, a new `randperm` every epoch), one metric read at the block's end;
-   - `compiled`: the same after `offline_rl.training.compile_agent(agent, whole_step=False)`: the loss compiled
+   - `compiled`: the same after `offline_rl.updaters.compile_agent(agent, whole_step=False)`: the loss compiled
      (forward and backward), the fused Adam and Polyak eager (what `train --compile` applied before issue 30);
    - `functional`: after `compile_agent(agent)` (what `train --compile` applies): `offline_rl.functional_step.
      FunctionalStep`, the whole update (the agent's own loss, torch.func.grad, Adam and Polyak in `_foreach` ops)
@@ -432,7 +432,7 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
     from offline_rl.algos.iql_continuous import make_agent, make_sampler
     from offline_rl.data import DatasetSpec, OfflineDataset
     from offline_rl.functional_step import FunctionalStep
-    from offline_rl.training import compile_agent
+    from offline_rl.updaters import compile_agent
     from offline_rl.utils import configure_threads, seed_everything, versions
 
     configure_threads(1)

@@ -10,7 +10,7 @@ time-slicing by other jobs distorts less). Variants (all the tutorial preset, [1
 - `eager`: our `train_step` on `make_sampler`'s batches (EpochSampler), what `offline-rl train iql` runs (goal a);
 - `old` (with --old-rev REV): the continuous IQL file of git revision REV (the flat-parameter, private
   fused-Adam version) on the same batches: is there a regression from removing it?;
-- `compiled`: `offline_rl.training.compile_agent` (what `train --compile` applies; goal b);
+- `compiled`: `offline_rl.updaters.compile_agent` (what `train --compile` applies; goal b);
 - `compiled_whole_step` (with --whole-step): torch.compile over a function doing the whole update (loss,
   backward, Adam, Polyak), to see whether compiling more than the loss buys anything;
 - `stacked_K`: K seeds in one process (`offline_rl.stacked`, what `train --seeds` runs), reported per seed
@@ -132,7 +132,7 @@ def run(args) -> dict:
     from offline_rl.data import DatasetSpec, OfflineDataset
     from offline_rl.networks import polyak_update
     from offline_rl.stacked import StackedAgents, StackedSampler
-    from offline_rl.training import compile_agent
+    from offline_rl.updaters import compile_agent
     from offline_rl.utils import seed_everything, versions
 
     torch.set_num_threads(1)
@@ -293,7 +293,7 @@ def compile_check(spec, ds, steps: int) -> dict:
 
     from offline_rl.algos.iql_continuous import make_agent, make_sampler
     from offline_rl.data import Batch
-    from offline_rl.training import compile_agent
+    from offline_rl.updaters import compile_agent
     from offline_rl.utils import seed_everything
 
     agents = []

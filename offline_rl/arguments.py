@@ -1,16 +1,16 @@
 """The command line's numbers, checked while parsing, and the run-loop options `train` and `sweep` share.
 
 Every number a command takes is parsed by `int_at_least` or `float_in`: a bad one is a one-line usage error
-(exit status 2) before anything is loaded or written. `add_loop_options` declares the options of the
-training loop once, for `offline-rl train` and `offline-rl sweep`, with the defaults of
-`offline_rl.runs.RunConfig` (the one place they are written down), so the two commands cannot drift apart.
+(exit status 2) before anything is loaded or written. `add_loop_options` makes the options of the training
+loop for `offline-rl train` and `offline-rl sweep` from `offline_rl.loop_config.LoopConfig`'s fields (the one
+place their defaults, help and bounds are written down), so the two commands cannot drift apart.
 This module imports no torch: `--help` stays fast.
 
-Two defaults that used to differ: `eval_episodes` is RunConfig's 20 on both commands (the loop function
-`training.train` keeps its own keyword default of 10, which the lessons' runs rely on), and `checkpoint_every`
-is RunConfig's 5000 on both (it was 0 on `sweep`): a sweep's run is an ordinary `train` run, so its folder
-should resume with `offline-rl train --resume` as any other, and writing a checkpoint every 5000 steps is
-small next to training those steps.
+Two defaults that used to differ: `eval_episodes` is LoopConfig's 20 on both commands (the loop called from
+code, `training.train`, keeps 10, `training.CODE_DEFAULTS`, which the lessons' runs rely on), and
+`checkpoint_every` is LoopConfig's 5000 on both (it was 0 on `sweep`): a sweep's run is an ordinary `train` run,
+so its folder should resume with `offline-rl train --resume` as any other, and writing a checkpoint every 5000
+steps is small next to training those steps.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import dataclasses
 import math
 from typing import Callable
 
-from offline_rl.runs import RunConfig
+from offline_rl.loop_config import loop_fields, option_kind
 
 
 def int_at_least(low: int) -> Callable[[str], int]:
@@ -70,36 +70,34 @@ class DefaultsHelpFormatter(argparse.HelpFormatter):
         return text
 
 
-# The training loop's options: (RunConfig field, argparse type, help). The defaults are RunConfig's.
-LOOP_OPTIONS: tuple[tuple[str, Callable[[str], object], str], ...] = (
-    ("steps", int_at_least(1), "training steps"),
-    ("batch", int_at_least(1), "batch size (default: the algorithm's)"),
-    ("eval_every", int_at_least(0), "evaluate every this many steps (0: no evaluation during training)"),
-    ("eval_episodes", int_at_least(1), "episodes of each evaluation during training"),
-    ("final_episodes", int_at_least(0), "episodes of the final evaluation (0: none)"),
-    ("log_every", int_at_least(1), "log the losses (a row of metrics.csv) every this many steps"),
-    ("checkpoint_every", int_at_least(0), "save checkpoint.pt every this many steps (0: only at the end)"),
-    ("max_abs_q", float_in(0, low_open=True), "stop when |Q| on a batch passes this (default: never)"),
-)
+# The training loop's options on the command line: LoopConfig's fields that `train` and `sweep` take.
+LOOP_OPTIONS: tuple[str, ...] = tuple(f.name for f in loop_fields(command_line=True))
 
 
-def loop_defaults() -> dict[str, object]:
-    """RunConfig's default of every option in LOOP_OPTIONS."""
-    fields = {f.name: f.default for f in dataclasses.fields(RunConfig)}
-    return {name: fields[name] for name, _, _ in LOOP_OPTIONS}
+def option_type(f: dataclasses.Field) -> Callable[[str], object]:
+    """The argparse type of a LoopConfig field: its kind and bounds (`loop_config._option`), checked while parsing."""
+    if option_kind(f) == "int":
+        return int_at_least(f.metadata["at_least"])
+    return float_in(f.metadata["above"], low_open=True)
 
 
 def add_loop_options(parser: argparse.ArgumentParser, steps_default: int | None = None) -> None:
-    """Add LOOP_OPTIONS to `parser` (`--steps`, `--eval-every`, ...), each with RunConfig's default.
+    """Add LOOP_OPTIONS to `parser` (`--steps`, `--eval-every`, ..., `--tensorboard`), each with LoopConfig's
+    help, bounds and default, and `--batch` (RunConfig's).
 
     `steps_default`: what `--steps` holds when not given (train keeps None to tell "not given" from a number:
-    `--resume` keeps the run's own steps), shown in the help as RunConfig's default either way."""
-    defaults = loop_defaults()
-    for name, parse, text in LOOP_OPTIONS:
-        default = defaults[name]
-        if name == "steps":
-            text, default = f"{text} (default {defaults['steps']:,})", steps_default
-        parser.add_argument(f"--{name.replace('_', '-')}", type=parse, default=default, help=text)
+    `--resume` keeps the run's own steps), shown in the help as LoopConfig's default either way."""
+    for f in loop_fields(command_line=True):
+        flag, text = f"--{f.name.replace('_', '-')}", f.metadata["help"]
+        if option_kind(f) == "bool":
+            parser.add_argument(flag, action="store_true", help=text)
+        elif f.name == "steps":
+            parser.add_argument(flag, type=option_type(f), default=steps_default,
+                                help=f"{text} (default {f.default:,})")
+            parser.add_argument("--batch", type=int_at_least(1), default=None,  # RunConfig.batch (an agent's field)
+                                help="batch size (default: the algorithm's)")
+        else:
+            parser.add_argument(flag, type=option_type(f), default=f.default, help=text)
 
 
-__all__ = ["DefaultsHelpFormatter", "LOOP_OPTIONS", "add_loop_options", "float_in", "int_at_least", "loop_defaults"]
+__all__ = ["DefaultsHelpFormatter", "LOOP_OPTIONS", "add_loop_options", "float_in", "int_at_least", "option_type"]

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 from offline_rl import course, runs
-from offline_rl.arguments import DefaultsHelpFormatter, add_loop_options, float_in, int_at_least
+from offline_rl.arguments import LOOP_OPTIONS, DefaultsHelpFormatter, add_loop_options, float_in, int_at_least
 from offline_rl.config_source import algorithm_modules, help_text
 from offline_rl.course import learning_path
 from offline_rl.course.lesson_options import OWN_OPTIONS, add_common_options, own_options_help
@@ -344,13 +344,12 @@ def _run_config(args) -> RunConfig:
         overrides = parse_overrides(args.set)
     except ValueError as e:
         _fail(str(e))
-    return RunConfig(algo=args.algo, dataset=args.dataset, out=args.out,
-                     steps=RunConfig.steps if args.steps is None else args.steps, seed=args.seed, preset=args.preset,
-                     overrides=overrides, batch=args.batch, minari_path=args.minari_path, eval_every=args.eval_every,
-                     eval_episodes=args.eval_episodes, final_episodes=args.final_episodes, log_every=args.log_every,
-                     checkpoint_every=args.checkpoint_every, max_abs_q=args.max_abs_q, device=args.device,
-                     compile=args.compile, clip_actions=args.clip_actions, tensorboard=args.tensorboard,
-                     overwrite=args.overwrite, holdout=args.holdout)
+    loop = {name: getattr(args, name) for name in LOOP_OPTIONS}
+    loop["steps"] = RunConfig.steps if args.steps is None else args.steps  # (None: "not given", for --resume)
+    return RunConfig(algo=args.algo, dataset=args.dataset, out=args.out, seed=args.seed, preset=args.preset,
+                     overrides=overrides, batch=args.batch, minari_path=args.minari_path, device=args.device,
+                     compile=args.compile, clip_actions=args.clip_actions, overwrite=args.overwrite,
+                     holdout=args.holdout, **loop)
 
 
 def _check_resume(args, run_dir: Path, run: dict) -> None:
@@ -590,7 +589,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config field, e.g. --set cql_alpha=5 (repeatable; the fields, their defaults "
                         "and meaning: offline-rl train ALGO --help)")
-    add_loop_options(s)  # --steps --batch --eval-every ... (offline_rl.arguments, shared with sweep)
+    add_loop_options(s)  # --steps --batch --eval-every ... --tensorboard (LoopConfig's, shared with sweep)
     s.add_argument("--seed", type=int_at_least(0), default=0)
     s.add_argument("--seeds", type=seeds_option, default=None, metavar="0,1,2,3|0-3",
                    help="several seeds: trained stacked in one process where the algorithm allows (naive-dqn, cql, "
@@ -608,9 +607,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hold out the share F of the episodes (drawn with --seed), train on the rest and log the "
                         "loss on them every --log-every steps (dt; summary.json's 'holdout' names the lowest)")
     s.add_argument("--clip-actions", action="store_true", help="clip dataset actions into the action space")
-    s.add_argument("--tensorboard", action="store_true",
-                   help="also write the scalars of OUT/metrics.csv as TensorBoard events in OUT/tb/ "
-                        "(pip install -e '.[tensorboard]'; then tensorboard --logdir OUT/tb)")
     s.set_defaults(fn=cmd_train)
 
     s = sub.add_parser("evaluate", help="re-evaluate a finished training run")

@@ -1,7 +1,7 @@
 """An agent's whole update as one pure function, compiled whole: the speed layer of `offline-rl train --compile`.
 
 `agent.train_step(batch)` is `loss(batch)` -> `backward()` -> Adam -> Polyak of the target networks, three
-pieces that torch.compile sees apart when only the loss is compiled (`training.compile_agent`'s other form):
+pieces that torch.compile sees apart when only the loss is compiled (`updaters.compile_agent`'s other form):
 the fused Adam kernel and Polyak's `_foreach_lerp_` run eagerly between graphs, and autograd's engine walks
 the compiled backward node. Here the same update is written as one function of tensors,
 
@@ -24,7 +24,7 @@ see exactly what an eager `train_step` would have left, and the two updates agre
 What fits (`why_not_functional`): an agent whose update is `loss(batch)` -> backward -> `torch.optim.Adam`
 (no weight decay, no amsgrad) -> Polyak of its `target_networks()` at `config.target_tau`, with its
 `learning_rates()` schedule and no gradient clip, i.e. the shape `stacked.py` stacks: continuous and discrete
-IQL, naive DQN, CQL, and BC without `grad_clip` or `weight_decay`. `training.compile_agent` (what `offline-rl
+IQL, naive DQN, CQL, and BC without `grad_clip` or `weight_decay`. `updaters.compile_agent` (what `offline-rl
 train --compile` applies) uses it for every agent that fits. Dropout is allowed (its masks then come from the
 compiled graph's random stream, as under the loss-only compile).
 

@@ -8,9 +8,18 @@
     agent, spec, run = load_run("runs/cql")        # the trained agent, e.g. for `offline_rl.evaluation`
 
 `RunConfig` holds the options of one run (the fields `offline-rl train` takes, picklable: a sweep's jobs are
-lists of them). `train_seeds(config, seeds)` trains several seeds, stacked in one process where the algorithm
-allows (`offline_rl.stacked`), else one after another. The command line (`offline_rl.cli`) only parses into
-these calls; lessons, `course/` and `sweep` call them directly.
+lists of them; the loop's own options are its `LoopConfig` fields, `config.loop`). `train_seeds(config, seeds)`
+trains several seeds, stacked in one process where the algorithm allows (`offline_rl.updaters`), else one after
+another. The command line (`offline_rl.cli`) only parses into these calls; lessons, `course/` and `sweep` call
+them directly.
+
+Beneath the folders, in memory: `build(algo, dataset, seed, preset, overrides)` makes one seed's agent and
+sampler (from an `OfflineDataset` or a Minari id), and `fit(updater, sampler, loop, seeds=...)` trains them
+(`updaters.make_updater` makes the updater: one agent, or K seeds stacked); `train_run` and `train_seeds` build
+and fit every seed that way, then write its folder.
+
+    agent, sampler = build("cql", dataset, seed=0)
+    result = fit(*updaters.make_updater([agent], [sampler]), LoopConfig(steps=3000, eval_every=0), seeds=[0])[0]
 
 A run folder holds:
 - `run.json` (`run_record`): the algorithm, the run's options (`RUN_ARGS`), the device, the agent's config
@@ -35,6 +44,8 @@ from typing import Any, Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
+from offline_rl import train_log
+from offline_rl.loop_config import LoopConfig
 from offline_rl.utils import (
     check_out_dir,
     configure_threads,
@@ -48,7 +59,8 @@ from offline_rl.utils import (
 
 # `offline-rl --help` imports this module (through `sweep` and `arguments`, for RunConfig's defaults), so what
 # imports torch (algos, data, training, checkpoints, stacked) or matplotlib (plotting) is imported inside the
-# functions that train, load or plot: the help answers before torch (seconds) has loaded.
+# functions that train, load or plot: the help answers before torch (seconds) has loaded. (`train_log` is
+# torch-free.)
 
 # The options of a run that run.json records under "args" (and `resume` restores).
 RUN_ARGS = ("dataset", "minari_path", "preset", "steps", "seed", "eval_every", "eval_episodes", "final_episodes",
@@ -61,37 +73,33 @@ class RunSetupError(ValueError):
 
 
 @dataclass
-class RunConfig:
+class RunConfig(LoopConfig):
     """One training run: `offline-rl train ALGO --dataset DATASET ...`, field for option.
 
-    `overrides` are config fields of the algorithm (`--set KEY=VALUE`, values already parsed), applied over
-    the defaults and the `preset`; `batch` sets `batch_size` (an override of the same field wins).
+    The loop's options (`steps`, `log_every`, `eval_every`, `eval_episodes`, `final_episodes`, `checkpoint_every`,
+    `max_abs_q`, `tensorboard`) are `LoopConfig`'s fields, declared and checked there (keyword-only);
+    `config.loop` is that LoopConfig alone. `overrides` are config fields of the algorithm (`--set KEY=VALUE`,
+    values already parsed), applied over the defaults and the `preset`; `batch` sets `batch_size` (an override of
+    the same field wins).
     """
 
     algo: str
     dataset: str
     out: str | None = None             # the run folder (default runs/<algo>_<dataset>_seed<seed>)
-    steps: int = 50_000
     seed: int = 0
     preset: str | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
     batch: int | None = None
     minari_path: str | None = None     # a folder of Minari datasets (default: MINARI_DATASETS_PATH)
-    eval_every: int = 1000             # 0: no evaluation during training
-    eval_episodes: int = 20
-    final_episodes: int = 100          # 0: no final evaluation
-    log_every: int = 100
-    checkpoint_every: int = 5000       # 0: a checkpoint at the end only
-    max_abs_q: float | None = None     # stop when |Q| on a batch passes this
     device: str | None = None          # default: cuda when available
-    compile: bool = False              # torch.compile the training step (training.compile_agent)
+    compile: bool = False              # torch.compile the training step (updaters.compile_agent)
     clip_actions: bool = False         # clip dataset actions into the action space
-    tensorboard: bool = False          # also write metrics.csv's scalars as TensorBoard events in OUT/tb/
     overwrite: bool = False            # replace an earlier run in `out`
     holdout: float = 0.0               # hold out this share of the episodes (seeded by `seed`), train on the
     #                                    rest, log the agent's loss on them every log window (0: train on all)
 
     def __post_init__(self):
+        super().__post_init__()  # the loop's numbers, each against its bounds
         for name in ("out", "minari_path"):  # paths are kept as text: run.json records them
             value = getattr(self, name)
             if value is not None and not isinstance(value, str):
@@ -194,11 +202,8 @@ def resume(run_dir: str | Path, steps: int | None = None, **options: Any) -> Run
 
 def check_tensorboard(wanted: bool) -> None:
     """RunSetupError saying what to install, when `wanted` and TensorBoard is missing."""
-    if wanted:
-        from offline_rl.training import TENSORBOARD_MISSING, tensorboard_available
-
-        if not tensorboard_available():
-            raise RunSetupError(TENSORBOARD_MISSING)
+    if wanted and not train_log.tensorboard_available():
+        raise RunSetupError(train_log.TENSORBOARD_MISSING)
 
 
 def with_data_folder(config: RunConfig) -> RunConfig:
@@ -210,8 +215,75 @@ def with_data_folder(config: RunConfig) -> RunConfig:
     return config
 
 
+def agent_options(config: RunConfig, recorded_config: dict[str, Any] | None = None) -> tuple[str | None, dict]:
+    """(preset, overrides) that `build` makes a run's agent from: a resumed run's recorded config (exactly the agent
+    that was checkpointed), else the run's preset and overrides (`batch` as `batch_size`, under them)."""
+    if recorded_config is not None:
+        return None, dict(recorded_config)
+    return config.preset, {"batch_size": config.batch, **config.overrides} if config.batch else dict(config.overrides)
+
+
+def build(algo: str, dataset: Any, seed: int, preset: str | None = None, overrides: dict[str, Any] | None = None,
+          *, device: str | None = None, minari_path: str | None = None, clip_actions: bool = False) -> tuple[Any, Any]:
+    """One seed's agent and the sampler of its batches, built as `offline-rl train` builds them:
+    `seed_everything(seed)`, the algorithm's `make_agent(spec, preset=preset, dataset=dataset, **overrides)`, then
+    its sampler (`algos.sampler_for`, seeded by `seed`).
+
+    `dataset`: an in-memory `OfflineDataset` (moved to `device` when given; the agent goes where the data is) or a
+    Minari id (read from `minari_path` onto `device`, default cuda when available; `clip_actions` clips its
+    actions into the action space). RunSetupError for an unknown algorithm.
+
+        agent, sampler = runs.build("cql", dataset, seed=0, overrides={"cql_alpha": 1.0})
+        runs.fit(*updaters.make_updater([agent], [sampler]), LoopConfig(steps=3000), seeds=[0])
+    """
+    from offline_rl import algos
+    from offline_rl.data import DatasetSpec, OfflineDataset
+
+    try:
+        module = algos.get_algo(algo)
+    except ValueError as e:
+        raise RunSetupError(str(e)) from None
+    if isinstance(dataset, str):
+        dataset = OfflineDataset.from_minari(dataset, minari_path=minari_path, device=get_device(device),
+                                             clip_actions=clip_actions)
+    elif device is not None:
+        dataset = dataset.to(get_device(device))
+    seed_everything(seed)
+    agent = module.make_agent(DatasetSpec.from_dataset(dataset), device=dataset.device, preset=preset, dataset=dataset,
+                              **(overrides or {}))
+    return agent, algos.sampler_for(module, dataset, agent, seed)
+
+
+def fit(updater: Any, sampler: Any, loop: LoopConfig, *, seeds: Sequence[int],
+        out_dirs: Sequence[str | Path] | None = None, eval_env: Callable[..., Any] | None = None,
+        resume: bool = False, spec: Any = None, progress: bool = True,
+        window_metrics: Callable[[Any], dict[str, float]] | None = None) -> list[dict[str, Any]]:
+    """Train a ready updater (`updaters.make_updater`: one agent, or K seeds stacked as one) on `sampler`'s
+    batches with `loop`'s options: the run API's door to the loop (`training.train_agents`, which documents the
+    rest). `spec` (the data's DatasetSpec) gives the reference scores of normalized returns. One result per seed:
+    its `log`, `final` and `last_eval` evaluations, speeds, and `diverged` (the message, when it stopped early)."""
+    from offline_rl.training import train_agents
+
+    return train_agents(updater, sampler, loop, seeds=seeds, out_dirs=out_dirs, eval_env=eval_env, resume=resume,
+                        ref_min_score=getattr(spec, "ref_min_score", None),
+                        ref_max_score=getattr(spec, "ref_max_score", None), progress=progress,
+                        window_metrics=window_metrics)
+
+
+def finished_summary(config: RunConfig, agent: Any, sampler: Any, spec, device, res: dict[str, Any],
+                     eval_env: Callable[..., Any] | None, dataset) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """A finished seed's summary.json (`summary_record`, with its evaluation note and Q check) and its Q check."""
+    summary = summary_record(config, agent.config, spec, device, res, episode_filter=episode_filter_of(sampler))
+    if eval_env is None:
+        summary["evaluation"] = NO_ENVIRONMENT
+    q_check = q_check_record(res["log"], sampler_dataset(sampler, dataset), agent.config)
+    if q_check is not None:
+        summary["q_check"] = q_check
+    return summary, q_check
+
+
 def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
-    from offline_rl import algos, training
+    from offline_rl import algos, training, updaters
     from offline_rl.data import DatasetSpec, OfflineDataset
 
     config = with_data_folder(config)
@@ -219,14 +291,12 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
     out = config.run_dir()
     check_tensorboard(config.tensorboard)
     try:  # every check that needs no data comes before anything is written
-        algo = algos.get_algo(config.algo)
+        algos.get_algo(config.algo)  # (an unknown name fails here, before anything is written)
         device = get_device(config.device)
         check_out_dir(out, overwrite=config.overwrite, resume=resuming)
     except (ValueError, FileExistsError) as e:
         raise RunSetupError(str(e)) from None
     configure_threads()
-    seed_everything(config.seed)
-
     ds = OfflineDataset.from_minari(config.dataset, minari_path=config.minari_path, device=device,
                                     clip_actions=config.clip_actions)
     heldout = None
@@ -237,17 +307,13 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
             raise RunSetupError(f"--holdout {config.holdout}: {e}") from None
     spec = DatasetSpec.from_dataset(ds)
     eval_env = evaluation_env(spec, config, out)  # a log with no environment: evaluation off, said before step 1
-    if resuming:  # rebuild exactly the agent that was checkpointed
-        agent = algo.make_agent(spec, device=device, dataset=ds, **recorded["config"])
-    else:
-        overrides = {"batch_size": config.batch, **config.overrides} if config.batch else config.overrides
-        agent = algo.make_agent(spec, device=device, preset=config.preset, dataset=ds, **overrides)
+    preset, overrides = agent_options(config, None if recorded is None else recorded["config"])
+    agent, sampler = build(config.algo, ds, config.seed, preset, overrides)
     if heldout is not None and not hasattr(agent, "heldout_metrics"):
         raise RunSetupError(f"--holdout: {config.algo} has no loss to measure on held-out episodes (an agent's "
                             "`heldout_metrics(dataset)`; the Decision Transformer, `dt`, has one)")
-    sampler = algos.sampler_for(algo, ds, agent, config.seed)
-    if config.compile:  # torch.compile the whole update, or the loss (compile_agent); eager stays the default
-        training.compile_agent(agent)
+    # One agent: its own step, with --compile compiled (the whole update, or the loss; eager stays the default)
+    updater, batches = updaters.make_updater([agent], [sampler], compile=config.compile)
     kept = episode_filter_of(sampler)
     prepare_out_dir(out, overwrite=config.overwrite, resume=resuming)
     write_json(out / "run.json", run_record(config, agent.config, spec, device, episode_filter=kept))
@@ -258,25 +324,14 @@ def _train(config: RunConfig, recorded: dict[str, Any] | None) -> RunResult:
     if heldout is not None:
         print(f"holding out {heldout.n_episodes} of {ds.n_episodes + heldout.n_episodes} episodes ({len(heldout)} "
               f"transitions, seed {config.seed}); their loss is logged every {config.log_every} steps")
-    try:
-        res = training.train(agent, sampler, config.steps, out_dir=out, eval_env=eval_env,
-                             eval_every=config.eval_every, eval_episodes=config.eval_episodes,
-                             final_episodes=config.final_episodes, seed=config.seed, log_every=config.log_every,
-                             checkpoint_every=config.checkpoint_every,
-                             resume=resuming and (out / "checkpoint.pt").exists(),  # none: stopped before step 1
-                             max_abs_q=config.max_abs_q, ref_min_score=spec.ref_min_score,
-                             ref_max_score=spec.ref_max_score, tensorboard=config.tensorboard,
-                             window_metrics=None if heldout is None else lambda a: a.heldout_metrics(heldout))
-    except training.TrainingDiverged as e:
-        print(f"\ntraining diverged: {e}", file=sys.stderr)
-        return RunResult(out, None, diverged=str(e))
+    res = fit(updater, batches, config.loop, seeds=[config.seed], out_dirs=[out], eval_env=eval_env,
+              resume=resuming and (out / "checkpoint.pt").exists(),  # none: stopped before step 1
+              spec=spec, window_metrics=None if heldout is None else lambda a: a.heldout_metrics(heldout))[0]
+    if res["diverged"]:
+        print(f"\ntraining diverged: {res['diverged']}", file=sys.stderr)
+        return RunResult(out, None, diverged=res["diverged"])
     final = res["final"] or {}
-    summary = summary_record(config, agent.config, spec, device, res, episode_filter=kept)
-    if eval_env is None:
-        summary["evaluation"] = NO_ENVIRONMENT
-    q_check = q_check_record(res["log"], sampler_dataset(sampler, ds), agent.config)
-    if q_check is not None:
-        summary["q_check"] = q_check
+    summary, q_check = finished_summary(config, agent, sampler, spec, device, res, eval_env, ds)
     if heldout is not None:
         summary["holdout"] = heldout_record(heldout, res["log"])
         h = summary["holdout"]
@@ -512,21 +567,19 @@ def resume_seeds(folder: str | Path, seeds: Sequence[int], steps: int | None = N
 
 
 def _train_seeds(config: RunConfig, seeds: list[int], recorded: dict[int, dict] | None) -> SeedsResult:
-    from offline_rl import algos
+    from offline_rl import algos, updaters
     from offline_rl.data import DatasetSpec, OfflineDataset
 
     out = seeds_dir(config, seeds)
     config = with_data_folder(config)
     check_tensorboard(config.tensorboard)
     try:
-        algo = algos.get_algo(config.algo)
+        algos.get_algo(config.algo)
     except ValueError as e:
         raise RunSetupError(str(e)) from None
     t_start, load_start = time.perf_counter(), os.getloadavg()
-    reason = None
-    if config.compile:
-        reason = "--compile: compiled runs one after another (the eager stacked step is faster than a compiled vmap)"
-    if reason is None and config.holdout:  # each seed holds out its own episodes: train_run splits and checks
+    reason = None  # whether the seeds stack, decided here once: the run's own reasons, then `updaters.why_not_stacked`
+    if config.holdout:  # each seed holds out its own episodes: train_run splits and checks
         reason = "--holdout: each seed holds out its own episodes"
     if reason is None and recorded is not None and len(recorded) < len(seeds):
         reason = f"seed(s) {[s for s in seeds if s not in recorded]} never started: they train from step 0"
@@ -537,8 +590,10 @@ def _train_seeds(config: RunConfig, seeds: list[int], recorded: dict[int, dict] 
         ds = OfflineDataset.from_minari(config.dataset, minari_path=config.minari_path, device=device,
                                         clip_actions=config.clip_actions)
         spec = DatasetSpec.from_dataset(ds)
-        agents, samplers = _build_seeds(algo, config, seeds, ds, spec, device, recorded)
-        reason = _why_not_stacked(agents, samplers)
+        built = [build(config.algo, ds, s, *agent_options(config, None if recorded is None else recorded[s]["config"]))
+                 for s in seeds]  # each seed as `train_run` builds it
+        agents, samplers = [agent for agent, _ in built], [sampler for _, sampler in built]
+        reason = updaters.why_not_stacked(agents, samplers, compile=config.compile)
     if reason is not None:
         print(f"training seeds {seeds} one after another ({reason})")
         results = []
@@ -582,38 +637,10 @@ def _seeds_label(seeds: list[int]) -> str:
     return f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else "_".join(map(str, seeds))
 
 
-def _build_seeds(algo, config: RunConfig, seeds, ds, spec, device, recorded):
-    """Each seed's agent and sampler, built as `train_run` builds them for that seed."""
-    from offline_rl import algos
-
-    agents, samplers = [], []
-    for s in seeds:
-        seed_everything(s)
-        if recorded is not None:
-            agent = algo.make_agent(spec, device=device, dataset=ds, **recorded[s]["config"])
-        else:
-            overrides = {"batch_size": config.batch, **config.overrides} if config.batch else config.overrides
-            agent = algo.make_agent(spec, device=device, preset=config.preset, dataset=ds, **overrides)
-        agents.append(agent)
-        samplers.append(algos.sampler_for(algo, ds, agent, s))
-    return agents, samplers
-
-
-def _why_not_stacked(agents, samplers) -> str | None:
-    from offline_rl.stacked import why_not_stackable
-
-    reason = why_not_stackable(agents[0])
-    if reason is None and not hasattr(samplers[0], "sample_indices"):
-        reason = f"its sampler {type(samplers[0]).__name__} does not draw transitions"
-    if reason is None and len({dataclasses.astuple(a.config) for a in agents}) > 1:
-        reason = "the seeds' configs differ"
-    return None if reason is None else f"{type(agents[0]).__name__} does not stack: {reason}"
-
-
 def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device, out: Path,
                         resuming: bool, eval_env: Callable[..., Any] | None) -> list[dict]:
     """The stacked training of `train_seeds`, writing each seed's run folder as `train_run` does."""
-    from offline_rl.training import train_agents
+    from offline_rl.updaters import make_updater
 
     dirs = [out / f"seed_{s}" for s in seeds]
     seed_configs = [dataclasses.replace(config, seed=s, out=str(d)) for s, d in zip(seeds, dirs)]
@@ -621,24 +648,16 @@ def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device
         prepare_out_dir(d, overwrite=config.overwrite, resume=resuming)
         write_json(d / "run.json", run_record(c, agent.config, spec, device, episode_filter=episode_filter_of(sampler)))
     # Ctrl-C (TrainingInterrupted) propagates to the caller, which says what was saved and how to continue
-    res = train_agents(agents, samplers, config.steps, seeds=seeds, out_dirs=dirs, eval_env=eval_env,
-                        eval_every=config.eval_every, eval_episodes=config.eval_episodes,
-                        final_episodes=config.final_episodes, log_every=config.log_every,
-                        checkpoint_every=config.checkpoint_every, resume=resuming,
-                        max_abs_q=config.max_abs_q, ref_min_score=spec.ref_min_score,
-                        ref_max_score=spec.ref_max_score, tensorboard=config.tensorboard)
+    updater, batches = make_updater(agents, samplers)  # K seeds stacked as one (`_train_seeds` decided it)
+    res = fit(updater, batches, config.loop, seeds=seeds, out_dirs=dirs, eval_env=eval_env, resume=resuming, spec=spec)
     results = []
     for d, s, c, agent, sampler, r in zip(dirs, seeds, seed_configs, agents, samplers, res):
         if r["diverged"]:
             print(f"seed {s}: training diverged: {r['diverged']}", file=sys.stderr)
             results.append(_seed_result(d, s, 1, r["diverged"]))
             continue
-        summary = summary_record(c, agent.config, spec, device, r, episode_filter=episode_filter_of(sampler))
-        if eval_env is None:
-            summary["evaluation"] = NO_ENVIRONMENT
-        q_check = q_check_record(r["log"], sampler.dataset, agent.config)
+        summary, q_check = finished_summary(c, agent, sampler, spec, device, r, eval_env, sampler.dataset)
         if q_check is not None:
-            summary["q_check"] = q_check
             print(f"seed {s}: Q check: {q_check['message']}")
         write_json(d / "summary.json", summary)
         plot_run(d, r["log"], config.algo, q_check=q_check)
@@ -683,6 +702,6 @@ def seeds_summary(algo: str, dataset: str, seeds: list[int], results: list[dict]
             "train_seed_steps_per_s": done / secs if secs > 0 else None, "train_seconds": secs}
 
 
-__all__ = ["RUN_ARGS", "RunConfig", "RunResult", "RunSetupError", "SeedsResult", "config_from_run", "load_run",
-           "read_run", "resume", "resume_seeds", "run_record", "seeds_summary", "summary_record", "train_run",
-           "train_seeds"]
+__all__ = ["RUN_ARGS", "RunConfig", "RunResult", "RunSetupError", "SeedsResult", "build", "config_from_run", "fit",
+           "load_run", "read_run", "resume", "resume_seeds", "run_record", "seeds_summary", "summary_record",
+           "train_run", "train_seeds"]

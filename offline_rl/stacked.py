@@ -24,7 +24,8 @@ protocol hooks, not from special cases here: its `learning_rates()` schedule (co
 learning rate) and its `max_grad_norm()` (behavioral cloning's `grad_clip`, clipped per seed).
 `why_not_stackable(agent)` says why an agent does not stack; `offline-rl train --seeds` then trains the seeds
 one after another.
-The training loop (`offline_rl.training.train_agents`) is the one of a single run, driving a StackedAgents.
+The training loop (`offline_rl.training.train_agents`) is the one of a single run, driving a StackedAgents as its
+updater; `offline_rl.updaters` decides whether seeds stack.
 
     stacked = StackedAgents([make_agent(spec) for seed in seeds])     # each built after seed_everything(seed)
     sampler = StackedSampler([EpochSampler(ds, 256, seed=s) for s in seeds])
@@ -71,8 +72,8 @@ def why_not_stackable(agent: Any) -> str | None:
         return f"its optimizer {type(agent.optimizer).__name__} is not one that acts element by element"
     if hasattr(agent, "scheduler"):
         return "it has a learning-rate scheduler"
-    if getattr(agent, "loss_compiled", False):
-        return "its loss is compiled (`training.compile_agent`; a compiled loss inside vmap)"
+    if "loss" in getattr(agent, "__dict__", {}):  # its method replaced on the instance (`updaters.compile_agent`)
+        return "its loss is not its class's own (a compiled loss, `updaters.compile_agent`, inside vmap)"
     nets = _Nets(agent)
     if not any(True for _ in nets.parameters()):
         return f"{type(agent).__name__} holds no networks as attributes"
@@ -113,6 +114,11 @@ class StackedAgents:
             raise ValueError("StackedAgents needs agents of one class")
         self.k = len(self.agents)
         self.template = self.agents[0]
+        self.load_agents()
+
+    def load_agents(self) -> None:
+        """Stack the agents' current tensors, optimizer states and step count (the constructor's work, again after
+        a checkpoint was loaded into the agents: the training loop's resume)."""
         self._nets = [_Nets(a) for a in self.agents]
         named = [self._named_tensors(n) for n in self._nets]
         if any(list(t) != list(named[0]) or any(t[n].shape != named[0][n].shape for n in t) for t in named):

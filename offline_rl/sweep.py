@@ -47,8 +47,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from offline_rl import runs
-from offline_rl.arguments import DefaultsHelpFormatter, add_loop_options, int_at_least
+from offline_rl import runs, train_log
+from offline_rl.arguments import LOOP_OPTIONS, DefaultsHelpFormatter, add_loop_options, int_at_least
 from offline_rl.runs import RunConfig, aggregate
 from offline_rl.utils import TeeStream, atomic_write_bytes, prepare_out_dir, versions, write_json
 
@@ -189,12 +189,10 @@ def _unpack(files: dict[str, bytes], folder: Path) -> None:
 # ---------------------------------------------------------------------- offline-rl sweep
 def _run_config(args: argparse.Namespace, setting: dict[str, str], seed: int | None, out: Path) -> RunConfig:
     """The run of one (setting, seed) of the sweep (`seed` None: a stacked job's seeds come apart)."""
-    return RunConfig(algo=args.algo, dataset=args.dataset, out=str(out), steps=args.steps, seed=seed or 0,
-                     preset=args.preset, overrides={k: _value(raw) for k, raw in setting.items()}, batch=args.batch,
-                     minari_path=args.minari_path, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                     final_episodes=args.final_episodes, log_every=args.log_every,
-                     checkpoint_every=args.checkpoint_every, max_abs_q=args.max_abs_q, device=args.device,
-                     compile=args.compile, tensorboard=getattr(args, "tensorboard", False), overwrite=args.overwrite)
+    return RunConfig(algo=args.algo, dataset=args.dataset, out=str(out), seed=seed or 0, preset=args.preset,
+                     overrides={k: _value(raw) for k, raw in setting.items()}, batch=args.batch,
+                     minari_path=args.minari_path, device=args.device, compile=args.compile, overwrite=args.overwrite,
+                     **{name: getattr(args, name) for name in LOOP_OPTIONS})
 
 
 def _check_settings(args, settings: list[dict[str, str]]) -> None:
@@ -229,11 +227,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     grid = parse_grid(args.set)
     settings = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())] if grid else [{}]
-    if getattr(args, "tensorboard", False):
-        from offline_rl.training import TENSORBOARD_MISSING, tensorboard_available
-
-        if not tensorboard_available():
-            raise ValueError(TENSORBOARD_MISSING)
+    if args.tensorboard and not train_log.tensorboard_available():
+        raise ValueError(train_log.TENSORBOARD_MISSING)
     out = Path(args.out or Path("runs") / f"sweep_{args.algo}_{args.dataset.replace('/', '_')}")
     if out.exists() and any(out.iterdir()) and not (args.overwrite or args.resume):
         raise FileExistsError(f"{out} already holds a sweep; pass --overwrite to replace it, --resume to keep its "
@@ -414,9 +409,7 @@ def add_parser(sub) -> None:
     s.add_argument("--stack", action="store_true",
                    help="train the seeds of each setting together in one process (offline_rl.stacked)")
     s.add_argument("--compile", action="store_true", help="torch.compile each run's training step")
-    s.add_argument("--tensorboard", action="store_true",
-                   help="each run also writes its metrics.csv scalars as TensorBoard events in its tb/ folder")
-    add_loop_options(s, steps_default=RunConfig.steps)  # --steps --batch --eval-every ...: as `train` has them
+    add_loop_options(s, steps_default=RunConfig.steps)  # --steps --batch ... --tensorboard: as `train` has them
     s.add_argument("--preset", default=None, help="named hyper-parameter preset of the algorithm")
     s.add_argument("--minari-path", default=None, help="a folder of Minari datasets (default MINARI_DATASETS_PATH)")
     s.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")

@@ -8,18 +8,24 @@ An *agent* is any object with
 - `policy() -> Policy`: the deterministic evaluation policy (see `offline_rl.evaluation`),
 - `state_dict()` / `load_state_dict()`: nets, target nets, optimizers and anything else it learns.
 
+The loop (`train_agents`) drives an *updater*, ready made: `agents` (the K >= 1 agents it trains),
+`train_step(batch)` (one update of all of them; with K > 1 each metric has a last dimension of K),
+`sync_agents()` (write the update's state back into the agents before they are evaluated or checkpointed) and
+`load_agents()` (read the agents' state in again, after a resume loaded their checkpoints into them).
+One agent is `OneAgent(agent)` (what `train` passes); K seeds stacked as one, and the compiled step, come from
+the speed layer above this module (`offline_rl.updaters`: `stacked.StackedAgents`, `updaters.compile_agent`),
+which decides whether to stack or compile: this loop imports none of it.
+
 The loop writes `checkpoint.pt` atomically every `checkpoint_every` steps (and on SIGINT/SIGTERM), so
 a run killed at any moment resumes from its last good checkpoint and ends with exactly the parameters
 of an uninterrupted run on the CPU. While it runs it appends one row per log window to `metrics.csv`
-(and, with `tensorboard=True`, the same scalars to TensorBoard events in `tb/`): see `ProgressFiles`.
+(and, with `tensorboard=True`, the same scalars to TensorBoard events in `tb/`): see
+`offline_rl.train_log.ProgressFiles`.
 """
 
 from __future__ import annotations
 
 import copy
-import csv
-import dataclasses
-import importlib.util
 import math
 import signal
 import time
@@ -32,8 +38,8 @@ import torch
 
 from offline_rl.checkpoints import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from offline_rl.evaluation import EvalResult, evaluate
-from offline_rl.functional_step import FunctionalStep, why_not_functional
-from offline_rl.stacked import StackedAgents, StackedSampler
+from offline_rl.loop_config import LoopConfig
+from offline_rl.train_log import ProgressFiles, TrainLog, eval_label, record_eval, record_window
 from offline_rl.utils import progress_bar, rng_state, set_rng_state
 
 
@@ -69,131 +75,6 @@ def _non_finite_tensor(state: Any, prefix: str = "") -> str | None:
         if bad:
             return bad
     return None
-
-
-@dataclass
-class TrainLog:
-    """Curves logged by the loop: `metrics[name]` is one value per log window (the window's mean)."""
-
-    steps: list[int] = field(default_factory=list)
-    metrics: dict[str, list[float]] = field(default_factory=dict)
-    eval_steps: list[int] = field(default_factory=list)
-    eval_return_mean: list[float] = field(default_factory=list)
-    eval_return_std: list[float] = field(default_factory=list)
-    eval_normalized_mean: list[float] = field(default_factory=list)
-    eval_episodes: list[int] = field(default_factory=list)  # episodes of each periodic evaluation
-
-    def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def last_eval(self) -> dict[str, Any] | None:
-        """The last periodic evaluation: {step, episodes, return_mean, return_std, normalized_mean}, or None.
-        Not the final evaluation, which has its own episodes (`final_episodes`) after the last step."""
-        if not self.eval_steps:
-            return None
-        aligned = len(self.eval_episodes) == len(self.eval_steps)  # a log from before eval_episodes existed
-        return {"step": self.eval_steps[-1], "episodes": self.eval_episodes[-1] if aligned else None,
-                "return_mean": self.eval_return_mean[-1], "return_std": self.eval_return_std[-1],
-                "normalized_mean": (self.eval_normalized_mean[-1]
-                                    if len(self.eval_normalized_mean) == len(self.eval_steps) else None)}
-
-    def row(self, i: int) -> dict[str, Any]:
-        """Log window i as one metrics.csv row: step, its metrics, and the evaluation at that step (if any)."""
-        step = self.steps[i]
-        row: dict[str, Any] = {"step": step, **{k: v[i] for k, v in self.metrics.items()}}
-        if step in self.eval_steps:  # evaluations happen at the end of a log window, so at a logged step
-            j = self.eval_steps.index(step)
-            row["eval_return_mean"], row["eval_return_std"] = self.eval_return_mean[j], self.eval_return_std[j]
-            if len(self.eval_episodes) == len(self.eval_steps):
-                row["eval_episodes"] = self.eval_episodes[j]
-            if len(self.eval_normalized_mean) == len(self.eval_steps):
-                row["eval_normalized_mean"] = self.eval_normalized_mean[j]
-        return row
-
-
-def eval_label(step: int, episodes: int | None) -> str:
-    """How a periodic evaluation is named everywhere (progress bar, figure): "eval@3000 (10 ep)", which
-    is not the final evaluation ("final (100 ep)", on other episodes after the last step)."""
-    return f"eval@{step}" + (f" ({episodes} ep)" if episodes else "")
-
-
-def tensorboard_available() -> bool:
-    """Whether TensorBoard's package is installed (checked before a run writes anything)."""
-    return importlib.util.find_spec("tensorboard") is not None
-
-
-TENSORBOARD_MISSING = ("--tensorboard needs the tensorboard package, which is not installed: "
-                       "pip install -e '.[tensorboard]' (or pip install tensorboard)")
-
-
-class ProgressFiles:
-    """What a run writes while it goes, one row per log window: `metrics.csv` and, optionally, TensorBoard.
-
-    `metrics.csv` (the habit of CleanRL's and Spinning Up's progress files): the columns are `step`, the
-    agent's metrics (the window's mean of each), then `eval_episodes`, `eval_return_mean`,
-    `eval_return_std` (and `eval_normalized_mean` where the data has reference scores), empty in rows
-    without an evaluation. Each row is flushed when written, so `tail -f RUN/metrics.csv` or
-    `pandas.read_csv` follows the run. With `tensorboard`, the same scalars go to `RUN/tb/` (`train/NAME`,
-    `eval/return_mean`, ...; `tensorboard --logdir RUN/tb`).
-
-    On resume, metrics.csv is rewritten from the checkpoint's log (the rows a killed run wrote past its
-    checkpoint are dropped: the loop writes them again), and TensorBoard purges the events past that step,
-    so a resumed run ends with the rows of an uninterrupted one.
-    """
-
-    def __init__(self, out_dir: str | Path, log: TrainLog, normalized: bool = False, tensorboard: bool = False):
-        self.path = Path(out_dir) / "metrics.csv"
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._eval_columns = ["eval_episodes", "eval_return_mean", "eval_return_std"] + (
-            ["eval_normalized_mean"] if normalized else [])
-        self._file = self._csv = None
-        self._tb = None
-        start = log.steps[-1] if log.steps else 0
-        if tensorboard:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError:
-                raise ImportError(TENSORBOARD_MISSING) from None
-            self._tb = SummaryWriter(str(Path(out_dir) / "tb"), purge_step=start + 1)
-        if log.steps:
-            self._open(list(log.metrics))
-            for i in range(len(log.steps)):
-                self._csv.writerow(log.row(i))
-            self._file.flush()
-        elif self.path.exists():  # a fresh start in a folder that held an earlier run's file
-            self.path.unlink()
-
-    def _open(self, metric_names: list[str]) -> None:
-        self._file = open(self.path, "w", newline="")
-        self._csv = csv.DictWriter(self._file, ["step", *metric_names, *self._eval_columns], restval="")
-        self._csv.writeheader()
-
-    def write_last(self, log: TrainLog) -> None:
-        """Append the log's last window (and the evaluation at its step) and flush."""
-        row = log.row(len(log.steps) - 1)
-        if self._csv is None:
-            self._open(list(log.metrics))
-        self._csv.writerow(row)
-        self._file.flush()
-        if self._tb is not None:
-            step = row["step"]
-            for k, v in row.items():
-                if k != "step" and v != "":
-                    self._tb.add_scalar(f"eval/{k[5:]}" if k.startswith("eval_") else f"train/{k}", v, step)
-            self._tb.flush()
-
-    def write_final(self, final: EvalResult | None, step: int) -> None:
-        """The final evaluation (TensorBoard only: metrics.csv holds the periodic ones)."""
-        if self._tb is not None and final is not None:
-            self._tb.add_scalar("final/return_mean", final.mean, step)
-            self._tb.add_scalar("final/return_std", final.std, step)
-            self._tb.flush()
-
-    def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-        if self._tb is not None:
-            self._tb.close()
 
 
 class TrainClock:
@@ -286,21 +167,6 @@ def check_window(names: list[str], values: torch.Tensor, window_start: int, max_
     return dict(zip(names, values.mean(0).tolist()))
 
 
-def record_window(log: TrainLog, step: int, means: dict[str, float]) -> None:
-    log.steps.append(step)
-    for k, v in means.items():
-        log.metrics.setdefault(k, []).append(v)
-
-
-def record_eval(log: TrainLog, step: int, res: EvalResult) -> None:
-    log.eval_steps.append(step)
-    log.eval_episodes.append(len(res.returns))
-    log.eval_return_mean.append(res.mean)
-    log.eval_return_std.append(res.std)
-    if res.normalized is not None:
-        log.eval_normalized_mean.append(float(res.normalized.mean()))
-
-
 def write_checkpoint(path: Path, agent: Any, sampler: Any, step: int, log: TrainLog, train_seconds: float,
                      extra: dict | None = None) -> None:
     """Nets, optimizers, sampler, RNG states, step and curves, atomically; refuses non-finite parameters."""
@@ -323,17 +189,19 @@ def read_checkpoint_into(path: Path, agent: Any, sampler: Any) -> tuple[int, Tra
     return int(payload["step"]), TrainLog(**payload["log"]), float(payload.get("train_seconds", 0.0))
 
 
-def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = None,
-          eval_env: str | Callable | None = None, eval_every: int = 0, eval_episodes: int = 10,
-          eval_num_envs: int = 8, final_episodes: int = 0, seed: int = 0, log_every: int = 100,
-          checkpoint_every: int = 0, resume: bool = False, max_abs_q: float | None = None,
-          ref_min_score: float | None = None, ref_max_score: float | None = None,
-          extra_checkpoint: dict | None = None, progress: bool = True, tensorboard: bool = False,
+# A loop called from code (`train`, the lessons) does only what it is asked: LoopConfig's defaults (those of an
+# `offline-rl train` run) with no evaluation and no checkpoints unless asked, and 10 episodes when it evaluates.
+CODE_DEFAULTS: dict[str, Any] = {"eval_every": 0, "eval_episodes": 10, "final_episodes": 0, "checkpoint_every": 0}
+
+
+def train(agent: Any, sampler: Any, steps: int, *, seed: int = 0, out_dir: str | Path | None = None,
+          eval_env: str | Callable | None = None, resume: bool = False, ref_min_score: float | None = None,
+          ref_max_score: float | None = None, extra_checkpoint: dict | None = None, progress: bool = True,
           on_log: Callable[[int, dict[str, float]], None] | None = None,
-          window_metrics: Callable[[Any], dict[str, float]] | None = None) -> dict[str, Any]:
+          window_metrics: Callable[[Any], dict[str, float]] | None = None, **loop_options: Any) -> dict[str, Any]:
     """Train `agent` for `steps` updates on batches from `sampler`; return the run's results.
 
-    `train_agents` with one agent (the loop is the same for one seed and for K stacked seeds). With
+    `train_agents` with one agent (`OneAgent`: its own `train_step`, compiled or not). With
     `out_dir`, writes `checkpoint.pt`, `metrics.csv` as the run goes (and TensorBoard events in `tb/` with
     `tensorboard`; see `ProgressFiles`). Returns a dict with `log` (TrainLog as a dict), `last_eval` (the
     last periodic evaluation, `TrainLog.last_eval`), `final` (the final evaluation's summary, on
@@ -342,14 +210,14 @@ def train(agent: Any, sampler: Any, steps: int, *, out_dir: str | Path | None = 
     `warmup_seconds`, `warmup_steps`, `train_seconds`). Raises TrainingDiverged (after keeping the last good
     checkpoint) and TrainingInterrupted (after writing one). `on_log(step, means)` is called after every
     log window; `window_metrics(agent)` (e.g. the loss on held-out episodes) adds its values to every log
-    window's metrics, computed on the agent's weights at the window's end.
+    window's metrics, computed on the agent's weights at the window's end. `loop_options`: the other fields of
+    `LoopConfig` (`log_every`, `eval_every`, `eval_episodes`, `final_episodes`, `checkpoint_every`, `max_abs_q`,
+    `tensorboard`, `eval_num_envs`), over `CODE_DEFAULTS`; a bad number is a ValueError that names it.
     """
-    res = train_agents([agent], [sampler], steps, seeds=[seed], out_dirs=None if out_dir is None else [out_dir],
-                       eval_env=eval_env, eval_every=eval_every, eval_episodes=eval_episodes,
-                       eval_num_envs=eval_num_envs, final_episodes=final_episodes, log_every=log_every,
-                       checkpoint_every=checkpoint_every, resume=resume, max_abs_q=max_abs_q,
-                       ref_min_score=ref_min_score, ref_max_score=ref_max_score, extra_checkpoint=extra_checkpoint,
-                       progress=progress, tensorboard=tensorboard, on_log=on_log,
+    loop = LoopConfig(**{**CODE_DEFAULTS, **loop_options, "steps": steps})
+    res = train_agents(OneAgent(agent), sampler, loop, seeds=[seed], out_dirs=None if out_dir is None else [out_dir],
+                       eval_env=eval_env, resume=resume, ref_min_score=ref_min_score, ref_max_score=ref_max_score,
+                       extra_checkpoint=extra_checkpoint, progress=progress, on_log=on_log,
                        window_metrics=window_metrics)[0]
     if res["diverged"]:
         raise TrainingDiverged(res["diverged"])
@@ -380,31 +248,102 @@ class KeepLowestHeldout:
         agent.load_state_dict(self.state)
 
 
-class _OneAgent:
-    """One agent as the loop drives K stacked ones (`stacked.StackedAgents`): its own `train_step`, metrics
-    given a seed dimension of 1, and nothing to write back."""
+class OneAgent:
+    """One agent as the loop's updater: its own `train_step` (eager, or compiled by `updaters.compile_agent`),
+    and nothing to write back."""
 
     def __init__(self, agent: Any):
-        self.train_step_of = agent.train_step
+        self.agents = [agent]
+        self._train_step = agent.train_step
 
     def train_step(self, batch: Any) -> dict[str, torch.Tensor]:
-        return self.train_step_of(batch)
+        return self._train_step(batch)
 
     def sync_agents(self) -> None:
-        pass
+        """Nothing to write back: the update is the agent's own."""
+
+    def load_agents(self) -> None:
+        """Nothing to read in: the update works on the agent's own tensors."""
 
 
-def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, seeds: Sequence[int],
+def seed_samplers(sampler: Any, k_seeds: int) -> list[Any]:
+    """Each seed's own sampler, whose state goes into that seed's checkpoint: `sampler` itself for one agent; for
+    K stacked agents, the K samplers the stacked sampler draws from (its `samplers`)."""
+    if k_seeds == 1:
+        return [sampler]
+    own = list(getattr(sampler, "samplers", []))
+    if len(own) != k_seeds:
+        raise ValueError(f"train_agents: an updater of {k_seeds} agents needs a sampler that draws from "
+                         f"{k_seeds} seed samplers (its `samplers`, e.g. stacked.StackedSampler), got "
+                         f"{type(sampler).__name__}")
+    return own
+
+
+@dataclass
+class _Seed:
+    """One seed in the loop: its agent and sampler, its checkpoint, its curves and files, and why it stopped."""
+
+    index: int  # its position in the updater (the last dimension of stacked metrics)
+    agent: Any
+    sampler: Any
+    seed: int
+    checkpoint: Path | None
+    log: TrainLog = field(default_factory=TrainLog)
+    files: ProgressFiles | None = None
+    diverged: str | None = None  # the message, when its loss or parameters stopped being finite
+    final: EvalResult | None = None
+
+
+def _resume_seeds(seeds: list[_Seed]) -> tuple[int, float]:
+    """Load each seed's checkpoint into its agent, sampler and log (and the global RNGs); (step, train seconds)."""
+    got = []
+    for s in seeds:
+        if s.checkpoint is None or not s.checkpoint.exists():
+            raise FileNotFoundError(f"--resume: no checkpoint at {s.checkpoint}")
+        step, s.log, seconds = read_checkpoint_into(s.checkpoint, s.agent, s.sampler)
+        got.append((step, seconds))
+    if len({step for step, _ in got}) != 1:
+        raise ValueError(f"--resume: the seeds' checkpoints are at different steps ({[step for step, _ in got]}); "
+                         "resume each seed folder on its own with `offline-rl train ALGO --resume DIR/seed_N`")
+    return got[0]
+
+
+def _log_window(seeds: list[_Seed], window: list[dict[str, torch.Tensor]], window_start: int, step: int,
+                max_abs_q: float | None, window_metrics: Callable[[Any], dict[str, float]] | None
+                ) -> tuple[list[str], list[_Seed]]:
+    """Check each training seed's window (`check_window`) and append its means (and `window_metrics` of its
+    agent) to its log; a seed whose values are not finite stops here. (metric names, the seeds logged)."""
+    names, values = window_values(window)  # (steps, names, K); one agent's metrics have no K
+    values = values.unsqueeze(-1) if values.dim() == 2 else values
+    logged = []
+    for s in seeds:
+        try:
+            means = check_window(names, values[..., s.index], window_start, max_abs_q, s.checkpoint)
+            record_window(s.log, step, {**means, **(window_metrics(s.agent) if window_metrics else {})})
+            logged.append(s)
+        except TrainingDiverged as e:
+            s.diverged = str(e)
+    return names, logged
+
+
+def _write_checkpoint(s: _Seed, step: int, train_seconds: float, extra: dict | None) -> None:
+    """Seed `s`'s checkpoint (when it has a folder); non-finite parameters stop that seed instead."""
+    if s.checkpoint is not None:
+        try:
+            write_checkpoint(s.checkpoint, s.agent, s.sampler, step, s.log, train_seconds, extra)
+        except TrainingDiverged as e:
+            s.diverged = str(e)
+
+
+def train_agents(updater: Any, sampler: Any, loop: LoopConfig, *, seeds: Sequence[int],
                  out_dirs: Sequence[str | Path] | None = None, eval_env: str | Callable | None = None,
-                 eval_every: int = 0, eval_episodes: int = 10, eval_num_envs: int = 8, final_episodes: int = 0,
-                 log_every: int = 100, checkpoint_every: int = 0, resume: bool = False,
-                 max_abs_q: float | None = None, ref_min_score: float | None = None,
-                 ref_max_score: float | None = None, extra_checkpoint: dict | None = None, progress: bool = True,
-                 tensorboard: bool = False,
+                 resume: bool = False, ref_min_score: float | None = None, ref_max_score: float | None = None,
+                 extra_checkpoint: dict | None = None, progress: bool = True,
                  on_log: Callable[[int, dict[str, float]], None] | None = None,
                  window_metrics: Callable[[Any], dict[str, float]] | None = None) -> list[dict[str, Any]]:
-    """The training loop, for K agents of one kind (K seeds; K = 1 is `train`): K > 1 are trained stacked,
-    one vmapped update of all K per step (`offline_rl.stacked`), one agent by its own `train_step`.
+    """The training loop: `updater` (see the module docstring: one agent, `OneAgent`, or K seeds stacked as one,
+    made by `offline_rl.updaters`) trained for `loop.steps` updates on batches from `sampler`, with the log,
+    evaluation and checkpoint intervals of `loop` (`offline_rl.loop_config.LoopConfig`).
 
     Each seed logs, evaluates (on `eval_seed(seeds[k], step)`, the episodes of its single run), checkpoints
     and writes its `metrics.csv` (and `tb/` with `tensorboard`) into `out_dirs[k]`, so each folder resumes
@@ -416,122 +355,96 @@ def train_agents(agents: Sequence[Any], samplers: Sequence[Any], steps: int, *, 
     called on each seed's agent at the end of every log window (after syncing stacked weights back) and its
     values join that window's metrics (e.g. `heldout_loss_action`); it must not touch the training RNG.
     """
-    k_seeds = len(agents)
-    if not (len(samplers) == len(seeds) == k_seeds) or (out_dirs is not None and len(out_dirs) != k_seeds):
-        raise ValueError("train_agents needs one sampler, seed (and out_dir) per agent")
-    ckpts = [Path(d) / "checkpoint.pt" for d in out_dirs] if out_dirs is not None else [None] * k_seeds
-    logs, start, train_seconds = [TrainLog() for _ in agents], 0, 0.0
+    agents = list(updater.agents)
+    if len(seeds) != len(agents) or (out_dirs is not None and len(out_dirs) != len(agents)):
+        raise ValueError("train_agents needs one seed (and out_dir) per agent of the updater")
+    run = [_Seed(k, agent, own, seed, None if out_dirs is None else Path(out_dirs[k]) / "checkpoint.pt")
+           for k, (agent, own, seed) in enumerate(zip(agents, seed_samplers(sampler, len(agents)), seeds))]
+    start, train_seconds = 0, 0.0
     if resume:
-        got = []
-        for ckpt, agent, sampler in zip(ckpts, agents, samplers):
-            if ckpt is None or not ckpt.exists():
-                raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
-            got.append(read_checkpoint_into(ckpt, agent, sampler))
-        if len({g[0] for g in got}) != 1:
-            raise ValueError(f"--resume: the seeds' checkpoints are at different steps ({[g[0] for g in got]}); "
-                             "resume each seed folder on its own with `offline-rl train ALGO --resume DIR/seed_N`")
-        start, train_seconds = got[0][0], got[0][2]
-        logs = [g[1] for g in got]
+        start, train_seconds = _resume_seeds(run)
+        updater.load_agents()  # (a stacked updater holds its own copies of the agents' tensors)
     clock = TrainClock(train_seconds, start)
-    if k_seeds == 1:
-        updater, sampler = _OneAgent(agents[0]), samplers[0]
-    else:
-        updater, sampler = StackedAgents(agents), StackedSampler(samplers)
-    diverged: list[str | None] = [None] * k_seeds
     normalized = ref_min_score is not None and ref_max_score is not None
+    steps = loop.steps
 
-    def active() -> list[int]:
-        return [k for k in range(k_seeds) if diverged[k] is None]
+    def active() -> list[_Seed]:
+        return [s for s in run if s.diverged is None]
 
-    def checkpoint(step: int, k: int) -> None:
-        if ckpts[k] is not None:
-            try:
-                write_checkpoint(ckpts[k], agents[k], samplers[k], step, logs[k], clock.seconds, extra_checkpoint)
-            except TrainingDiverged as e:
-                diverged[k] = str(e)
+    def evaluate_seed(s: _Seed, n_episodes: int, step: int) -> EvalResult:
+        return evaluate(s.agent.policy(), eval_env, episodes=n_episodes, num_envs=loop.eval_num_envs,
+                        seed=eval_seed(s.seed, step), ref_min_score=ref_min_score, ref_max_score=ref_max_score)
 
-    def run_eval(k: int, n_episodes: int, step: int) -> EvalResult:
-        return evaluate(agents[k].policy(), eval_env, episodes=n_episodes, num_envs=eval_num_envs,
-                        seed=eval_seed(seeds[k], step), ref_min_score=ref_min_score, ref_max_score=ref_max_score)
-
-    files = [ProgressFiles(d, log, normalized=normalized, tensorboard=tensorboard)
-             for d, log in zip(out_dirs, logs)] if out_dirs is not None else []
+    for s, d in zip(run, out_dirs or []):
+        s.files = ProgressFiles(d, s.log, normalized=normalized, tensorboard=loop.tensorboard)
     bar = None
     if progress:
-        bar = progress_bar(total=steps, initial=start, desc="train" if k_seeds == 1 else f"train {k_seeds} seeds "
+        bar = progress_bar(total=steps, initial=start, desc="train" if len(run) == 1 else f"train {len(run)} seeds "
                            "stacked", dynamic_ncols=True, mininterval=1.0)
     window: list[dict[str, torch.Tensor]] = []
     window_start = start
-    finals: list[EvalResult | None] = [None] * k_seeds
     try:
         with StopOnSignal() as stop:
             clock.start()
             for step in range(start + 1, steps + 1):
                 window.append(updater.train_step(sampler.sample()))  # metrics stay on the device: no sync here
-                at_log = step % log_every == 0 or step == steps
-                at_ckpt = checkpoint_every > 0 and step % checkpoint_every == 0
-                at_eval = eval_every > 0 and eval_env is not None and step % eval_every == 0
+                at_log = step % loop.log_every == 0 or step == steps
+                at_ckpt = loop.checkpoint_every > 0 and step % loop.checkpoint_every == 0
+                at_eval = loop.eval_every > 0 and eval_env is not None and step % loop.eval_every == 0
                 if not (at_log or at_ckpt or at_eval or stop.signal):
                     continue
-                names, values = window_values(window)  # (steps, names, K); one agent's metrics have no K
-                values = values.unsqueeze(-1) if k_seeds == 1 else values
+                # The window's end: check and log (one host sync), evaluate, write the files, checkpoint.
                 if window_metrics is not None:
                     updater.sync_agents()
-                logged = []
-                for k in active():
-                    try:
-                        means = check_window(names, values[..., k], window_start, max_abs_q, ckpts[k])
-                        record_window(logs[k], step, {**means, **(window_metrics(agents[k]) if window_metrics
-                                                                  else {})})
-                        logged.append(k)
-                    except TrainingDiverged as e:
-                        diverged[k] = str(e)
+                names, logged = _log_window(active(), window, window_start, step, loop.max_abs_q, window_metrics)
                 window, window_start = [], step
                 clock.stop(step)
                 if not active():
                     break
                 if at_eval or at_ckpt or stop.signal:
                     updater.sync_agents()
-                for k in active() if at_eval else []:
-                    record_eval(logs[k], step, run_eval(k, eval_episodes, step))
-                for k in logged if files else []:
-                    files[k].write_last(logs[k])
-                if on_log is not None and 0 in logged:
-                    on_log(step, {n: v[-1] for n, v in logs[0].metrics.items()})
-                for k in active() if (at_ckpt or stop.signal) else []:
-                    checkpoint(step, k)
+                for s in active() if at_eval else []:
+                    record_eval(s.log, step, evaluate_seed(s, loop.eval_episodes, step))
+                for s in logged:
+                    if s.files is not None:
+                        s.files.write_last(s.log)
+                if on_log is not None and run[0] in logged:
+                    on_log(step, {n: v[-1] for n, v in run[0].log.metrics.items()})
+                for s in active() if (at_ckpt or stop.signal) else []:
+                    _write_checkpoint(s, step, clock.seconds, extra_checkpoint)
                 if bar is not None:
-                    bar.set_postfix(_bar_postfix(names, [logs[k] for k in active()], k_seeds,
+                    bar.set_postfix(_bar_postfix(names, [s.log for s in active()], len(run),
                                                  evaluating=eval_env is not None), refresh=False)
                     bar.update(step - bar.n)
                 if not active():
                     break
                 if stop.signal:
-                    raise TrainingInterrupted(f"{stop.signal} at step {step}: " + _saved_where(ckpts))
+                    raise TrainingInterrupted(f"{stop.signal} at step {step}: " + _saved_where([s.checkpoint
+                                                                                                 for s in run]))
                 clock.start()
         updater.sync_agents()
-        for k in active():
-            if final_episodes > 0 and eval_env is not None:
-                finals[k] = run_eval(k, final_episodes, steps + 1)
-                if files:
-                    files[k].write_final(finals[k], steps)
-            checkpoint(steps, k)
+        for s in active():
+            if loop.final_episodes > 0 and eval_env is not None:
+                s.final = evaluate_seed(s, loop.final_episodes, steps + 1)
+                if s.files is not None:
+                    s.files.write_final(s.final, steps)
+            _write_checkpoint(s, steps, clock.seconds, extra_checkpoint)
     finally:
         if bar is not None:
             bar.close()
-        for f in files:
-            f.close()
+        for s in run:
+            if s.files is not None:
+                s.files.close()
     rates = clock.rates(steps)
     results = []
-    for k in range(k_seeds):
-        if diverged[k] is not None:
-            results.append({"diverged": diverged[k], "log": logs[k].as_dict(),
-                            "last_eval": logs[k].last_eval(), "final": None, "final_eval": None, "steps_done": None,
+    for s in run:
+        if s.diverged is not None:
+            results.append({"diverged": s.diverged, "log": s.log.as_dict(), "last_eval": s.log.last_eval(),
+                            "final": None, "final_eval": None, "steps_done": None,
                             **rates, "train_steps_per_s": None, "train_steps_per_s_overall": None})
             continue
-        final = finals[k]
-        results.append({"log": logs[k].as_dict(), "steps_done": steps, **rates, "last_eval": logs[k].last_eval(),
-                        "final": final.summary() if final else None, "final_eval": final, "diverged": None})
+        results.append({"log": s.log.as_dict(), "steps_done": steps, **rates, "last_eval": s.log.last_eval(),
+                        "final": s.final.summary() if s.final else None, "final_eval": s.final, "diverged": None})
     return results
 
 
@@ -573,37 +486,6 @@ def _bar_postfix(names: list[str], logs: Sequence[TrainLog], k_seeds: int, evalu
         episodes = f"{last[0]['episodes']} ep, " if last[0]["episodes"] else ""
         out[f"{eval_label(last[0]['step'], None)} ({episodes}mean of {len(last)} seeds)"] = f"{mean:.1f}"
     return out
-
-
-def compile_agent(agent: Any, whole_step: bool | None = None, **compile_kwargs: Any) -> Any:
-    """Compile the agent's training step with torch.compile, in place; returns the agent.
-
-    Two forms. The whole update (`whole_step`; the default wherever it fits, `functional_step.why_not_functional`:
-    continuous and discrete IQL, naive DQN, CQL, BC without gradient clip or weight decay): `agent.train_step`
-    becomes a `functional_step.FunctionalStep`, the agent's own loss, its gradient, Adam and Polyak as one pure
-    function under torch.compile(fullgraph=True), on the agent's own tensors (its state_dict, checkpoints and
-    resume are unchanged); bench/bench_jax_iql.py measures it against the loss-only form.
-
-    The loss only (`whole_step=False`, and every other agent): `agent.loss(batch)` is replaced by its compiled
-    version: one graph of the forward pass and, through
-    AOTAutograd, of its backward, so `train_step` (zero_grad, `loss.backward()`, the optimizer, Polyak) runs
-    compiled kernels for everything but two calls that already are one kernel each: the fused Adam step (which
-    torch.compile deliberately leaves to PyTorch's own fused kernel) and the `_foreach_lerp_` of Polyak. The
-    Python bookkeeping of `train_step` (learning-rate schedules, step counters) stays eager, so nothing
-    recompiles as the step count grows. The first steps pay the compilation (tens of seconds on a CPU);
-    the results equal eager ones to float round-off (bench/bench_speed.py measures both).
-    """
-    if not hasattr(agent, "loss"):
-        raise ValueError(f"{type(agent).__name__} has no loss(batch) method; compile_agent compiles that")
-    if whole_step is None:
-        whole_step = why_not_functional(agent) is None
-    if whole_step:  # an instance attribute: the training loop's agent.train_step(batch) finds it
-        agent.train_step = FunctionalStep(agent, **compile_kwargs)
-        return agent
-    kwargs = {"dynamic": False, **compile_kwargs}
-    agent.loss = torch.compile(agent.loss, **kwargs)  # an instance attribute: train_step's self.loss finds it
-    agent.loss_compiled = True  # (`stacked.why_not_stackable` reads it)
-    return agent
 
 
 def smooth(x: list[float] | np.ndarray, k: int = 5) -> np.ndarray:

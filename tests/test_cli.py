@@ -188,18 +188,18 @@ def test_lesson_keeps_what_it_printed_beside_its_results(tmp_path, monkeypatch, 
 def test_interrupt_message_gives_a_resume_command_that_works(cartpole_run, monkeypatch, capsys):
     from offline_rl import training
 
-    real_train = training.train
+    real_train = training.train_agents
 
     def interrupted(*args, **kwargs):
         real_train(*args, **{**kwargs, "progress": False})
         raise training.TrainingInterrupted(f"SIGINT at step 20: checkpoint saved to {cartpole_run}/checkpoint.pt")
 
-    monkeypatch.setattr(training, "train", interrupted)
+    monkeypatch.setattr(training, "train_agents", interrupted)  # (what runs.fit calls)
     assert main(["train", "--resume", str(cartpole_run), "--steps", "25"]) == 130  # the copy is at step 20
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("interrupted at step 25: checkpoint saved in "), err
     assert err.endswith(f"; continue with: offline-rl train --resume {cartpole_run}"), err
-    monkeypatch.setattr(training, "train", real_train)
+    monkeypatch.setattr(training, "train_agents", real_train)
     cmd = err.split("continue with:")[1].split()
     assert cmd[:2] == ["offline-rl", "train"] and main(cmd[1:]) == 0  # exactly what the message says
 

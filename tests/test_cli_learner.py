@@ -210,7 +210,7 @@ def test_a_run_stopped_before_its_first_checkpoint_starts_again_with_resume(mina
         raise KeyboardInterrupt
 
     with monkeypatch.context() as patch:
-        patch.setattr(training, "train", interrupted)
+        patch.setattr(training, "train_agents", interrupted)  # (what runs.fit calls)
         code = main(["train", "bc", "--dataset", "test/early-v0", "--steps", "5", "--out", str(out),
                      "--eval-every", "0", "--final-episodes", "0"])
     err = capsys.readouterr().err

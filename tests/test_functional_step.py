@@ -103,12 +103,12 @@ def test_compiled_functional_update_equals_train_step(pen, tmp_path, monkeypatch
 
 
 def test_compile_agent_compiles_the_whole_update_where_it_fits(pen, cartpole):
-    """`offline-rl train --compile` (training.compile_agent): the whole-update form for an agent that fits, captured
+    """`offline-rl train --compile` (updaters.compile_agent): the whole-update form for an agent that fits, captured
     by Dynamo as one full graph (backend "eager": the capture without code generation, so the test takes seconds),
     equal to train_step to round-off; the loss-only form for one that does not (a gradient clip)."""
     import torch._dynamo
 
-    from offline_rl.training import compile_agent
+    from offline_rl.updaters import compile_agent
 
     eager, sampler = _build("iql", *pen)
     compiled = compile_agent(copy.deepcopy(eager), backend="eager")
@@ -123,4 +123,4 @@ def test_compile_agent_compiles_the_whole_update_where_it_fits(pen, cartpole):
     for key, value in _tensors(eager.state_dict()):
         assert_close_after_steps(dict(_tensors(compiled.state_dict()))[key], value, 5, key)
     clipped = compile_agent(_build("bc", *cartpole, grad_clip=1.0)[0], backend="eager")
-    assert not isinstance(clipped.train_step, FunctionalStep) and clipped.loss_compiled
+    assert not isinstance(clipped.train_step, FunctionalStep) and "loss" in vars(clipped)  # the loss, compiled

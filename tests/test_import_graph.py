@@ -152,6 +152,37 @@ def test_no_import_circle_between_folders_of_the_package():
     assert circle is None, "import circle between folders: " + " -> ".join(circle)
 
 
+# The speed layer: how the loop's updater is made (K seeds stacked as one, the compiled step). The loop takes a ready
+# updater (`training.train_agents`), so neither it nor anything it imports reaches these.
+SPEED_LAYER = {"offline_rl.stacked", "offline_rl.functional_step", "offline_rl.updaters"}
+THE_LOOP = {"offline_rl.training", "offline_rl.train_log"}
+
+
+def reachable_from(start: str, graph: dict[str, set[str]]) -> set[str]:
+    """Every module that importing `start` imports, directly or through others."""
+    seen: set[str] = set()
+    todo = [start]
+    while todo:
+        for nxt in graph.get(todo.pop(), ()):
+            if nxt not in seen:
+                seen.add(nxt)
+                todo.append(nxt)
+    return seen
+
+
+def test_reachable_from_follows_imports_through_modules():
+    assert reachable_from("a", {"a": {"b"}, "b": {"c"}, "c": set()}) == {"b", "c"}
+
+
+def test_the_training_loop_imports_no_speed_layer():
+    """training -> stacked was the one arrow back up: the loop decided whether to stack and compiled agents."""
+    graph = {name: edges_of(name) for name in MODULES}
+    assert SPEED_LAYER <= set(MODULES) and THE_LOOP <= set(MODULES)  # (the names are the package's modules)
+    for loop in THE_LOOP:
+        reached = reachable_from(loop, graph) & SPEED_LAYER
+        assert not reached, f"{loop} imports the speed layer: {sorted(reached)} (the loop takes a ready updater)"
+
+
 def test_the_core_library_imports_at_the_top():
     core = [n for n in MODULES if not n.startswith("offline_rl.course") and n not in NOT_CHECKED_FOR_INNER_IMPORTS]
     inner = [f"{MODULES[n].relative_to(PACKAGE.parent)}:{line}: {target}" for n in core
@@ -177,3 +208,19 @@ def test_help_imports_no_torch(argv):
     assert imported_by_help <= loaded, f"not on the help's path: {sorted(imported_by_help - loaded)}"
     if argv[0] == "train":
         assert "iql config fields (IQLDiscreteConfig" in r.stdout
+
+
+def calls_of(name: str, function: str) -> list[int]:
+    """The lines where module `name` calls `function` (as `function(...)` or `anything.function(...)`)."""
+    tree = ast.parse(MODULES[name].read_text())
+    return [node.lineno for node in ast.walk(tree) if isinstance(node, ast.Call) and (
+        (isinstance(node.func, ast.Name) and node.func.id == function)
+        or (isinstance(node.func, ast.Attribute) and node.func.attr == function))]
+
+
+def test_only_the_run_api_drives_the_loop_of_k_seeds():
+    """`training.train_agents` is reached through `runs.fit` (and `training.train`, one agent): a module that calls
+    it itself builds a run beside the run API."""
+    callers = {name for name in MODULES if calls_of(name, "train_agents")}
+    assert callers <= {"offline_rl.runs", "offline_rl.training"}, sorted(callers)
+    assert callers, "the check found no caller at all (has train_agents been renamed?)"

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from offline_rl.training import TrainLog, result_line, train
+from offline_rl.train_log import TrainLog
+from offline_rl.training import result_line, train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from toy_agent import make_run  # noqa: E402
@@ -77,7 +78,9 @@ def test_stacked_seeds_write_each_folder_s_metrics_csv_as_their_single_runs(tmp_
     from offline_rl.algos.cql import make_agent
     from offline_rl.course.cartpole import dataset
     from offline_rl.data import DatasetSpec, EpochSampler
+    from offline_rl.loop_config import LoopConfig
     from offline_rl.training import train_agents
+    from offline_rl.updaters import make_updater
     from offline_rl.utils import seed_everything
 
     ds = dataset(seed=0, episodes=5)
@@ -90,8 +93,9 @@ def test_stacked_seeds_write_each_folder_s_metrics_csv_as_their_single_runs(tmp_
 
     opts = dict(log_every=10, eval_env=spec.make_env, eval_every=20, eval_episodes=1, progress=False)
     built = [build(s) for s in (0, 1)]
-    train_agents([a for a, _ in built], [s for _, s in built], 40, seeds=[0, 1],
-                  out_dirs=[tmp_path / "s0", tmp_path / "s1"], **{**opts, "progress": True})
+    loop = LoopConfig(steps=40, log_every=10, eval_every=20, eval_episodes=1, final_episodes=0, checkpoint_every=0)
+    train_agents(*make_updater([a for a, _ in built], [s for _, s in built]), loop, seeds=[0, 1],
+                 out_dirs=[tmp_path / "s0", tmp_path / "s1"], eval_env=spec.make_env, progress=True)
     assert "eval@40 (1 ep, mean of 2 seeds)=" in capsys.readouterr().err  # the bar names what it shows
     agent, sampler = build(1)
     single = train(agent, sampler, 40, out_dir=tmp_path / "single", seed=1, **opts)
@@ -155,9 +159,9 @@ def test_a_cli_run_names_the_last_periodic_and_the_final_evaluation_apart(minari
 
 def test_cli_tensorboard_without_the_package_says_what_to_install_and_writes_nothing(minari_tmp, tmp_path,
                                                                                      monkeypatch, capsys):
-    from offline_rl import training
+    from offline_rl import train_log
 
-    monkeypatch.setattr(training, "tensorboard_available", lambda: False)
+    monkeypatch.setattr(train_log, "tensorboard_available", lambda: False)
     with pytest.raises(SystemExit) as e:
         _cli_train(minari_tmp, tmp_path / "run", "--tensorboard")
     assert e.value.code == 2 and "pip install -e '.[tensorboard]'" in capsys.readouterr().err

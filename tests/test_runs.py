@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import json
 import pickle
 import re
 from pathlib import Path
@@ -201,8 +202,8 @@ def test_an_interrupted_multi_seed_run_says_the_command_that_continues_it(minari
 
     real = training.train_agents
 
-    def stopped(agents, samplers, steps, **kw):  # train 20 of the 30 steps, checkpoint, then the Ctrl-C
-        real(agents, samplers, 20, **{**kw, "progress": False})
+    def stopped(updater, sampler, loop, **kw):  # train 20 of the 30 steps, checkpoint, then the Ctrl-C
+        real(updater, sampler, dataclasses.replace(loop, steps=20), **{**kw, "progress": False})
         raise training.TrainingInterrupted("SIGINT at step 20")
 
     monkeypatch.setattr(training, "train_agents", stopped)
@@ -219,3 +220,27 @@ def test_an_interrupted_multi_seed_run_says_the_command_that_continues_it(minari
     assert main(_config(minari_root, straight).argv() + ["--seeds", "0,1"]) == 0
     for s in (0, 1):  # resumed from step 20, the seeds end where uninterrupted ones do
         assert _same_weights(_weights(out / f"seed_{s}"), _weights(straight / f"seed_{s}"))
+
+
+def test_build_and_fit_in_memory_train_what_train_run_trains(minari_root, tmp_path):
+    """`runs.build` on an in-memory OfflineDataset (or a Minari id) and `runs.fit` of its updater: the run
+    `train_run` trains into its folder, without a folder (same process, same kernels: the same bits)."""
+    from offline_rl.data import OfflineDataset
+    from offline_rl.updaters import make_updater
+
+    config = _config(minari_root, tmp_path / "run", eval_every=0, final_episodes=0, overrides={"hidden": [16, 16]})
+    assert runs.train_run(config).ok
+    ds = OfflineDataset.from_minari("tiny/runs-v0", minari_path=minari_root)
+    preset, overrides = runs.agent_options(config)
+    assert overrides == {"batch_size": 16, "hidden": [16, 16]}
+    agent, sampler = runs.build("cql", ds, 0, preset, overrides)
+    res = runs.fit(*make_updater([agent], [sampler]), config.loop, seeds=[0], progress=False)
+    assert len(res) == 1 and res[0]["diverged"] is None and res[0]["steps_done"] == 30
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert res[0]["log"]["metrics"] == summary["curves"]["metrics"]
+    assert summary["config"] == json.loads(json.dumps(dataclasses.asdict(agent.config)))
+    assert _same_weights(agent.state_dict(), _weights(tmp_path / "run"))
+    by_id, _ = runs.build("cql", "tiny/runs-v0", 0, preset, overrides, minari_path=minari_root, device="cpu")
+    assert dataclasses.asdict(by_id.config) == dataclasses.asdict(agent.config)
+    with pytest.raises(RunSetupError, match="unknown algorithm 'frob'"):
+        runs.build("frob", ds, 0)

@@ -10,8 +10,10 @@ from roundoff import assert_close_after_steps, roundoff_tolerance
 
 from offline_rl import algos
 from offline_rl.data import DatasetSpec, OfflineDataset
+from offline_rl.loop_config import LoopConfig
 from offline_rl.stacked import StackedAgents, StackedSampler, why_not_stackable
 from offline_rl.training import train_agents
+from offline_rl.updaters import compile_agent, make_updater, why_not_stacked
 from offline_rl.utils import seed_everything
 
 
@@ -105,6 +107,12 @@ def test_what_does_not_stack_says_why(pen, cartpole):
     cds, cspec = cartpole
     dt = algos.get_algo("dt").make_agent(cspec, dataset=cds, dropout=0.0)
     assert "scheduler" in why_not_stackable(dt)
+    compiled, sampler = _build("cql", cds, cspec, 0)
+    assert why_not_stackable(compiled) is None
+    compile_agent(compiled, whole_step=False, backend="eager")  # (torch.compile compiles on the first call only)
+    assert "compiled loss" in why_not_stackable(compiled)  # read from the agent itself, not from a flag
+    assert "compiled runs one after another" in why_not_stacked([compiled, compiled], [sampler, sampler],
+                                                                compile=True)
     a0, _ = _build("cql", cds, cspec, 0)
     a1, _ = _build("cql", cds, cspec, 1, hidden=(16, 16))
     with pytest.raises(ValueError, match="differ in their names or shapes"):
@@ -119,9 +127,9 @@ def test_a_diverging_seed_stops_alone_and_the_others_stay_on_their_single_run(ca
     built = [_build("cql", ds, spec, s) for s in (0, 1)]
     with torch.no_grad():
         built[0][0].q.net[0].weight[0, 0] = float("nan")  # seed 0 is broken from the start
-    res = train_agents([a for a, _ in built], [s for _, s in built], 30, seeds=[0, 1],
-                        out_dirs=[tmp_path / "s0", tmp_path / "s1"], log_every=10, checkpoint_every=10,
-                        progress=False)
+    res = train_agents(*make_updater([a for a, _ in built], [s for _, s in built]),
+                       LoopConfig(steps=30, log_every=10, checkpoint_every=10, eval_every=0, final_episodes=0),
+                       seeds=[0, 1], out_dirs=[tmp_path / "s0", tmp_path / "s1"], progress=False)
     assert res[0]["diverged"] and "step 1" in res[0]["diverged"] and res[0]["final"] is None
     assert not (tmp_path / "s0" / "checkpoint.pt").exists()  # no good checkpoint to keep
     assert res[1]["diverged"] is None and res[1]["steps_done"] == 30
@@ -144,9 +152,9 @@ def test_stacked_run_resumes_to_the_uninterrupted_result(cartpole, tmp_path):
         built = [_build("iql", ds, spec, s) for s in (0, 1)]
         if resume:
             torch.manual_seed(123)  # other global RNG states: the checkpoints restore them
-        train_agents([a for a, _ in built], [s for _, s in built], steps, seeds=[0, 1],
-                      out_dirs=[out / "s0", out / "s1"], log_every=5, checkpoint_every=10, resume=resume,
-                      progress=False)
+        train_agents(*make_updater([a for a, _ in built], [s for _, s in built]),
+                     LoopConfig(steps=steps, log_every=5, checkpoint_every=10, eval_every=0, final_episodes=0),
+                     seeds=[0, 1], out_dirs=[out / "s0", out / "s1"], resume=resume, progress=False)
 
     run(20, tmp_path / "full")
     run(10, tmp_path / "part")

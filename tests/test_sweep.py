@@ -184,16 +184,20 @@ def test_sweep_checks_every_number_before_anything_runs(bad, expect, tmp_path, m
 
 
 def test_train_and_sweep_share_their_loop_options_and_defaults():
-    """One declaration (offline_rl.arguments.LOOP_OPTIONS, RunConfig's defaults) for both commands."""
+    """One declaration (offline_rl.loop_config.LoopConfig's fields, through arguments.LOOP_OPTIONS) for both
+    commands: every loop option a command line takes, with LoopConfig's default."""
     import dataclasses
 
     from offline_rl.arguments import LOOP_OPTIONS
     from offline_rl.cli import build_parser
+    from offline_rl.loop_config import LoopConfig
 
     parser = build_parser()
     train = vars(parser.parse_args(["train", "bc", "--dataset", "x/y-v0"]))
     sweep = vars(parser.parse_args(["sweep", "bc", "--dataset", "x/y-v0"]))
-    defaults = {f.name: f.default for f in dataclasses.fields(RunConfig)}
-    for name, _, _ in LOOP_OPTIONS:
+    defaults = {f.name: f.default for f in dataclasses.fields(LoopConfig)}
+    assert {"steps", "log_every", "eval_every", "eval_episodes", "final_episodes", "checkpoint_every", "max_abs_q",
+            "tensorboard"} <= set(LOOP_OPTIONS)
+    for name in LOOP_OPTIONS:
         assert sweep[name] == defaults[name], name
         assert train[name] == (None if name == "steps" else defaults[name]), name  # None: the run's own on --resume

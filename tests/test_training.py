@@ -172,7 +172,7 @@ def test_compile_agent_compiles_the_loss_and_trains_like_eager():
     from offline_rl.algos.cql import make_agent
     from offline_rl.course.cartpole import dataset
     from offline_rl.data import DatasetSpec, EpochSampler
-    from offline_rl.training import compile_agent
+    from offline_rl.updaters import compile_agent
     from offline_rl.utils import seed_everything
 
     ds = dataset(seed=0, episodes=5)
