@@ -320,7 +320,7 @@ report.save()
 # - On the narrow data **BC is far better than either**: 500 in every seed, against IQL's 174 ± 156
 #   (`narrow_iql_beats_bc` fails: lower in 5 of 5 seeds, by 96-465). When the data is a good controller with a
 #   little noise, copying it is the method to use. The record does not isolate why AWR falls short of BC; its
-#   weights exp(beta A) come from the same Q, which values the rare action above the heuristic's on average.
+#   weights $e^{\beta A}$ come from the same Q, which values the rare action above the heuristic's on average.
 # - **Misleading data** (the bad action 60% of the time): BC copies it (9.0). **%BC**, BC on the best quarter of
 #   the episodes (51-59 of 200, mean return 23-26 against the data's 16), returns 25.0 ± 6.6 (17-37): the filter
 #   finds the episodes that lasted longer, but cloning them earns little more. IQL returns 86-352 at every tau,
