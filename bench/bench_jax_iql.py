@@ -609,6 +609,20 @@ def readme_rows(r: dict[str, Any]) -> str:
         "element-wise kernels, autograd and Adam overhead, not the matmuls (bench/README.md has the profile)."])
 
 
+# The benchmark itself keeps one core busy, so a 1-minute load average up to about 1.5 means nothing else ran.
+ALONE_LOAD = 1.5
+
+
+def load_words(start: float, loads: list[float]) -> str:
+    """How busy the machine was: 'on otherwise idle cores' when no round saw a load above ALONE_LOAD, else
+    'under load' (other jobs shared the cores), with the load averages either way."""
+    seen = (f"the 1-minute load average was {start:.1f} at the start and {min(loads):.1f}-{max(loads):.1f} during "
+            "the rounds")
+    if max(loads) <= ALONE_LOAD:
+        return f"on otherwise idle cores: {seen}"
+    return f"**under load**: {seen} (other jobs shared the 2 cores)"
+
+
 def table(r: dict[str, Any]) -> str:
     """The README section: how it was measured, the table, the targets met or not, and the profile."""
     cpu, ratios = r["steps_per_cpu_s"], r["ratio_to_jax_jit_cpu_rounds"]
@@ -621,8 +635,7 @@ def table(r: dict[str, Any]) -> str:
              f"{'on' if r['cpu']['avx512f'] else 'off'}), matmuls by {path}, pinned to core "
              f"{r['threads']['sched_setaffinity']}, "
              f"{r['rounds']} interleaved rounds of about {r['block_seconds']:.0f} CPU-seconds per variant, "
-             f"**under load**: the 1-minute load average was {r['load_average_start'][0]:.1f} at the start and "
-             f"{min(loads):.1f}-{max(loads):.1f} during the rounds (other jobs shared the 2 cores); torch "
+             f"{load_words(r['load_average_start'][0], loads)}; torch "
              f"{v['torch']}, jax {v['jax']}, optax {v['optax']}; `{r['command']}`.", "",
              f"Equality (one update from the same weights on the same pen batch): largest difference of the "
              f"losses and metrics {eq['worst']['metrics']:.1e}, of the updated parameters {eq['worst']['params']:.1e} "
