@@ -22,16 +22,17 @@ def misleading_data():
 @pytest.mark.parametrize("top_fraction", [TOP_FRACTION, 1.0])
 def test_filtered_bc_through_the_course_run_clones_only_the_best_episodes(misleading_data, top_fraction,
                                                                           monkeypatch):
-    """The sampler `cartpole.run` builds for BC draws from BC's `training_data`: the best quarter of the episodes
+    """The sampler `cartpole.run` trains BC with draws from BC's `training_data`: the best quarter of the episodes
     under %BC (ties kept), the whole log for plain BC."""
     seen = []
-    real_sampler = cartpole.EpochSampler
+    real_train = cartpole.train
 
-    def recording_sampler(data, batch_size, seed=0):
+    def recording_train(agent, sampler, *args, **kwargs):
+        data = sampler.dataset
         seen.append((len(data), data.n_episodes, float(data.episode_returns().min())))
-        return real_sampler(data, batch_size, seed=seed)
+        return real_train(agent, sampler, *args, **kwargs)
 
-    monkeypatch.setattr(cartpole, "EpochSampler", recording_sampler)
+    monkeypatch.setattr(cartpole, "train", recording_train)
     cartpole.run("bc", misleading_data, steps=2, seed=0, batch_size=32, log_every=1, eval_episodes=1,
                  normalize_obs=False, top_fraction=top_fraction)
     expected = misleading_data.top_episodes(top_fraction) if top_fraction < 1 else misleading_data

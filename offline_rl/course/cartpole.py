@@ -182,10 +182,8 @@ def run(algo: str, ds: OfflineDataset, steps: int, seed: int = 0, batch_size: in
     spec = DatasetSpec.from_dataset(ds)
     module = algos.get_algo(algo)
     agent = module.make_agent(spec, device=device, batch_size=batch_size, **overrides)
-    train_data = ds.to(agent.device)
-    if hasattr(module, "training_data"):  # BC's own choice of data: under %BC (top_fraction < 1) its best episodes
-        train_data = module.training_data(train_data, agent.config)
-    sampler = EpochSampler(train_data, batch_size, seed=seed)
+    # the sampler `offline-rl train` uses: epochs over the agent's own data (under %BC, its best episodes)
+    sampler = algos.sampler_for(module, ds.to(agent.device), agent, seed)
     res = train(agent, sampler, steps, eval_env=spec.make_env, final_episodes=eval_episodes, seed=seed,
                 log_every=log_every, progress=False)
     extra = {}
