@@ -6,7 +6,9 @@
 # exercises. This lesson and the next (lesson 0b, behavioral cloning) are their solution, written with the
 # from-scratch `LinearIRL`, `MaxEntIRL` and `BehavioralCloning` of this package. Every experiment is in the
 # lesson's file: which policies, which data, which seeds, and the statistic behind each claim. Each claim is
-# written to `summary.json` (in the output folder) as `true` or `false`, with the numbers behind it.
+# written to `summary.json` (in the output folder) with its verdict (holds, fails, or not resolved with the
+# smallest gap its test could have detected) and the numbers behind it; a result that holds by construction is
+# shown as a demonstration, apart from the claims.
 #
 # 1. **Tiny IRL** on the 5x5 grid: recover a reward from expert trajectories (projection method).
 # 2. **MaxEnt IRL and its blind spot**: what a reward learned from visitation knows about cells the
@@ -95,10 +97,12 @@ for seed in SEEDS:
     irl_runs.append(recap_claims.tiny_irl_run(grid, GAMMA, seed, irl, w, optimal))  # its greedy policy, scores
 
 # %% [markdown]
-# Three claims, each required in every seed: the recovered reward's greedy policy is an expert policy;
-# the reward itself differs from the true one (scaled to max |w| = 1, some cell is more than 0.1 off);
-# and it still rises towards the goal (the goal cell is its unique maximum, and its rank correlation with
-# minus the distance to the goal is positive).
+# Three claims, each a per-seed threshold required in every seed: the recovered reward's greedy policy is an
+# expert policy; the reward itself differs from the true one (scaled to max |w| = 1, some cell is more than 0.1
+# off, a tenth of the scale); and it rises towards the goal (the goal cell is its unique maximum, and its rank
+# correlation with minus the distance to the goal is above 0.34, what 25 cells reach by chance one time in 20:
+# $z_{0.95}/\sqrt{n-1}$ with $n = 25$, since Spearman's $\rho$ under no association is about normal with
+# variance $1/(n-1)$).
 
 # %% tags=["harness"]
 recap_claims.report_tiny_irl(report, irl_runs, SEEDS, n_states=grid.n_states - 1)  # all but the goal
@@ -173,11 +177,19 @@ corr_rounds, corr = recap_claims.maxent_correlations(full_runs, SEEDS)  # corr: 
 # reward (mean pairwise Pearson across seeds), above the line and below it? And does the reward below the
 # line still point at the goal (Pearson with the true reward on the never-seen cells)?
 #
-# > **`maxent_blind_spot_loses_goal` is a demonstration, not a claim: it holds by construction.** The top-rows mask
-# > hides the goal itself, and below the line the true reward is 0 everywhere but there, so the Pearson on
+# > **Two demonstrations, not claims: they hold by construction.** `maxent_blind_spot_loses_goal`: the top-rows
+# > mask hides the goal itself, and below the line the true reward is 0 everywhere but there, so the Pearson on
 # > the never-seen cells asks whether the network can single out a cell that the data never shows; no
 # > reward learned from that data can. The fair version, run at the end of this section, keeps the goal's
-# > cell visible and hides the rest of the bottom rows.
+# > cell visible and hides the rest of the bottom rows. `maxent_blind_spot_unconstrained` (the seeds agree on
+# > the seen cells, not on the never-seen ones): both visitations are 0 on a never-seen cell, so the first
+# > layer's weights of its one-hot input get no gradient and keep their random initial values; its reward is
+# > each seed's initialisation read through the trained layers, and independent seeds cannot agree there
+# > except by chance. Test: `tests/test_recap_verdicts.py::test_a_never_seen_cells_input_weights_keep_their_init`.
+# >
+# > The claims of this section: the correlation climbs (round 0 to round 8 to round 40, each step higher in
+# > every seed; it fails if a step's mean rise + std is under 0.05), and with the whole grid observed the goal
+# > holds the largest reward and the bottom rows correlate above 0.5 with the true reward in every seed.
 
 # %% tags=["harness"]
 spot = recap_claims.maxent_blind_spot(grid, full_runs, top_runs, continued, observed=top)  # shift, agree, correlate
@@ -207,7 +219,9 @@ report.figure(recap_claims.plot_maxent(corr_rounds, corr, spot, TOP_ROWS, args.o
 # > (both visitations are multiplied by the mask of the observed cells in `recap.maxent_train`), and a
 # > blind spot is about what the data says, so the run starts from a fresh network (as above). The
 # > continued run below uses this lesson's cut, so it isolates the second mistake. The numbers: Pearson
-# > with the true reward on the never-seen cells, mean over seeds.
+# > with the true reward on the never-seen cells, per seed and as means over seeds; the claim
+# > `continued_network_hides_blind_spot` holds if the continued network is higher in every seed and fails if
+# > the per-seed difference's mean + std is under 0.3.
 # > Test: `tests/test_irl.py::test_maxent_sabotage_needs_a_fresh_network`.
 
 # %% tags=["harness"]
@@ -215,12 +229,13 @@ recap_claims.report_continued_network(report, spot.corr_blind)
 
 # %% [markdown]
 # **The fair blind spot: the goal stays visible.** The same fresh networks, fitted on the top two rows
-# *and the goal's cell* (the data now records the visits there). Two claims, each able to fail:
+# *and the goal's cell* (the data now records the visits there). One claim, able to fail:
 # `goal_visible_goal_is_best` (the goal holds the unique largest reward in every seed: the data shows it,
-# and with the goal hidden no seed could) and `goal_visible_blind_cells_unconstrained` (below the line the
-# seeds still disagree, mean pairwise Pearson < 0.5, while they agree on the seen cells, > 0.5). The
-# detail also gives, per seed, the Spearman of the never-seen cells' reward with minus the distance to the
-# goal: whether the reward there rises towards the goal, which the true reward (0 on all of them) does not.
+# and with the goal hidden no seed could). Beside it, as a demonstration for the reason above,
+# `goal_visible_blind_cells_unconstrained` (below the line the seeds still disagree while they agree on the
+# seen cells). Its detail also gives, per seed, the Spearman of the never-seen cells' reward with minus the
+# distance to the goal: whether the reward there rises towards the goal, which the true reward (0 on all of
+# them) does not.
 
 # %%
 visible = top.copy()
@@ -233,8 +248,18 @@ recap_claims.report_goal_visible(report, grid, fair, visible, TOP_ROWS)
 # %% [markdown]
 # ## Take-aways
 #
-# - IRL recovers *a* reward that explains the behaviour, not *the* reward: the greedy policies agree,
-#   the rewards do not.
+# This quotes the recorded full run (`bench/results/lesson_00_summary.json`, 2026-12-25, 5 seeds), not your run:
+# a `--quick` run shows each claim's recorded verdict beside its own. Of its 7 claims, 6 hold and 1 fails; 3
+# results are shown as demonstrations, not counted.
+#
+# - IRL recovers *a* reward that explains the behaviour, not *the* reward: the greedy policies agree (an
+#   expert action in all 24 non-goal states, every seed), the rewards do not (Pearson 0.45-0.67 with the true
+#   one). `irl_reward_rises_towards_goal` fails: the goal holds the largest recovered reward in 5 of 5 seeds,
+#   but the rank correlation with closeness to the goal (0.12-0.46) passes chance's 5% level (0.34) in only 2:
+#   away from the goal, the recovered reward follows where the first policy went more than how far the goal is.
+# - MaxEnt IRL on the whole grid finds the true reward (Pearson 0.96-0.99 after 40 rounds, the goal largest in
+#   every seed); the newsletter's continued network looks as if it had no blind spot (0.98-0.99 on the never-seen
+#   cells against -0.34 to 0.43 for a fresh network) only because it remembers the whole grid.
 # - A reward learned from data is only constrained where the data goes, and there it may be optimistic.
 #   Offline RL has the same blind spot in its Q-function, which is what lessons 1-3 are about.
 # - Next, lesson 0b: behavioral cloning, the other way to learn from demonstrations, and where its

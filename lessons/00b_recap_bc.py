@@ -12,8 +12,9 @@
 #    expert's states is below 1% fails more, per step of horizon, the longer the task. Then the fix, DAgger
 #    (ask the expert about the states the *learner* visits), against BC with the same number of expert labels.
 #
-# Every claim is written to `summary.json` as `true` or `false` with its numbers. Run it with
-# `offline-rl lesson 0b` (`--quick`: about a minute on 2 cores).
+# Every claim is written to `summary.json` with its verdict (holds, fails, or not resolved with the smallest gap
+# its test could have detected) and its numbers; what holds by construction is shown as a demonstration. Run it
+# with `offline-rl lesson 0b` (`--quick`: about a minute on 2 cores).
 
 # %%
 from offline_rl.algos.bc import BehavioralCloning
@@ -56,8 +57,7 @@ print(f"lesson 0b ({'quick' if args.quick else 'full'}), seeds {SEEDS}"
 #   angular velocity) gets $U(-j, j)$ on every component, for $j$ in the sweep below.
 # - **Identical starts**: in each seed every policy runs the same seeded episodes, so the same jolts.
 # - **The statistic**: a policy's relative drop at jolt $j$ is $1 - L(j)/L(0)$, $L$ the mean episode length.
-#   The clone's *excess* drop is its relative drop minus the expert's, per seed. The claim holds at a
-#   jolt where the mean excess drop over seeds exceeds its std over seeds (`claims.beyond_spread`).
+#   The clone's *excess* drop is its relative drop minus the expert's, per seed (paired: the same starts).
 #
 # The code that runs: BC's loss, and the jolt.
 
@@ -83,10 +83,16 @@ lengths = recap_claims.cliff_lengths(cliff, JOLTS)  # lengths[where][policy]: (s
 # - `expert_reaches_475`: every seed's expert averages >= 475 on 20 fresh, un-jolted episodes.
 # - `clone_N_ep_on_manifold`: from normal starts the N-demonstration clone lasts >= 90% of the expert's
 #   length, in at least 4 of 5 seeds (2 of 2 with `--quick`; it learned the task where it was shown it).
-# - `clone_N_ep_degrades_more_than_expert`: at two or more jolts of the sweep, the clone's excess relative
-#   drop is beyond the seed spread (mean over seeds minus std over seeds > 0); the detail lists the jolts
-#   where it is. (With 5 seeds, "mean > std" is a mean about twice its standard error; asking for two
-#   jolts keeps one lucky jolt from making the claim.)
+# - `clone_N_ep_degrades_more_than_expert`, on the excess drop at each jolt $j > 0$ (per seed, so paired): it
+#   **holds** at a jolt where the excess's mean - std over seeds is above 0.1 (a tenth of the episode, 50 of 500
+#   steps: the smallest excess that would begin to look like a cliff; a consistent excess of a few hundredths is
+#   real but small), **fails** there where mean + std is under 0.1, and is otherwise **not resolved**. The claim
+#   holds at two jolts or more (one lucky jolt does not make it), fails when fewer than two could still hold, and
+#   is otherwise not resolved, naming the smallest gap its seeds could have detected.
+# - `observation_jolt_barely_perturbs` (after the box below): at the largest jolt, for every policy, the drop with
+#   the newsletter's first-observation jolt is under a quarter of the drop with the state jolted by the same
+#   noise, across the seeds' spread (mean ± std of the per-seed difference below 0; fails if the whole band is
+#   above).
 
 # %% tags=["harness"]
 excess, degrades = recap_claims.report_bc_cliff(report, cliff, lengths, JOLTS, CLIFF_SEEDS, CLIFF_NEED, design=jobs[0])
@@ -118,18 +124,16 @@ recap_claims.report_observation_jolt(report, state_drop, obs_drop, JOLTS[-1])
 # **Reading the result.** Every policy loses length as the jolt grows, the expert included: a start
 # with the pole at 0.3 rad and the wrong angular velocity is sometimes unrecoverable, or already past
 # CartPole's 0.21 rad limit. What the clone adds to that is the excess drop, and the compounding-error
-# argument predicts it is largest for the clone that saw the fewest states. Where a clone's claim is
-# `false`, the excess drop stayed inside the seed spread: CartPole forgives, and a small ReLU network
-# extrapolates the expert's nearly linear rule well beyond the states it was trained on, so a clone with
-# enough demonstrations is about as good off the manifold as the expert. The clone from a single
-# demonstration is a different case: in some seeds it is unreliable even from normal starts (see its
-# `on_manifold` claim), so its excess drop, though the largest, varies between seeds as much as it is
-# large, and 5 seeds cannot separate it from the noise. The cell below says which clones pass, with the
-# numbers of this run. None falls off a cliff: with 5 or 25 demonstrations the excess drop is a few
-# hundredths of the episode, and where so small an excess is consistent across seeds the claim can still be
-# `true` (the 25-demonstration clone's 0.02-0.03 at jolts 0.1-0.2 in the 2026-12-18 record,
-# `bench/results/lesson_00b_summary.json`; `false` on another CPU's record): a real but small effect, not
-# compounding error.
+# argument predicts it is largest for the clone that saw the fewest states. The cell below says what this run
+# found. In the recorded full run (`bench/results/lesson_00b_summary.json`, 2026-12-25, 5 seeds; not your run)
+# no clone falls off a cliff. With 5 or 25 demonstrations the excess drop is a few hundredths of the episode
+# (means 0.00-0.04 over the jolts, seed std 0.01-0.06), so both degrade claims fail: at every jolt but one the
+# excess's mean + std stays under 0.1 (the 5-demonstration clone's at j = 0.4 is open). CartPole forgives, and a
+# small ReLU network extrapolates the expert's nearly linear rule well beyond the states it was trained on. The
+# clone from a single demonstration is a different case: it lasts at least 90% of the expert's length from
+# normal starts in only 3 of 5 seeds (`clone_1_ep_on_manifold` fails), and its excess drop, though the largest
+# (0.16-0.22), varies between seeds as much as it is large (std 0.18-0.24): its claim is not resolved, and five
+# seeds could only have detected an excess above about 0.2.
 
 # %%
 recap_claims.print_cliff_verdicts(excess, degrades, JOLTS)
@@ -177,20 +181,25 @@ control = run_parallel(compounding.corridor_seed, [dict(design, seed=s, slip=0.0
 
 # %% [markdown]
 # ### The claims
+# Every comparison is paired by seed (the same expert, data and slips on both sides): it **holds** when the first
+# is ahead in every seed, **fails** when it cannot be ahead by the gap that matters even at the edge of the
+# per-seed differences' spread (mean + std), and is otherwise **not resolved**, with the smallest gap the seeds
+# could have detected. The gaps that matter: one step in a hundred for a per-step disagreement (about BC's whole
+# error on the expert's states); 0.02 for a success rate (three standard errors of a difference of two rates
+# over 2000 episodes, and twice the expert's own failure rate at L = 32).
 # - `clone_small_error_on_expert_states`: BC disagrees with the expert on at most 5% of fresh expert states
-#   at every L (mean over seeds): a good clone, by the supervised measure.
+#   at every L (the whole band mean ± std over seeds under 0.05): a good clone, by the supervised measure.
 # - `clone_errs_more_on_its_own_states`: at the longest L, on the states BC itself visits, it disagrees more
-#   than twice as often as on the expert's, in at least 4 of 5 seeds (the covariate shift).
-# - `clone_error_compounds`: BC's excess failure per column, longest L minus shortest, is beyond the seed
-#   spread (mean over seeds minus std > 0). Beside it, as a demonstration (not a claim: it is 0 by
-#   construction), `control_no_slip_no_compounding`: the same statistic with the slip at 0, where a clone that
-#   matches the expert on its path never leaves it.
-# - `dagger_beats_bc_same_labels`: at the longest L, DAgger's success minus BC's is beyond the seed spread
-#   and positive in at least 4 of 5 seeds. `dagger_errs_less_on_its_own_states`: DAgger disagrees less than
-#   BC on its own states there, in at least 4 of 5 seeds.
+#   than twice as often as on the expert's (the covariate shift).
+# - `clone_error_compounds`: BC's excess failure per column is larger at the longest L than at the shortest
+#   (the gap that matters: 0.02 of success over the longest corridor). Beside it, as a demonstration (not a
+#   claim: it is 0 by construction), `control_no_slip_no_compounding`: the same statistic with the slip at 0,
+#   where a clone that matches the expert on its path never leaves it.
+# - `dagger_beats_bc_same_labels`: at the longest L, DAgger's success is above BC's.
+#   `dagger_errs_less_on_its_own_states`: DAgger disagrees less than BC on its own states there.
 
 # %% tags=["harness"]
-success = compounding.report_corridor(report, corridor, control, NEED)
+success = compounding.report_corridor(report, corridor, control)
 
 # %%
 report.figure(compounding.plot_corridor(corridor, args.out / "corridor_dagger.png"),
@@ -202,15 +211,24 @@ report.figure(compounding.plot_corridor(corridor, args.out / "corridor_dagger.pn
 # **Reading the result.** The clone is an excellent classifier where the expert goes, and the expert's own
 # failures barely grow with the corridor. BC's failures grow faster than the corridor: each slip into an
 # edge row is a state it was never taught, and there it keeps walking along the lava. In the recorded full
-# run (`bench/results/lesson_00b_summary.json`, 2026-12-18) the failure rates at L = 8, 16, 32 are 0.001,
-# 0.003, 0.010 for the expert and 0.003, 0.013, 0.075 for BC, whose per-step error is 0.8% on the expert's
-# states at L = 32 and 5.1% on its own. DAgger's learner walks into the same edge rows in its early rounds,
-# and the expert's labels there are what BC's data lacked: 0.027 at L = 32, better than BC in every seed.
+# run (`bench/results/lesson_00b_summary.json`, 2026-12-25, 5 seeds; not your run) the failure rates at L = 8, 16,
+# 32 are 0.001, 0.003, 0.010 for the expert and 0.003, 0.013, 0.075 for BC, whose per-step error is 0.8% on the
+# expert's states at L = 32 and 5.1% on its own (more than twice the first in every seed), and its excess failure
+# per column grows from the shortest corridor to the longest in every seed. DAgger's learner walks into the same
+# edge rows in its early rounds, and the expert's labels there are what BC's data lacked: 0.027 at L = 32, and a
+# success of 0.973 ± 0.016 against BC's 0.925 ± 0.028, higher in every seed. On its own states DAgger errs less
+# than BC on average (1.5% against 5.1%) but not in every seed (seed 2: 3.4% against 2.9%), so
+# `dagger_errs_less_on_its_own_states` is not resolved (five seeds could detect only a gap above 0.03).
 # The gain is bounded by what the expert itself reaches (the black line), and it is not free: DAgger needs
 # an expert to ask while the learner acts, which offline RL, the rest of this course, does not have.
 
 # %% [markdown]
 # ## Take-aways
+#
+# The recorded full run (`bench/results/lesson_00b_summary.json`, 2026-12-25, 5 seeds): of its 13 claims, 8 hold,
+# 3 fail (the one-demonstration clone is not on the manifold; the 5- and 25-demonstration clones do not degrade
+# more than the expert by a tenth of the episode) and 2 are not resolved (the one-demonstration clone's excess
+# drop, and DAgger's error on its own states against BC's); the slip-0 control is a demonstration, not counted.
 #
 # - Behavioral cloning copies actions on the expert's states; what it does elsewhere is extrapolation.
 #   Measure it against the expert from the same starts, and move the real state: a jolted observation is

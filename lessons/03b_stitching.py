@@ -56,6 +56,14 @@ NEED = claims.seeds_needed(len(SEEDS))  # "in at least NEED of the seeds": 4 of 
 STEPS, DT_STEPS = (100, 50) if args.quick else (1000, 500)
 print(f"{'quick' if args.quick else 'full'} run: {STEPS} steps (the DT {DT_STEPS}); seeds {SEEDS}")
 
+# "A beats B" is paired by seed (both trained on seed k's log, both evaluated from the start of the same chain) and
+# gets one of three verdicts (claims.paired_verdict): it holds if A's return is higher in every seed; it fails if
+# A cannot be RETURN_EFFECT ahead even at the edge of the per-seed differences' spread (mean + std); otherwise it
+# is not resolved, with the smallest gap these seeds could have detected. A policy's return here is 10 (the
+# corridor), 3 (the exit) or 0 (stepping off): taking the corridor where the other exits gains 7, so
+# RETURN_EFFECT = 3.5 is that gain in half the seeds, the smallest lead that says "A stitches more often than B".
+RETURN_EFFECT = (st.GOAL_REWARD - st.EXIT_REWARD) / 2
+
 # %% [markdown]
 # ## The code this lesson runs
 # The behaviour and the log, the exact backup that says what IQL should learn on it, and one training run.
@@ -119,12 +127,22 @@ report.figure(plotting.save(fig, args.out / "stitching.png"),
 
 # %% [markdown]
 # ## The claims, measured
+# Three kinds of claim, each decided either way or left open with its reason:
+# - **the log and the exact backup**: facts about each seed's log (no episode from the start reaches the goal) and
+#   what the exact backup does on it, true or false in every seed;
+# - **the trained IQL against the exact backup**: per-seed thresholds (V within 0.5, 5% of the goal's reward, at
+#   every state; the same action at the start) that hold in at least 4 of the 5 seeds (3 of 3 with `--quick`) and
+#   fail otherwise;
+# - **"A beats B"** on the return from the start, paired by seed: it **holds** when A is higher in every seed,
+#   **fails** when A cannot be 3.5 ahead (the corridor's gain of 7 over the exit, in half the seeds) even at the
+#   edge of the per-seed differences' spread, and is otherwise **not resolved**, with the smallest gap these
+#   seeds could have detected.
 
 # %% tags=["harness"]
 report.add("design", {"length": st.LENGTH, "exit_reward": st.EXIT_REWARD, "goal_reward": st.GOAL_REWARD,
                       "enter_p": st.ENTER_P, "forward_p": st.FORWARD_P, "episodes": st.EPISODES, "steps": STEPS,
-                      "dt_steps": DT_STEPS, "seeds": SEEDS, "methods": {m: [a, kw] for m, (a, kw, _) in
-                                                                         st.METHODS.items()}})
+                      "dt_steps": DT_STEPS, "seeds": SEEDS, "return_effect": RETURN_EFFECT,
+                      "methods": {m: [a, kw] for m, (a, kw, _) in st.METHODS.items()}})
 report.add("data_facts", facts)
 report.add("returns", returns)
 report.add("tabular", {str(t): {str(s): {"v": x["v"].tolist(), "q_start": x["q"][0].tolist(),
@@ -154,36 +172,41 @@ for t in st.TAUS:
                  f"in {claims.k_of_n(same)} (holds in at least {NEED})")
 
 
-def beats_claim(name: str, a: str, b: str) -> None:
-    """`a` beats `b`: higher in at least NEED seeds and the mean difference beyond its spread (`claims.beats`)."""
-    report.claim(name, claims.beats(returns[a], returns[b], NEED),
+
+
+def paired_claim(name: str, a: str, b: str) -> None:
+    """Claim "`a` beats `b`" on the return from the start, paired by seed (`claims.paired_verdict`, RETURN_EFFECT)."""
+    diff = np.subtract(returns[a], returns[b])
+    report.claim(name, claims.paired_verdict(returns[a], returns[b], effect=RETURN_EFFECT),
                  f"{st.METHODS[a][2]} {returns[a]} vs {st.METHODS[b][2]} {returns[b]}: higher in "
-                 f"{claims.k_of_n(claims.paired_greater(returns[a], returns[b]))} (holds in at least {NEED}, with "
-                 "the mean difference beyond its std)")
+                 f"{claims.k_of_n(claims.paired_greater(returns[a], returns[b]))}, mean difference "
+                 f"{diff.mean():.2f} ± {diff.std():.2f} (holds if higher in every seed; fails if the difference's "
+                 f"mean + std is under {RETURN_EFFECT:g}, the corridor's gain of 7 in half the seeds)")
 
 
 top = f"iql_{st.TAUS[-1]}"
-beats_claim("high_expectile_beats_mean", top, "iql_0.5")
-beats_claim("high_expectile_beats_bc", top, "bc")
-beats_claim("high_expectile_beats_filtered_bc", top, "filtered_bc")
-beats_claim("cql_beats_bc", "cql", "bc")
-beats_claim("naive_dqn_beats_bc", "naive_dqn", "bc")
-beats_claim("dt_beats_filtered_bc", "dt", "filtered_bc")
+paired_claim("high_expectile_beats_mean", top, "iql_0.5")
+paired_claim("high_expectile_beats_bc", top, "bc")
+paired_claim("high_expectile_beats_filtered_bc", top, "filtered_bc")
+paired_claim("cql_beats_bc", "cql", "bc")
+paired_claim("naive_dqn_beats_bc", "naive_dqn", "bc")
+paired_claim("dt_beats_filtered_bc", "dt", "filtered_bc")
 report.save()
 
 # %% [markdown]
 # ## Take-away
-# Stitching here needs a backup that carries the goal's value past the states where the log stepped off. Any
-# full-max backup does that: naive DQN and CQL back up $\max_a Q(s', a)$, and on this chain, where both
-# actions are logged in every state, the max is safe. The expectile is IQL's way to approach that max without
-# asking Q about actions the data lacks, and it stitches only when $\tau$ is high enough for the log's
-# branching: at $\tau = 0.5$ (and at the standard 0.7) the goal's value leaks away at every corridor state
-# where the log also stepped off, and the start sees a corridor worth less than the exit. At 0.9 the expectile
-# sits close to the better logged action, enough of the goal's value reaches the start, and the
-# advantage-weighted policy enters a corridor that no logged episode walked from the start. The exact backup
-# predicted the threshold before any training, from the log alone, and the trained networks are checked
-# against it state by state: its closed form, $10\,c^9\gamma^8$ with $c$ from $\tau$ and the log's
-# moving-on rate, is how to choose $\tau$ from a log without trying policies in the environment.
+# What follows reads the recorded full run, whose numbers close this section; a `--quick` run trains too briefly
+# for its IQL to follow the exact backup. Stitching here needs a backup that carries the goal's value past the
+# states where the log stepped off. Any full-max backup does that: naive DQN and CQL back up
+# $\max_a Q(s', a)$, and on this chain, where both actions are logged in every state, the max is safe. The
+# expectile is IQL's way to approach that max without asking Q about actions the data lacks, and it stitches
+# only when $\tau$ is high enough for the log's branching: at $\tau = 0.5$ (and at the standard 0.7) the goal's
+# value leaks away at every corridor state where the log also stepped off, and the start sees a corridor worth
+# less than the exit. At 0.9 the expectile sits close to the better logged action, enough of the goal's value
+# reaches the start, and the advantage-weighted policy enters a corridor that no logged episode walked from the
+# start. The exact backup predicted the threshold before any training, from the log alone, and the trained
+# networks are checked against it state by state: its closed form, $10\,c^9\gamma^8$ with $c$ from $\tau$ and
+# the log's moving-on rate, is how to choose $\tau$ from a log without trying policies in the environment.
 #
 # Two limits are worth keeping next to lesson 3's CartPole result. The expectile never reaches the max:
 # with a longer corridor, or with moving on rarer in the log, 0.9 would not be enough either (the closed form
@@ -191,14 +214,17 @@ report.save()
 # enters from the start, because no good episode does. The DT's row shows what return conditioning does
 # with a return it never saw at that state.
 #
-# What the recorded full run says (`bench/results/lesson3b_full_summary.json`, 2026-12-18, 5 seeds): no logged
-# episode crosses the chain in any seed (23-34 of each log's 300 begin at the start, none of them reaches the
-# goal). The exact backup enters only at tau 0.9 (Q(start, enter) 4.6-4.9 per seed, against 0.85-1.04 at
-# 0.7 and 0.08-0.11 at 0.5), and the trained IQL does what it predicts in every seed: 3 at tau 0.5 and 0.7, 10 at 0.9.
-# Its V is within 0.07 of the exact one at every state for tau 0.5 and 0.7; at 0.9 within 0.30-0.51, so
-# `iql_0.9_learns_the_exact_backup` (below 0.5 in 4 of 5 seeds) is false by two seeds at 0.50 and 0.51, while
-# the action it takes is right. Naive DQN, the full max with nothing else (added to the record of 2026-12-25,
-# whose other rows are the same as the 2026-12-18 run's), and CQL enter in every seed: any full-max backup
-# stitches here, and IQL only at the tau the exact backup asks for; BC and %BC exit in every seed; the DT enters in 3 of
-# 5 (`dt_beats_filtered_bc` false): the return token of 10, seen only inside the corridor, sometimes carries
-# over to the start.
+# What the recorded full run says (`bench/results/lesson3b_full_summary.json`, 2026-12-25, 5 seeds, 1000 steps, the
+# DT 500; not your run: a `--quick` run, at 100 steps, shows each claim's recorded verdict beside its own, and its
+# IQL has not yet learned what the exact backup predicts). Of its 14 claims, 12 hold, 1 fails and 1 is not
+# resolved. No logged episode crosses the chain in any seed (23-34 of each log's 300 begin at the start, none of
+# them reaches the goal). The exact backup enters only at tau 0.9 (Q(start, enter) 4.62-4.93 per seed, against
+# 0.85-1.04 at 0.7 and 0.08-0.11 at 0.5; the closed form says 4.85, 0.96 and 0.09), and the trained IQL does what
+# it predicts in every seed: 3 at tau 0.5 and 0.7, 10 at 0.9. Its V is within 0.07 of the exact one at every
+# state for tau 0.5 and 0.7; at 0.9 within 0.30-0.51, so `iql_0.9_learns_the_exact_backup` (below 0.5 in 4 of 5
+# seeds) fails by two seeds at 0.50 and 0.51, while the action it takes is right. Naive DQN, the full max with
+# nothing else, and CQL return 10 in every seed, BC and %BC 3 in every seed: any full-max backup stitches here, and
+# IQL only at the tau the exact backup asks for (its 0.9 beats tau 0.5, BC and %BC in every seed). The DT returns
+# 10 in 3 of 5 seeds and 3 in the others: `dt_beats_filtered_bc` is not resolved (a mean lead of 4.2 ± 3.4 over
+# %BC, neither ahead in every seed nor short of the 3.5 that matters): the return token of 10, seen only inside
+# the corridor, sometimes carries over to the start.

@@ -150,10 +150,10 @@ def test_a_method_keeps_its_colour_in_every_panel():
     a colour whatever else a panel holds; a label left out of the map is an error, not a silent cycle colour."""
     from matplotlib.colors import to_rgba
 
-    from offline_rl.course.cartpole import RunResult, plot_q_curves
+    from offline_rl.course.cartpole import CartPoleRun, plot_q_curves
 
-    def run(seed: int) -> RunResult:
-        return RunResult("cql", seed, [0, 10], {"q_max": [1.0, 5.0 + seed]}, 100.0, [100.0], None, {})
+    def run(seed: int) -> CartPoleRun:
+        return CartPoleRun("cql", seed, [0, 10], {"q_max": [1.0, 5.0 + seed]}, 100.0, [100.0], None, {})
 
     runs = {"CQL alpha=0": [run(0), run(1)], "CQL alpha=1": [run(0), run(1)]}
     colors = {"behaviour": "gray", "CQL alpha=0": "C4", "CQL alpha=1": "C2"}  # C4: no default cycle colour

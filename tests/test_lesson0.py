@@ -71,12 +71,12 @@ def test_lesson0_quick_writes_its_claims(tmp_path):
     assert summary["quick"] is True and summary["lesson"] == 0
     assert set(summary["claims"]) == {
         "irl_policy_matches_expert", "irl_reward_differs_from_true", "irl_reward_rises_towards_goal",
-        "maxent_correlation_climbs", "maxent_full_data_finds_goal",
-        "maxent_blind_spot_unconstrained", "continued_network_hides_blind_spot", "goal_visible_goal_is_best",
-        "goal_visible_blind_cells_unconstrained"}
+        "maxent_correlation_climbs", "maxent_full_data_finds_goal", "continued_network_hides_blind_spot",
+        "goal_visible_goal_is_best"}
     assert summary["numbers"]["reward_fn_s0_is_cell_above"] is True
     # what holds by construction is shown as a demonstration, never counted as a claim
-    assert set(summary["numbers"]["demonstrations"]) == {"maxent_blind_spot_loses_goal"}
+    assert set(summary["numbers"]["demonstrations"]) == {
+        "maxent_blind_spot_loses_goal", "maxent_blind_spot_unconstrained", "goal_visible_blind_cells_unconstrained"}
 
 
 def test_lesson0b_quick_writes_its_claims(tmp_path):

@@ -139,8 +139,9 @@ def dataset_facts(ds: OfflineDataset, gamma: float = GAMMA) -> dict[str, float]:
 
 
 @dataclass
-class RunResult:
-    """One training run: the logged curves, the final evaluation, and the trained agent."""
+class CartPoleRun:
+    """One course training run (`run`): the logged curves, the final evaluation, and the trained agent (kept in
+    memory; `offline_rl.runs.RunResult` is a run written to a folder by `offline-rl train`)."""
 
     algo: str
     seed: int
@@ -171,7 +172,7 @@ def evaluate_policy(policy, ds: OfflineDataset, episodes: int, seed: int) -> np.
 
 def run(algo: str, ds: OfflineDataset, steps: int, seed: int = 0, batch_size: int = 256, log_every: int = 100,
         eval_episodes: int = 10, device: str | torch.device = "cpu", keep_agent: bool = False,
-        extra_policies: Sequence[str] = (), **overrides) -> RunResult:
+        extra_policies: Sequence[str] = (), **overrides) -> CartPoleRun:
     """Train `algo` ("naive-dqn", "cql", "iql", "bc"; %BC is "bc" with `top_fraction` < 1, trained on the best
     episodes of `ds`) on `ds` through the shared loop; evaluate the final policy.
 
@@ -191,14 +192,14 @@ def run(algo: str, ds: OfflineDataset, steps: int, seed: int = 0, batch_size: in
         extra[name] = float(evaluate(agent.policy(name), spec.make_env, episodes=eval_episodes,
                                      num_envs=min(8, eval_episodes), seed=eval_seed(seed, steps + 1)).mean)
     final = res["final"]
-    return RunResult(algo=algo, seed=seed, steps=res["log"]["steps"], metrics=res["log"]["metrics"],
+    return CartPoleRun(algo=algo, seed=seed, steps=res["log"]["steps"], metrics=res["log"]["metrics"],
                      final_return=final["return_mean"], final_returns=final["returns"],
                      steps_per_s=res["train_steps_per_s"], config=dataclasses.asdict(agent.config),
                      extra_returns=extra, agent=agent if keep_agent else None)
 
 
 def run_seeds(algo: str, seeds: Sequence[int], steps: int, dataset_kwargs: dict | None = None,
-              **run_kwargs) -> list[RunResult]:
+              **run_kwargs) -> list[CartPoleRun]:
     """`run` once per seed; seed k trains on the dataset collected with seed k (data and training vary)."""
     return [run(algo, dataset(seed=s, **(dataset_kwargs or {})), steps, seed=s, **run_kwargs)
             for s in seeds]
@@ -259,7 +260,7 @@ def expectile_position(agent: Any, ds: OfflineDataset) -> dict[str, float]:
             "position": (v_mean - mean_q) / max(max_q - mean_q, 1e-8)}
 
 
-def run_job(algo: str, seed: int, steps: int, data: dict | None = None, **run_kwargs) -> RunResult:
+def run_job(algo: str, seed: int, steps: int, data: dict | None = None, **run_kwargs) -> CartPoleRun:
     """One run for `offline_rl.parallel.run_parallel`: collect `dataset(seed=seed, **data)`, train `algo` on it
     with `run`, and add the final Q's `action_coverage` on the data (agents with `q_values`) and, for IQL, its
     `expectile_position`, as diagnostics."""
@@ -295,7 +296,7 @@ def call_file_function(path: str, function: str, **kwargs) -> Any:
     return getattr(module, function)(**kwargs)
 
 
-def curves(results: Sequence[RunResult], name: str) -> np.ndarray:
+def curves(results: Sequence[CartPoleRun], name: str) -> np.ndarray:
     """(seeds, log points) array of one metric."""
     return np.array([r.metrics[name] for r in results], dtype=np.float64)
 
@@ -341,7 +342,7 @@ class LossFnAgent(NaiveDQN):
 
 
 def run_loss_fn(loss_fn: Callable, ds: OfflineDataset, steps: int, seed: int = 0, eval_episodes: int = 10,
-                log_every: int = 50, **config) -> RunResult:
+                log_every: int = 50, **config) -> CartPoleRun:
     """Train a LossFnAgent with `loss_fn` on `ds` through the shared loop; evaluate its greedy policy."""
     configure_threads()
     seed_everything(seed)
@@ -350,13 +351,13 @@ def run_loss_fn(loss_fn: Callable, ds: OfflineDataset, steps: int, seed: int = 0
     res = train(agent, EpochSampler(ds, agent.config.batch_size, seed=seed), steps, eval_env=spec.make_env,
                 final_episodes=eval_episodes, seed=seed, log_every=log_every, progress=False)
     final = res["final"]
-    return RunResult(algo="custom", seed=seed, steps=res["log"]["steps"], metrics=res["log"]["metrics"],
+    return CartPoleRun(algo="custom", seed=seed, steps=res["log"]["steps"], metrics=res["log"]["metrics"],
                      final_return=final["return_mean"], final_returns=final["returns"],
                      steps_per_s=res["train_steps_per_s"], config=dataclasses.asdict(agent.config))
 
 
 # ---------------------------------------------------------------------- plots of Q spanning decades
-def plot_q_curves(ax, runs: dict[str, Sequence[RunResult]], metric: str = "q_max", title: str = "",
+def plot_q_curves(ax, runs: dict[str, Sequence[CartPoleRun]], metric: str = "q_max", title: str = "",
                   hlines: dict[str, float] | None = None, colors: dict[str, str] | None = None) -> None:
     """One thin line per seed (a colour per agent) on a log axis: Q spans 1 to 10^7 here, and a
     mean +- std band over seeds that differ by decades would hide more than it shows. `colors`: a colour

@@ -260,3 +260,19 @@ def paired_tie_verdict(a: Sequence[float], b: Sequence[float], effect: float) ->
         raise ValueError(f"the tie's effect (the gap that matters) must be positive, got {effect}")
     d = np.subtract(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
     return all_of([bound_verdict(d, effect, below=True), bound_verdict(d, -effect, below=False)])
+
+
+def at_least_verdict(verdicts: Sequence[Verdict], k: int) -> Verdict:
+    """Several verdicts of which at least `k` must hold (e.g. "at two jolts or more of a sweep"): holds when `k` or
+    more hold; fails when even every not-resolved one holding would leave fewer than `k`; otherwise not resolved,
+    and the detectable gap is the smallest at which enough of the open ones would resolve: the (k - held)-th
+    smallest of their detectable gaps."""
+    if not 1 <= k <= len(verdicts):
+        raise ValueError(f"at_least_verdict needs 1 <= k <= {len(verdicts)} (the verdicts given), got k = {k}")
+    held = sum(v.outcome == HOLDS for v in verdicts)
+    open_gaps = sorted(v.detectable_gap for v in verdicts if v.outcome == NOT_RESOLVED)
+    if held >= k:
+        return Verdict(HOLDS)
+    if held + len(open_gaps) < k:
+        return Verdict(FAILS)
+    return Verdict(NOT_RESOLVED, detectable_gap=open_gaps[k - held - 1])

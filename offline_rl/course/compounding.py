@@ -22,6 +22,12 @@ from offline_rl.data import OfflineDataset
 from offline_rl.gridworld import SlipperyCorridor
 
 POLICIES = ("expert", "BC", "DAgger")
+# The gaps that matter in the corridor's claims, in their own units:
+SMALL_ERROR = 0.05  # "a good clone by the supervised measure": it disagrees with the expert on at most 5% of its states
+ERROR_EFFECT = 0.01  # one step in a hundred: about BC's whole error on the expert's states (0.002-0.008)
+# Success over 2000 episodes has a standard error of about 0.005 near 0.95, so a difference of two such rates about
+# 0.007: 0.02 is three of those, and the expert's own failure rate at L = 32 (0.01) twice over.
+SUCCESS_EFFECT = 0.02
 
 
 def labelled_dataset(features: np.ndarray, states: np.ndarray, actions: np.ndarray) -> OfflineDataset:
@@ -94,8 +100,44 @@ def gather(results: Sequence[dict[str, Any]], key: str) -> dict[str, np.ndarray]
     return {p: np.array([r[key][p] for r in results]) for p in results[0][key]}
 
 
-def report_corridor(report: LessonReport, results: Sequence[dict[str, Any]], control: Sequence[dict[str, Any]],
-                    need: int) -> dict[str, np.ndarray]:
+def compounds_verdict(success: dict[str, np.ndarray], lengths: Sequence[int]) -> claims.Verdict:
+    """"BC's error compounds": its excess failure per column, (expert's success - BC's) / L, is larger at the
+    longest L than at the shortest, paired by seed (`claims.paired_verdict`; a constant per-step error gives a
+    constant excess per column). The effect: a rise worth SUCCESS_EFFECT of success over the longest corridor."""
+    per_column = (success["expert"] - success["BC"]) / np.asarray(lengths, dtype=np.float64)
+    return claims.paired_verdict(per_column[:, -1], per_column[:, 0], effect=SUCCESS_EFFECT / lengths[-1])
+
+
+def corridor_verdicts(success: dict[str, np.ndarray], on_expert: dict[str, np.ndarray],
+                      on_own: dict[str, np.ndarray], lengths: Sequence[int]) -> dict[str, claims.Verdict]:
+    """The verdicts of the corridor's claims from its measurements, each {policy: (seeds, lengths)} as `gather`
+    returns them (success rates; per-step disagreement with the expert on fresh expert states and on the policy's
+    own). Comparisons are paired by seed (`claims.paired_verdict`: the same seed's expert, data and slips on both
+    sides), the clone's error on the expert's states is a bound on its mean (`claims.bound_verdict`):
+
+    - clone_small_error_on_expert_states: BC's error on expert states is under SMALL_ERROR at every L;
+    - clone_errs_more_on_its_own_states: at the longest L, BC's error on its own states exceeds twice its error on
+      the expert's (ERROR_EFFECT);
+    - clone_error_compounds: BC's excess failure per column (the expert's success minus BC's, over L) is larger at
+      the longest L than at the shortest (effect: SUCCESS_EFFECT of success over the longest corridor);
+    - dagger_beats_bc_same_labels: DAgger's success exceeds BC's at the longest L (SUCCESS_EFFECT);
+    - dagger_errs_less_on_its_own_states: DAgger's error on its own states is under BC's there (ERROR_EFFECT).
+    """
+    return {
+        "clone_small_error_on_expert_states": claims.all_of(
+            [claims.bound_verdict(on_expert["BC"][:, i], SMALL_ERROR, below=True) for i in range(len(lengths))]),
+        "clone_errs_more_on_its_own_states": claims.paired_verdict(on_own["BC"][:, -1], 2 * on_expert["BC"][:, -1],
+                                                                   effect=ERROR_EFFECT),
+        "clone_error_compounds": compounds_verdict(success, lengths),
+        "dagger_beats_bc_same_labels": claims.paired_verdict(success["DAgger"][:, -1], success["BC"][:, -1],
+                                                             effect=SUCCESS_EFFECT),
+        "dagger_errs_less_on_its_own_states": claims.paired_verdict(on_own["BC"][:, -1], on_own["DAgger"][:, -1],
+                                                                    effect=ERROR_EFFECT),
+    }
+
+
+def report_corridor(report: LessonReport, results: Sequence[dict[str, Any]],
+                    control: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
     """The claims of the corridor experiment (see the lesson for their statements); returns the success arrays.
 
     `results`: `corridor_seed` per seed at the lesson's slip; `control`: the same at slip 0, where the claims'
@@ -106,50 +148,54 @@ def report_corridor(report: LessonReport, results: Sequence[dict[str, Any]], con
         gather(results, "error_on_own_states")
     excess = success["expert"] - success["BC"]  # (seeds, lengths): BC's failures beyond the expert's
     per_column = excess / np.array(lengths)  # excess failure per column of corridor
+    growth_effect = SUCCESS_EFFECT / lengths[-1]  # per column: a rise worth SUCCESS_EFFECT over the longest corridor
+    verdict = corridor_verdicts(success, on_expert, on_own, lengths)
 
-    def grows(per_col: np.ndarray) -> bool:
-        return bool(claims.beyond_spread((per_col[:, -1] - per_col[:, 0])[:, None])[0])  # seeds are the rows
-
-    report.claim("clone_small_error_on_expert_states", bool((on_expert["BC"].mean(0) <= 0.05).all()),
-                 f"BC's per-step disagreement with the expert on fresh expert states, mean over {n} seeds, "
-                 f"L = {lengths}: {np.round(on_expert['BC'].mean(0), 3).tolist()} (<= 0.05 at every L required)")
-    own_bc, expert_bc = np.round(on_own["BC"][:, -1], 3).tolist(), np.round(on_expert["BC"][:, -1], 3).tolist()
-    report.claim("clone_errs_more_on_its_own_states",
-                 claims.in_at_least(on_own["BC"][:, -1] > 2 * on_expert["BC"][:, -1], need),
-                 f"at L = {lengths[-1]}, BC's disagreement on its own states {own_bc} "
-                 f"vs on the expert's {expert_bc} per seed (own > 2x the "
-                 f"expert's in at least {need} of {n} seeds required)")
-    report.claim("clone_error_compounds", grows(per_column),
+    report.claim("clone_small_error_on_expert_states", verdict["clone_small_error_on_expert_states"],
+                 f"BC's per-step disagreement with the expert on fresh expert states, mean ± std over {n} seeds, "
+                 f"L = {lengths}: {[claims.mean_pm_std(x, 3) for x in on_expert['BC'].T]} (holds if the whole band "
+                 f"is under {SMALL_ERROR} at every L, fails if it is above at one)")
+    own_bc = np.round(on_own["BC"][:, -1], 3).tolist()
+    report.claim("clone_errs_more_on_its_own_states", verdict["clone_errs_more_on_its_own_states"],
+                 f"at L = {lengths[-1]}, BC's disagreement on its own states {own_bc} vs twice its disagreement on the "
+                 f"expert's {np.round(2 * on_expert['BC'][:, -1], 3).tolist()} per seed (holds if above twice in "
+                 f"every seed; fails if own minus twice the expert's has mean + std under {ERROR_EFFECT:g}, one step "
+                 f"in a hundred)")
+    growth = per_column[:, -1] - per_column[:, 0]
+    report.claim("clone_error_compounds", verdict["clone_error_compounds"],
                  f"BC's excess failure (expert's success minus BC's) per column of corridor, L = {lengths}, mean "
                  f"over seeds: {np.round(per_column.mean(0), 4).tolist()}; longest minus shortest per seed "
-                 f"{np.round(per_column[:, -1] - per_column[:, 0], 4).tolist()} (beyond the seed spread required: a "
-                 f"per-step error that costs more per step the longer the horizon)")
+                 f"{np.round(growth, 4).tolist()} (holds if it grows in every seed: a per-step error that costs "
+                 f"more per step the longer the horizon; fails if the growth's mean + std is under "
+                 f"{growth_effect:.2g} per column, {SUCCESS_EFFECT:g} of success over the longest corridor)")
     control_excess = gather(control, "success")
     control_per_column = (control_excess["expert"] - control_excess["BC"]) / np.array(control[0]["lengths"])
-    report.demonstration("control_no_slip_no_compounding", not grows(control_per_column),
+    control_growth = control_per_column[:, -1] - control_per_column[:, 0]
+    report.demonstration("control_no_slip_no_compounding",
+                         compounds_verdict(control_excess, control[0]["lengths"]).outcome != claims.HOLDS,
                          f"the same statistic with slip 0 (the learner never leaves the expert's path): longest "
-                         f"minus shortest per seed "
-                         f"{np.round(control_per_column[:, -1] - control_per_column[:, 0], 4).tolist()}",
+                         f"minus shortest per seed {np.round(control_growth, 4).tolist()}",
                          "with no slip a clone that matches the expert on its path never leaves it, so the excess is "
                          "0 in every seed; it shows the statistic reads 0 where nothing compounds")
     gain = success["DAgger"][:, -1] - success["BC"][:, -1]
-    report.claim("dagger_beats_bc_same_labels", claims.beats(success["DAgger"][:, -1], success["BC"][:, -1], need),
+    report.claim("dagger_beats_bc_same_labels", verdict["dagger_beats_bc_same_labels"],
                  f"at L = {lengths[-1]} with {results[0]['labels'][-1]} expert labels each: DAgger "
                  f"{claims.mean_pm_std(success['DAgger'][:, -1], 3)} vs BC "
                  f"{claims.mean_pm_std(success['BC'][:, -1], 3)} success (expert "
                  f"{claims.mean_pm_std(success['expert'][:, -1], 3)}); DAgger minus BC per seed "
-                 f"{np.round(gain, 3).tolist()} (beyond the seed spread, and > 0 in at least {need} of {n} seeds, "
-                 f"required)")
-    report.claim("dagger_errs_less_on_its_own_states",
-                 claims.in_at_least(on_own["DAgger"][:, -1] < on_own["BC"][:, -1], need),
+                 f"{np.round(gain, 3).tolist()} (holds if DAgger is higher in every seed; fails if the gain's mean + "
+                 f"std is under {SUCCESS_EFFECT:g})")
+    report.claim("dagger_errs_less_on_its_own_states", verdict["dagger_errs_less_on_its_own_states"],
                  f"at L = {lengths[-1]}, disagreement with the expert on the learner's own states: DAgger "
-                 f"{np.round(on_own['DAgger'][:, -1], 3).tolist()} vs BC {own_bc} per seed (DAgger lower in at "
-                 f"least {need} of {n} seeds required)")
+                 f"{np.round(on_own['DAgger'][:, -1], 3).tolist()} vs BC {own_bc} per seed (holds if DAgger is lower "
+                 f"in every seed; fails if BC minus DAgger has mean + std under {ERROR_EFFECT:g})")
     report.add("corridor", {"lengths": lengths, "success": {k: v.tolist() for k, v in success.items()},
                             "error_on_expert_states": {k: v.tolist() for k, v in on_expert.items()},
                             "error_on_own_states": {k: v.tolist() for k, v in on_own.items()},
                             "labels": results[0]["labels"],
-                            "control_slip0_success": {k: v.tolist() for k, v in control_excess.items()}})
+                            "control_slip0_success": {k: v.tolist() for k, v in control_excess.items()},
+                            "effects": {"small_error": SMALL_ERROR, "error": ERROR_EFFECT, "success": SUCCESS_EFFECT,
+                                        "growth_per_column": growth_effect}})
     return success
 
 

@@ -23,6 +23,43 @@ from offline_rl.gridworld import GridWorld
 # the three MaxEnt runs whose rewards are compared on the never-seen cells (keys of `corr_blind_cells`)
 FULL, FRESH, CONTINUED = "whole grid", "top rows, fresh network", "top rows, the newsletter's continued network"
 
+# Tiny IRL's thresholds. A recovered reward "differs from the true one" when some cell is off by more than
+# DIFFERENCE_EFFECT of the largest reward (both scaled to max |w| = 1): a tenth of the scale, well above round-off.
+# It "rises towards the goal" when its rank correlation with minus the distance to the goal passes what 25 cells
+# give by chance at the one-sided 5% level, z_0.95 / sqrt(n - 1) (Spearman's rho under no association is about
+# normal with variance 1 / (n - 1)): 1.645 / sqrt(24) = 0.34 on the 5x5 grid.
+DIFFERENCE_EFFECT = 0.1
+Z_ONE_SIDED_5_PERCENT = 1.645
+
+
+def rise_effect(n_cells: int) -> float:
+    """The Spearman correlation `n_cells` cells pass by chance with probability 5% (one-sided, normal approximation
+    of rho's null distribution, variance 1 / (n - 1))."""
+    if n_cells < 3:
+        raise ValueError(f"a rank correlation over {n_cells} cells says nothing: give at least 3")
+    return Z_ONE_SIDED_5_PERCENT / float(np.sqrt(n_cells - 1))
+
+
+# MaxEnt's correlation with the true reward "climbs" from one report to the next when it rises by CLIMB_EFFECT in
+# Pearson (a twentieth of the way from 0 to a perfect match), paired by seed; a reward "finds" the true one where
+# their Pearson passes MATCH_LEVEL (a strong correlation by Cohen's convention); the newsletter's continued network
+# "hides" the blind spot when it beats a fresh network's Pearson on the never-seen cells by HIDE_EFFECT.
+CLIMB_EFFECT = 0.05
+MATCH_LEVEL = 0.5
+HIDE_EFFECT = 0.3
+
+# The BC cliff's effects, in units of a policy's relative drop 1 - L(j)/L(0) (the share of its normal episode length
+# a jolt costs it). A clone "degrades more than the expert" when a jolt costs it DROP_EFFECT more of its length
+# than it costs the expert from the same starts: a tenth of the episode, 50 of CartPole's 500 steps, the smallest
+# excess that would start to look like the newsletter's cliff. A consistent excess of a few hundredths is a real
+# but small effect, not a cliff, so the threshold is on the size, not only the sign. It must show at DEGRADE_JOLTS
+# jolts of the sweep or more: a range off the manifold, not one lucky jolt.
+DROP_EFFECT = 0.1
+DEGRADE_JOLTS = 2
+# The newsletter's first-observation jolt "barely perturbs" when it costs a policy under a quarter of what the same
+# noise on the state costs it.
+OBSERVATION_SHARE = 0.25
+
 
 # ====================================================================== section 1: tiny IRL
 def tiny_irl_run(grid: GridWorld, gamma: float, seed: int, irl: LinearIRL, w: np.ndarray,
@@ -48,24 +85,27 @@ def tiny_irl_run(grid: GridWorld, gamma: float, seed: int, irl: LinearIRL, w: np
 def report_tiny_irl(report: LessonReport, irl_runs: Sequence[dict[str, Any]], seeds: Sequence[int],
                     n_states: int) -> None:
     """Tiny IRL's three claims, each required in every seed: the recovered reward's greedy policy is an expert
-    policy in all `n_states` non-goal states; the reward differs from the true one (some cell more than 0.1
-    off, scaled to max |w| = 1); and it rises towards the goal (unique maximum there, Spearman with minus the
-    distance to the goal > 0). `irl_runs`: one dict per seed, as lesson 0 builds them."""
+    policy in all `n_states` non-goal states; the reward differs from the true one (some cell more than
+    DIFFERENCE_EFFECT off, scaled to max |w| = 1); and it rises towards the goal (unique maximum there, Spearman
+    with minus the distance to the goal above `rise_effect`, chance's one-sided 5% level). `irl_runs`: one dict
+    per seed, as lesson 0 builds them."""
     every = len(seeds)
     report.claim("irl_policy_matches_expert",
                  claims.in_at_least([r["states_matching"] == n_states for r in irl_runs], every),
                  f"in every seed, the recovered reward's greedy action is among the true-reward optimal actions in "
                  f"all {n_states} non-goal states: {[r['states_matching'] for r in irl_runs]} (seeds {list(seeds)})")
-    report.claim("irl_reward_differs_from_true",
-                 claims.in_at_least(claims.exceeds([r["max_scaled_difference"] for r in irl_runs], 0.1), every),
-                 f"in every seed some cell of the recovered reward (scaled to max |w| = 1) is more than 0.1 from the "
-                 f"true one: largest differences {[round(r['max_scaled_difference'], 2) for r in irl_runs]}; Pearson "
-                 f"with the true reward {[round(r['pearson_true'], 2) for r in irl_runs]}: reward ambiguity")
-    report.claim("irl_reward_rises_towards_goal",
-                 claims.in_at_least([r["goal_is_argmax"] and r["spearman_closeness"] > 0 for r in irl_runs], every),
+    largest = [r["max_scaled_difference"] for r in irl_runs]
+    report.claim("irl_reward_differs_from_true", claims.in_at_least(claims.exceeds(largest, DIFFERENCE_EFFECT), every),
+                 f"in every seed some cell of the recovered reward (scaled to max |w| = 1) is more than "
+                 f"{DIFFERENCE_EFFECT:g} from the true one: largest differences {np.round(largest, 2).tolist()}; "
+                 f"Pearson with the true reward {[round(r['pearson_true'], 2) for r in irl_runs]}: reward ambiguity")
+    rise = rise_effect(n_states + 1)  # over every cell, the goal's included
+    rises = [r["goal_is_argmax"] and r["spearman_closeness"] > rise for r in irl_runs]
+    report.claim("irl_reward_rises_towards_goal", claims.in_at_least(rises, every),
                  f"in every seed the goal holds the unique largest recovered reward "
-                 f"({sum(r['goal_is_argmax'] for r in irl_runs)} of {every}) and Spearman(w, -distance to goal) > 0: "
-                 f"{[round(r['spearman_closeness'], 2) for r in irl_runs]}")
+                 f"({sum(r['goal_is_argmax'] for r in irl_runs)} of {every}) and Spearman(w, -distance to goal) "
+                 f"> {rise:.2f}, what {n_states + 1} cells pass by chance one time in 20: "
+                 f"{[round(r['spearman_closeness'], 2) for r in irl_runs]} ({claims.k_of_n(rises)} pass both)")
     report.add("tiny_irl", {k: [r[k] for r in irl_runs] for k in ("seed", "iterations_run", "best_iteration",
                                                                      "states_matching", "max_scaled_difference",
                                                                      "pearson_true", "spearman_closeness")})
@@ -110,15 +150,15 @@ def cliff_lengths(cliff: Sequence[dict[str, Any]], jolts: Sequence[float]) -> di
 
 def report_bc_cliff(report: LessonReport, cliff: Sequence[dict[str, Any]], lengths: dict[str, dict[str, np.ndarray]],
                     jolts: Sequence[float], seeds: Sequence[int], need: int,
-                    design: dict[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, bool]]:
+                    design: dict[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, claims.Verdict]]:
     """The BC cliff's claims: every expert averages >= 475; each clone lasts >= 90% of the expert from normal
-    starts (in at least `need` seeds); and each clone's excess relative drop (its 1 - L(j)/L(0) minus the
-    expert's, same starts) is beyond the seed spread (mean - std over seeds > 0) at two jolts or more.
+    starts (in at least `need` seeds); and each clone degrades more than the expert off the manifold
+    (`degrade_verdict`: an excess relative drop above DROP_EFFECT beyond the seed spread, at two jolts or more).
 
     `lengths[where][policy]`: (seeds, jolts) mean episode lengths, where = "state" or "observation";
     `design`: one seed's keyword arguments of `recap.bc_cliff_seed`, whose settings of the sweep (demonstrations,
     evaluation episodes, BC steps) are recorded with the numbers. Returns (excess drop per clone, (seeds, jolts);
-    whether each clone's degrades claim holds)."""
+    each clone's degrades verdict)."""
     design = {"demo_episodes": list(design["demo_episodes"]), "eval_episodes": design["eval_episodes"],
               "observation_episodes": design["observation_episodes"], "bc_steps": design["bc_steps"]}
     policies = list(lengths["state"])  # "expert" first, then the clones
@@ -137,23 +177,45 @@ def report_bc_cliff(report: LessonReport, cliff: Sequence[dict[str, Any]], lengt
                      f"{np.round(L_expert[:, 0], 1).tolist()}: >= 90% of it in {claims.k_of_n(on_manifold)} "
                      f"(at least {need} required)")
         excess[p] = claims.excess_drop(L_clone, L_expert)  # (seeds, jolts)
-        where_holds = claims.beyond_spread(excess[p])
-        held_at = [j for j, h in zip(jolts, where_holds) if h]
-        degrades[p] = int(where_holds[1:].sum()) >= min(2, len(jolts) - 1)
+        degrades[p], per_jolt = degrade_verdict(L_clone, L_expert)
+        held_at = [j for j, v in zip(jolts[1:], per_jolt) if v.outcome == claims.HOLDS]
         report.claim(
             f"{name}_degrades_more_than_expert", degrades[p],
             f"excess relative drop (clone's 1 - L(j)/L(0) minus the expert's, same starts) at jolts "
             f"{list(jolts)}: mean {np.round(excess[p].mean(0), 2).tolist()}, std over seeds "
-            f"{np.round(excess[p].std(0), 2).tolist()}; beyond the seed spread at j = {held_at or 'none'} "
-            f"(at two jolts or more required: a range off the manifold, not one lucky jolt)")
+            f"{np.round(excess[p].std(0), 2).tolist()}; per jolt j > 0 {[v.outcome for v in per_jolt]}: mean - std "
+            f"above {DROP_EFFECT:g} (a tenth of the episode) at j = {held_at or 'none'} (holds at {DEGRADE_JOLTS} "
+            f"jolts or more; a jolt fails when mean + std is under {DROP_EFFECT:g}, and the claim when fewer than "
+            f"{DEGRADE_JOLTS} jolts could still hold)")
     as_lists = {where: {p: v.tolist() for p, v in by_policy.items()} for where, by_policy in lengths.items()}
     report.add("bc_cliff", {"seeds": list(seeds), **design, "jolts": list(jolts), "policies": policies,
                             "lengths_state_jolt": as_lists["state"],
                             "lengths_first_observation_jolt": as_lists["observation"],
                             "excess_drop": {p: v.tolist() for p, v in excess.items()},
                             "expert_return_20ep": expert_check,
+                            "effects": {"drop": DROP_EFFECT, "degrade_jolts": DEGRADE_JOLTS,
+                                        "observation_share": OBSERVATION_SHARE},
                             "clones": [{str(n): c for n, c in r["clones"].items()} for r in cliff]})
     return excess, degrades
+
+
+def degrade_verdict(clone_lengths: np.ndarray, expert_lengths: np.ndarray) -> tuple[claims.Verdict,
+                                                                                     list[claims.Verdict]]:
+    """"The clone degrades more than the expert off the manifold", from mean episode lengths of shape (seeds,
+    jolts), jolt 0 first, both from the same starts: at each jolt j > 0 the excess drop (the clone's relative drop
+    1 - L(j)/L(0) minus the expert's, paired by seed) against DROP_EFFECT (`claims.bound_verdict`: holds when its
+    band mean ± std over seeds is above the effect, fails when below, else not resolved), and the claim holds when
+    that holds at DEGRADE_JOLTS jolts or more (`claims.at_least_verdict`). Returns (the verdict, per jolt j > 0)."""
+    excess = claims.excess_drop(clone_lengths, expert_lengths)
+    per_jolt = [claims.bound_verdict(excess[:, j], DROP_EFFECT, below=False) for j in range(1, excess.shape[1])]
+    return claims.at_least_verdict(per_jolt, min(DEGRADE_JOLTS, len(per_jolt))), per_jolt
+
+
+def observation_jolt_verdict(state_drop: np.ndarray, obs_drop: np.ndarray) -> claims.Verdict:
+    """"The first-observation jolt barely perturbs" one policy: per seed, its relative drop with the first observation
+    jolted minus OBSERVATION_SHARE of its drop with the state jolted (the same noise) is below 0 across the seeds'
+    spread (`claims.bound_verdict`: holds when the whole band mean ± std is below 0, fails when it is above)."""
+    return claims.bound_verdict(np.asarray(obs_drop) - OBSERVATION_SHARE * np.asarray(state_drop), 0.0, below=True)
 
 
 def drops_at_largest_jolt(lengths: dict[str, dict[str, np.ndarray]],
@@ -170,24 +232,32 @@ def drops_at_largest_jolt(lengths: dict[str, dict[str, np.ndarray]],
 
 def report_observation_jolt(report: LessonReport, state_drop: dict[str, np.ndarray], obs_drop: dict[str, np.ndarray],
                             jolt: float) -> None:
-    """`observation_jolt_barely_perturbs`: at `jolt` (the largest), every policy's mean relative drop with the
-    first observation jolted is under a quarter of its drop with the state jolted; records both per seed."""
-    barely = [obs_drop[p].mean() < 0.25 * state_drop[p].mean() for p in state_drop]
-    report.claim("observation_jolt_barely_perturbs", all(barely),
-                 f"at j = {jolt}, every policy's relative drop with the newsletter's jolt (first observation only) is "
-                 f"less than a quarter of its drop with the state jolted by the same noise (means over seeds): "
-                 f"first observation { {p: round(float(obs_drop[p].mean()), 3) for p in state_drop} }, state "
-                 f"{ {p: round(float(state_drop[p].mean()), 3) for p in state_drop} }")
+    """`observation_jolt_barely_perturbs`: at `jolt` (the largest), every policy's relative drop with the first
+    observation jolted is under a quarter of its drop with the state jolted (`observation_jolt_verdict`, all
+    policies); records both per seed."""
+    barely = {p: observation_jolt_verdict(state_drop[p], obs_drop[p]) for p in state_drop}
+    report.claim("observation_jolt_barely_perturbs", claims.all_of(list(barely.values())),
+                 f"at j = {jolt}, each policy's relative drop with the newsletter's jolt (first observation only) "
+                 f"against a quarter of its drop with the state jolted by the same noise (means over seeds): first "
+                 f"observation { {p: round(float(obs_drop[p].mean()), 3) for p in state_drop} }, state "
+                 f"{ {p: round(float(state_drop[p].mean()), 3) for p in state_drop} }; per policy "
+                 f"{ {p: v.outcome for p, v in barely.items()} } (holds for a policy when the first-observation drop "
+                 f"minus a quarter of the state drop is below 0 across the seeds' mean ± std, fails when above)")
     report.add("relative_drop_at_largest_jolt", {"jolt": jolt, "state": {p: v.tolist() for p, v in state_drop.items()},
                                                   "first_observation": {p: v.tolist() for p, v in obs_drop.items()}})
 
 
-def print_cliff_verdicts(excess: dict[str, np.ndarray], degrades: dict[str, bool], jolts: Sequence[float]) -> None:
-    """One line per clone: whether its degrades claim held, and its largest mean excess drop and where."""
+def print_cliff_verdicts(excess: dict[str, np.ndarray], degrades: dict[str, claims.Verdict],
+                         jolts: Sequence[float]) -> None:
+    """One line per clone: its degrades verdict, and its largest mean excess drop and where."""
     for p in excess:
         m = excess[p].mean(0)
-        verdict = "degrades more than the expert beyond the seed spread" if degrades[p] else \
-            "is NOT shown to degrade more than the expert (the excess stays within the seed spread)"
+        verdict = {claims.HOLDS: f"degrades more than the expert by {DROP_EFFECT:g} of the episode or more, beyond "
+                                 "the seed spread, at two jolts or more",
+                   claims.FAILS: f"does NOT degrade more than the expert by {DROP_EFFECT:g} of the episode",
+                   claims.NOT_RESOLVED: "is NOT shown either way: the seeds spread too wide "
+                                        f"(the test could detect only an excess above "
+                                        f"{degrades[p].detectable_gap or 0:.2f})"}[degrades[p].outcome]
         print(f"{p:12s} {verdict}; largest mean excess drop {m.max():.2f} at j = {jolts[int(m.argmax())]}")
 
 
@@ -250,52 +320,76 @@ def plot_maxent(corr_rounds: Sequence[int], corr: np.ndarray, spot: MaxEntBlindS
                              spot.agree_blind, path)
 
 
+def climb_verdict(corr: np.ndarray) -> claims.Verdict:
+    """"The correlation with the true reward climbs": corr (seeds, reports) rises from round 0 to the first report
+    and from there to the last, each step paired by seed (`claims.paired_verdict` with CLIMB_EFFECT), both required
+    (`claims.all_of`)."""
+    c = np.atleast_2d(np.asarray(corr, dtype=np.float64))
+    if c.shape[1] < 3:
+        raise ValueError(f"a climb needs round 0, a first report and a last one: got {c.shape[1]} reports")
+    return claims.all_of([claims.paired_verdict(c[:, 1], c[:, 0], effect=CLIMB_EFFECT),
+                          claims.paired_verdict(c[:, -1], c[:, 1], effect=CLIMB_EFFECT)])
+
+
+# Why a never-seen cell's reward says nothing (the demonstrations `maxent_blind_spot_unconstrained` and
+# `goal_visible_blind_cells_unconstrained`): both visitations are 0 there, so the first layer's weights of that cell's
+# one-hot input get no gradient and Adam leaves them at their initial values; its reward is the seed's random
+# initialisation read through the trained layers, and independent seeds can only agree there by chance.
+BLIND_CELLS_WHY = ("a never-seen cell's one-hot input weights get no gradient (both visitations are 0 there) and keep "
+                   "their random initial values, so independent seeds cannot agree there except by chance; the seen "
+                   "cells' agreement is the contrast")
+
+
 def report_maxent(report: LessonReport, corr_rounds: Sequence[int], corr: np.ndarray, seeds: Sequence[int],
                   spot: MaxEntBlindSpot, top_rows: int) -> None:
-    """MaxEnt IRL's four claims: the correlation with the true reward climbs over rounds in every seed; with the
-    whole grid observed the goal holds the largest reward and the rows below `top_rows` correlate > 0.5 in
-    every seed; observing only the top rows, a fresh network's reward there correlates < 0.5 (mean over
-    seeds); and the seeds agree on the observed cells (> 0.5) but not on the never-seen ones (< 0.5).
+    """MaxEnt IRL's two claims and two demonstrations: the correlation with the true reward climbs over rounds
+    (`climb_verdict`); with the whole grid observed the goal holds the largest reward and the rows below `top_rows`
+    correlate > MATCH_LEVEL in every seed. Shown, not claimed (they hold by construction): observing only the top
+    rows, a fresh network's reward below them does not find the hidden goal, and the seeds agree on the observed
+    cells but not on the never-seen ones.
 
     `corr`: (seeds, reports) Pearson at `corr_rounds`; `spot`: the three runs' rewards and what is compared
     about them (`maxent_blind_spot`)."""
     n = len(seeds)
     corr_blind = spot.corr_blind
-    report.claim("maxent_correlation_climbs", recap.correlation_climbs(corr),
+    report.claim("maxent_correlation_climbs", climb_verdict(corr),
                  f"Pearson(recovered, true reward) at rounds {list(corr_rounds)}, mean over {n} seeds: "
-                 f"{np.round(corr.mean(0), 3).tolist()}; round 0 < round {corr_rounds[1]} < round {corr_rounds[-1]} "
-                 f"in every seed")
+                 f"{np.round(corr.mean(0), 3).tolist()}; round 0 -> {corr_rounds[1]} -> {corr_rounds[-1]} per seed "
+                 f"{np.round(corr[:, [0, 1, -1]], 3).tolist()} (each step, paired by seed, holds if higher in every "
+                 f"seed and fails if its rise's mean + std is under {CLIMB_EFFECT:g})")
     report.claim("maxent_full_data_finds_goal",
-                 all(spot.goal_best) and claims.in_at_least(claims.exceeds(corr_blind[FULL], 0.5), n),
+                 all(spot.goal_best) and claims.in_at_least(claims.exceeds(corr_blind[FULL], MATCH_LEVEL), n),
                  f"with the whole grid observed the goal holds the largest reward in {sum(spot.goal_best)} of {n} "
                  f"seeds, and within rows {top_rows}-4 Pearson with the true reward is "
-                 f"{np.round(corr_blind[FULL], 2).tolist()} (> 0.5 in every seed required)")
-    report.demonstration("maxent_blind_spot_loses_goal", np.mean(corr_blind[FRESH]) < 0.5,
+                 f"{np.round(corr_blind[FULL], 2).tolist()} (> {MATCH_LEVEL:g} in every seed required)")
+    report.demonstration("maxent_blind_spot_loses_goal", np.mean(corr_blind[FRESH]) < MATCH_LEVEL,
                          f"observing the top {top_rows} rows only, a fresh network's reward on the never-seen rows "
                          f"has Pearson {np.round(corr_blind[FRESH], 2).tolist()} with the true one there (the "
                          f"whole-grid run gets {np.mean(corr_blind[FULL]):.2f})",
                          "the mask hides the goal, the only cell below the line whose true reward is not 0, and no "
                          "reward learned from data that never shows it can single it out; the goal_visible claims "
                          "are the fair test")
-    report.claim("maxent_blind_spot_unconstrained", spot.agree_seen > 0.5 and spot.agree_blind < 0.5,
-                 f"across {n} seeds the top-rows rewards agree on the observed cells (mean pairwise Pearson "
-                 f"{spot.agree_seen:.2f}, > 0.5 required) but not on the never-seen cells ({spot.agree_blind:.2f}, "
-                 f"< 0.5 required)")
+    report.demonstration("maxent_blind_spot_unconstrained", spot.agree_seen > 0.5 and spot.agree_blind < 0.5,
+                         f"across {n} seeds the top-rows rewards agree on the observed cells (mean pairwise Pearson "
+                         f"{spot.agree_seen:.2f}) but not on the never-seen cells ({spot.agree_blind:.2f})",
+                         BLIND_CELLS_WHY)
     report.add("maxent", {"seeds": list(seeds), "rounds": corr_rounds[-1], "corr_rounds": list(corr_rounds),
                           "correlations": corr.tolist(), "seed_agreement_seen": spot.agree_seen,
                           "seed_agreement_blind": spot.agree_blind, "corr_blind_cells": corr_blind,
-                          "blind_offset_mean": spot.blind_offset_mean})
+                          "blind_offset_mean": spot.blind_offset_mean,
+                          "effects": {"climb": CLIMB_EFFECT, "match_level": MATCH_LEVEL, "hide": HIDE_EFFECT}})
 
 
 def report_continued_network(report: LessonReport, corr_blind: dict[str, list[float]]) -> None:
     """`continued_network_hides_blind_spot`: on the never-seen cells the newsletter's continued network
-    correlates with the true reward more than a fresh one does, by > 0.3 (means over seeds); prints each run's."""
-    report.claim("continued_network_hides_blind_spot",
-                 np.mean(corr_blind[CONTINUED])
-                 > np.mean(corr_blind[FRESH]) + 0.3,
-                 f"Pearson with the true reward on the never-seen cells, mean over seeds: the newsletter's continued "
-                 f"network {np.mean(corr_blind[CONTINUED]):.2f} vs a fresh network "
-                 f"{np.mean(corr_blind[FRESH]):.2f} (the continued one higher by > 0.3 required)")
+    correlates with the true reward more than a fresh one does, paired by seed (`claims.paired_verdict` with
+    HIDE_EFFECT: seed k's continued network is seed k's whole-grid one); prints each run's."""
+    cont, fresh = corr_blind[CONTINUED], corr_blind[FRESH]
+    report.claim("continued_network_hides_blind_spot", claims.paired_verdict(cont, fresh, effect=HIDE_EFFECT),
+                 f"Pearson with the true reward on the never-seen cells per seed: the newsletter's continued network "
+                 f"{np.round(cont, 2).tolist()} vs a fresh network {np.round(fresh, 2).tolist()} (holds if the "
+                 f"continued one is higher in every seed; fails if the difference's mean + std is under "
+                 f"{HIDE_EFFECT:g})")
     for k, v in corr_blind.items():
         print(f"  {k:44s} {np.mean(v):5.2f}  (seeds: {np.round(v, 2).tolist()})")
 
@@ -304,10 +398,11 @@ def report_goal_visible(report: LessonReport, grid: GridWorld, rewards: np.ndarr
                         top_rows: int) -> None:
     """The fair blind spot: fresh networks fitted on the top `top_rows` rows *and the goal's cell*.
 
-    `goal_visible_goal_is_best`: the goal holds the unique largest reward in every seed (the data shows it;
-    with the goal hidden the same question has no answer). `goal_visible_blind_cells_unconstrained`: below the
-    line the seeds still disagree (mean pairwise Pearson across seeds on the never-seen cells < 0.5) while they
-    agree on the seen ones (> 0.5). `rewards`: (seeds, cells), each shifted here to mean 0 on the seen cells."""
+    `goal_visible_goal_is_best` (a claim): the goal holds the unique largest reward in every seed (the data shows
+    it; with the goal hidden the same question has no answer). `goal_visible_blind_cells_unconstrained` (a
+    demonstration, by construction: BLIND_CELLS_WHY): below the line the seeds disagree (mean pairwise Pearson
+    across seeds on the never-seen cells) while they agree on the seen ones. `rewards`: (seeds, cells), each
+    shifted here to mean 0 on the seen cells."""
     r = rewards - rewards[:, observed].mean(1, keepdims=True)
     blind = ~observed
     goal_best = [recap.unique_argmax_is(x, grid.goal) for x in r]
@@ -318,10 +413,10 @@ def report_goal_visible(report: LessonReport, grid: GridWorld, rewards: np.ndarr
                  f"observing the top {top_rows} rows and the goal's cell, the goal holds the unique largest reward in "
                  f"{sum(goal_best)} of {n} seeds (every seed required); its reward, shifted to mean 0 on the seen "
                  f"cells: {np.round(r[:, grid.goal], 2).tolist()}")
-    report.claim("goal_visible_blind_cells_unconstrained", agree_seen > 0.5 and agree_blind < 0.5,
-                 f"mean pairwise Pearson across seeds: {agree_seen:.2f} on the seen cells (> 0.5 required), "
-                 f"{agree_blind:.2f} on the never-seen ones (< 0.5 required); Spearman of the never-seen cells' "
-                 f"reward with minus the distance to the goal, per seed: {np.round(towards, 2).tolist()}")
+    report.demonstration("goal_visible_blind_cells_unconstrained", agree_seen > 0.5 and agree_blind < 0.5,
+                         f"mean pairwise Pearson across seeds: {agree_seen:.2f} on the seen cells, {agree_blind:.2f} "
+                         f"on the never-seen ones; Spearman of the never-seen cells' reward with minus the distance "
+                         f"to the goal, per seed: {np.round(towards, 2).tolist()}", BLIND_CELLS_WHY)
     report.add("maxent_goal_visible", {"goal_reward": r[:, grid.goal].tolist(),
                                        "blind_mean": r[:, blind].mean(1).tolist(), "seed_agreement_seen": agree_seen,
                                        "seed_agreement_blind": agree_blind, "spearman_blind_towards_goal": towards})

@@ -34,7 +34,7 @@ QLoss = Callable[[torch.Tensor, torch.Tensor, Batch, float, float], torch.Tensor
 
 
 def train(q_loss: QLoss, alpha: float, seed: int = 0, steps: int = 3000, batch_size: int = 256,
-          eval_episodes: int = 10, log_every: int = 100) -> cartpole.RunResult:
+          eval_episodes: int = 10, log_every: int = 100) -> cartpole.CartPoleRun:
     """Train a Q-network with `q_loss(..., GAMMA, alpha)` and the SHARED settings on the seed's narrow CartPole
     log; log q_max; evaluate the greedy policy."""
     ds = cartpole.dataset(seed=seed, **cartpole.NARROW)
