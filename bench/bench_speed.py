@@ -14,7 +14,14 @@ time-slicing by other jobs distorts less). Variants (all the tutorial preset, [1
 - `compiled_whole_step` (with --whole-step): torch.compile over a function doing the whole update (loss,
   backward, Adam, Polyak), to see whether compiling more than the loss buys anything;
 - `stacked_K`: K seeds in one process (`offline_rl.stacked`, what `train --seeds` runs), reported per seed
-  as K x stacked steps/s (goal c).
+  as K x stacked steps/s (goal c);
+- `stacked_compiled_K` (with --stack-compiled K ...): the same K stacked tensors updated by
+  `functional_step.StackedFunctionalStep`, the vmapped loss, the gradient of the K losses' sum, Adam and Polyak
+  as one pure function under torch.compile(fullgraph=True) (issue 30); `stacked_compiled_pergrad_K` (with
+  --per-seed-grad K) the same with the gradient taken inside vmap.
+The cold compile of each compiled form (seconds to its first step, with an empty Inductor cache of the run's
+own unless --warm-cache) is in the record's `compile_seconds_by_variant`; pin the process to one core with
+`taskset -c 0` (the record names the cores it ran on, `cores`).
 
 The limit: torch.profiler sums the self time of the matrix products (aten::mm/addmm/bmm/baddbmm) of one
 step; their sum is the fp32 floor of a step on this core, `floor it/s` its inverse, and `fraction of
@@ -24,6 +31,7 @@ step of physics, nothing else), per CPU-second. `--compile-check` trains an eage
 from the same weights on the same batches and records the largest parameter difference along the way.
 
     python bench/bench_speed.py --minari-path ../shared/data/minari --whole-step --stack 4 8 16 --update-readme
+    taskset -c 0 python bench/bench_speed.py --stack 4 8 16 --stack-compiled 4 8 --per-seed-grad 4 --update-readme
 (`--old-rev REV` also times the continuous IQL of an older revision; dd6f272, the one the 2026-12-15 table
 used, no longer imports since the refactor removed its PackedSampler.)
 Writes bench/results/speed.json; `--update-readme` rewrites the table between the speed markers in
@@ -130,6 +138,7 @@ def run(args) -> dict:
 
     from offline_rl.algos.iql_continuous import make_agent, make_sampler
     from offline_rl.data import DatasetSpec, OfflineDataset
+    from offline_rl.functional_step import StackedFunctionalStep
     from offline_rl.networks import polyak_update
     from offline_rl.stacked import StackedAgents, StackedSampler
     from offline_rl.updaters import compile_agent
@@ -138,7 +147,9 @@ def run(args) -> dict:
     torch.set_num_threads(1)
     result = {"dataset": args.dataset, "threads": torch.get_num_threads(), "load_average_start": os.getloadavg(),
               "command": "python bench/bench_speed.py " + " ".join(sys.argv[1:]), "versions": versions(),
-              "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+              "started": time.strftime("%Y-%m-%d %H:%M:%S"), "cores": sorted(os.sched_getaffinity(0)),
+              "inductor_cache": "the machine's Inductor cache, warm" if args.warm_cache else
+              "cold, a fresh Inductor cache of this run's own"}
     ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path)
     spec = DatasetSpec.from_dataset(ds)
 
@@ -173,6 +184,7 @@ def run(args) -> dict:
     t0 = time.perf_counter()
     comp.train_step(comp_sampler.sample())
     result["compile_seconds"] = time.perf_counter() - t0
+    result["compile_seconds_by_variant"] = {"compiled": result["compile_seconds"]}
     steppers["compiled"] = (lambda: comp.train_step(comp_sampler.sample()), 1)
     if args.whole_step:  # torch.compile over the whole update (loss, backward, Adam, Polyak), for comparison
         whole, whole_sampler = agent_and_sampler(0)
@@ -191,6 +203,17 @@ def run(args) -> dict:
         built = [agent_and_sampler(s) for s in range(k)]
         st, ss = StackedAgents([a for a, _ in built]), StackedSampler([s for _, s in built])
         steppers[f"stacked_{k}"] = ((lambda st=st, ss=ss: st.train_step(ss.sample())), k)
+    for k in args.stack_compiled:  # issue 30: the same stacked tensors, one compiled pure function
+        for per_seed_grad in (False, True) if k in args.per_seed_grad else (False,):
+            name = f"stacked_compiled_{'pergrad_' if per_seed_grad else ''}{k}"
+            built = [agent_and_sampler(s) for s in range(k)]
+            st, ss = StackedAgents([a for a, _ in built]), StackedSampler([s for _, s in built])
+            st.train_step = StackedFunctionalStep(st, per_seed_grad=per_seed_grad)
+            t0 = time.perf_counter()
+            st.train_step(ss.sample())
+            result["compile_seconds_by_variant"][name] = time.perf_counter() - t0
+            print(f"{name}: compiled in {result['compile_seconds_by_variant'][name]:.0f} s", flush=True)
+            steppers[name] = ((lambda st=st, ss=ss: st.train_step(ss.sample())), k)
     print(f"compiled in {result['compile_seconds']:.0f} s; variants: torchrl, {', '.join(steppers)}", flush=True)
 
     def block(fn, n: int) -> tuple[float, float]:
@@ -211,7 +234,7 @@ def run(args) -> dict:
     cpu = {k: [] for k in names}
     loads = []
     replays = {name: MatmulReplay(matmul_calls(steppers[name][0])) for name in ("eager", "compiled", *[
-        f"stacked_{k}" for k in args.stack])}
+        f"stacked_{k}" for k in args.stack], *[n for n in steppers if n.startswith("stacked_compiled")])}
     floor_cpu: dict[str, list[float]] = {k: [] for k in replays}
     for r in range(args.rounds):
         w, c = block(torchrl_step, args.torchrl_iters)
@@ -235,6 +258,10 @@ def run(args) -> dict:
     result.update({"rounds": args.rounds, "seed_steps_per_s": wall, "seed_steps_per_cpu_s": cpu,
                    "ratio_to_torchrl_wall": ratio_wall, "ratio_to_torchrl_cpu": ratio_cpu,
                    "load_average_per_round": loads})
+    # issue 30's question: does the compiled stacked step beat the eager stacked one at the same K (per round)?
+    result["stacked_compiled_over_eager_cpu"] = {
+        name: statistics.median(c / e for c, e in zip(cpu[name], cpu[f"stacked_{name.rsplit('_', 1)[1]}"]))
+        for name in steppers if name.startswith("stacked_compiled") and f"stacked_{name.rsplit('_', 1)[1]}" in cpu}
     if "old" in steppers:
         result["new_over_old_cpu"] = statistics.median(a / b for a, b in zip(cpu["eager"], cpu["old"]))
         result["old_rev"] = args.old_rev
@@ -352,6 +379,17 @@ def eval_vs_mujoco(agent, spec, rounds: int) -> dict:
 
 
 # ---------------------------------------------------------------------- the README table, from the JSON
+def stacked_label(name: str, short: bool = False) -> str:
+    """The words of a stacked variant's row: `stacked_K`, `stacked_compiled_K`, `stacked_compiled_pergrad_K`."""
+    k = name.rsplit("_", 1)[1]
+    if "compiled" not in name:
+        return (f"... {k} seeds stacked in one process (`--seeds`), per seed" if short else
+                f"ours, {k} seeds stacked in one process (`train --seeds`), per seed")
+    how = "the gradient inside vmap" if "pergrad" in name else "the gradient of the seeds' summed loss"
+    return (f"... {k} seeds stacked, one compiled pure function ({how}), per seed" if short else
+            f"ours, {k} seeds stacked as one compiled pure function (`StackedFunctionalStep`, {how}), per seed")
+
+
 def table(r: dict) -> str:
     """bench/README.md's speed section, every number from the result `r` (bench/results/speed.json)."""
     med = statistics.median
@@ -371,14 +409,15 @@ def table(r: dict) -> str:
     lines = [f"Measured {r['started']}: {r['rounds']} interleaved rounds, one torch thread, load average "
              f"{r['load_average_start'][0]:.1f} at the start, {min(r['load_average_per_round']):.1f}-"
              f"{max(r['load_average_per_round']):.1f} during the rounds, {r['load_average_end'][0]:.1f} at the end "
-             f"(other jobs shared the 2 cores); `{r['command']}`.", "",
+             f"(other jobs shared the 2 cores)" + (f", pinned to core(s) {r['cores']}" if "cores" in r else "") +
+             f"; `{r['command']}`.", "",
              "| variant | seed-steps/s | per CPU-second | ratio to TorchRL per CPU-second (rounds) | per wall-second "
              "| fraction of the matmul floor |",
              "|---|---|---|---|---|---|",
              f"| TorchRL 0.15 tutorial stack (ReLU MLPs) | {med(wall['torchrl']):.0f} | {med(cpu['torchrl']):.0f} | 1 "
              f"| 1 | {floor['fraction_of_floor']['torchrl']:.0%} |"]
     for k in r["ratio_to_torchrl_cpu"]:
-        name = label.get(k) or f"ours, {k.split('_')[1]} seeds stacked in one process (`train --seeds`), per seed"
+        name = label.get(k) or stacked_label(k)
         lines.append(f"| {name} | {med(wall[k]):.0f} | {med(cpu[k]):.0f} | **{r['ratio_to_torchrl_cpu'][k]:.2f}x** "
                      f"({rounds(k)}) | {r['ratio_to_torchrl_wall'][k]:.2f}x | {floor['fraction_of_floor'][k]:.0%} |")
 
@@ -398,7 +437,9 @@ def table(r: dict) -> str:
                      ("." if x >= 1.0 else f", {1 - x:.0%} slower."))
     lines.append(verdict("(b) `--compile` >= 2.6x TorchRL", "compiled", 2.6))
     for k in [k for k in r["ratio_to_torchrl_cpu"] if k.startswith("stacked_")]:
-        lines.append(verdict(f"(c) {k.split('_')[1]} seeds in one process >= 3x TorchRL per seed", k, 3.0))
+        form = (", one compiled pure function" + (" (gradient inside vmap)" if "pergrad" in k else "")
+                if "compiled" in k else "")
+        lines.append(verdict(f"(c) {k.rsplit('_', 1)[1]} seeds in one process{form} >= 3x TorchRL per seed", k, 3.0))
 
     p, own = r["profile"], floor["own_matmul_cpu_ms_per_seed_step"]
     lines += ["", f"The limit: the {floor['matmul_calls_per_step']} matrix products of one eager step, replayed alone "
@@ -427,8 +468,20 @@ def table(r: dict) -> str:
                         "of ~250 operators)."))
         lines.append("  PackedSampler was removed after this measurement; `offline-rl train iql` now samples with "
                      "EpochSampler (the row 'EpochSampler batches').")
-    lines.append(f"- `torch.compile` took {r['compile_seconds']:.0f} s before the first compiled step (the inductor "
-                 f"cache as this machine had it).")
+    for name, x in r.get("stacked_compiled_over_eager_cpu", {}).items():
+        k = name.rsplit("_", 1)[1]
+        xs = [a / b for a, b in zip(cpu[name], cpu[f"stacked_{k}"])]
+        lines.append(f"- {stacked_label(name)[len('ours, '):]}: {x:.2f}x the eager stacked step at {k} seeds per "
+                     f"CPU-second (median of the rounds' ratios; rounds {min(xs):.2f}-{max(xs):.2f}): "
+                     + ("**it pays**." if x > 1.0 else "**it does not pay**."))
+    by_variant = r.get("compile_seconds_by_variant")
+    if by_variant:
+        cache = r.get("inductor_cache", "the Inductor cache as the machine had it")
+        lines.append(f"- Compile, seconds to the first step ({cache}): "
+                     + ", ".join(f"{k} {v:.0f} s" for k, v in by_variant.items()) + ".")
+    else:
+        lines.append(f"- `torch.compile` took {r['compile_seconds']:.0f} s before the first compiled step (the "
+                     f"inductor cache as this machine had it).")
     if "compile_check" in r:
         cc = r["compile_check"]["max_abs_param_diff_after_steps"]
         line = ("- Compiled against eager, from the same weights on the same batches: the largest parameter "
@@ -463,7 +516,7 @@ def readme_rows(r: dict) -> str:
     rows = []
     for k in [k for k in ratio if k in names or k.startswith("stacked_")]:
         target = targets.get(k, 3.0)
-        name = names.get(k) or f"... {k.split('_')[1]} seeds stacked in one process (`--seeds`), per seed"
+        name = names.get(k) or stacked_label(k, short=True)
         rows.append(f"| {name} | {med(cpu[k]):.0f} | {trl:.0f} | {ratio[k]:.2f}x | {target:g}x "
                     f"({'met' if ratio[k] >= target else 'not met'}) |")
     rows.append(f"| pen evaluation env steps per CPU-second vs MuJoCo's own `mj_step` (the limit) | "
@@ -506,6 +559,12 @@ def main(argv=None) -> int:
     p.add_argument("--torchrl-iters", type=int, default=150)
     p.add_argument("--ours-iters", type=int, default=600, help="seed-steps per block of each of our variants")
     p.add_argument("--stack", type=int, nargs="*", default=[4, 8], help="K of the stacked variants")
+    p.add_argument("--stack-compiled", type=int, nargs="*", default=[], help="K of the compiled stacked variants "
+                   "(functional_step.StackedFunctionalStep)")
+    p.add_argument("--per-seed-grad", type=int, nargs="*", default=[], help="K at which to time the compiled "
+                   "stacked step with the gradient inside vmap too")
+    p.add_argument("--warm-cache", action="store_true", help="compile with the machine's Inductor cache (default: "
+                   "a fresh one, so the compile seconds are cold)")
     p.add_argument("--old-rev", default=None, help="also time the continuous IQL of this git revision")
     p.add_argument("--whole-step", action="store_true", help="also time torch.compile over the whole update")
     p.add_argument("--profile-steps", type=int, default=40)
@@ -522,6 +581,8 @@ def main(argv=None) -> int:
         r = read_json(args.json)
     else:
         os.environ.setdefault("OFFLINE_RL_THREADS", "1")
+        if not args.warm_cache:  # (read when Inductor first compiles, after this)
+            os.environ["TORCHINDUCTOR_CACHE_DIR"] = tempfile.mkdtemp(prefix="inductor-cold-")
         r = run(args)
         write_record(args.json, r)
         print(f"written to {args.json}")

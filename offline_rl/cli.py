@@ -597,7 +597,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--compile", action="store_true",
                    help="torch.compile the training step: the whole update (loss, gradient, Adam, Polyak) as one "
                         "graph where the algorithm allows (iql, naive-dqn, cql, bc without grad-clip or weight "
-                        "decay), else the loss; the first step pays about a minute of compilation")
+                        "decay), else the loss; with --seeds, the stacked seeds' update as one compiled function; the "
+                        "first step pays about a minute of compilation")
     s.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     s.add_argument("--out", default=None, help="run folder (default runs/<algo>_<dataset>_seed<seed>)")
     s.add_argument("--resume", default=None, metavar="DIR",

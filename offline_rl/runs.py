@@ -651,7 +651,8 @@ def _train_stacked_runs(config: RunConfig, seeds, agents, samplers, spec, device
         prepare_out_dir(d, overwrite=config.overwrite, resume=resuming)
         write_json(d / "run.json", run_record(c, agent.config, spec, device, episode_filter=episode_filter_of(sampler)))
     # Ctrl-C (TrainingInterrupted) propagates to the caller, which says what was saved and how to continue
-    updater, batches = make_updater(agents, samplers)  # K seeds stacked as one (`_train_seeds` decided it)
+    # K seeds stacked as one (`_train_seeds` decided it), with --compile as one compiled pure function
+    updater, batches = make_updater(agents, samplers, compile=config.compile)
     res = fit(updater, batches, config.loop, seeds=seeds, out_dirs=dirs, eval_env=eval_env, resume=resuming, spec=spec)
     results = []
     for d, s, c, agent, sampler, r in zip(dirs, seeds, seed_configs, agents, samplers, res):

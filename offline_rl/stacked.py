@@ -25,7 +25,8 @@ learning rate) and its `max_grad_norm()` (behavioral cloning's `grad_clip`, clip
 `why_not_stackable(agent)` says why an agent does not stack; `offline-rl train --seeds` then trains the seeds
 one after another.
 The training loop (`offline_rl.training.train_agents`) is the one of a single run, driving a StackedAgents as its
-updater; `offline_rl.updaters` decides whether seeds stack.
+updater; `offline_rl.updaters` decides whether seeds stack. With `--compile` the same stacked tensors and optimizer
+state are updated by `functional_step.StackedFunctionalStep` (this update as one compiled pure function).
 
     stacked = StackedAgents([make_agent(spec) for seed in seeds])     # each built after seed_everything(seed)
     sampler = StackedSampler([EpochSampler(ds, 256, seed=s) for s in seeds])

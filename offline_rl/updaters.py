@@ -7,8 +7,11 @@ the update is made. This module makes them:
   (`compile_agent`: the whole update as one pure function, `functional_step.FunctionalStep`, where it fits,
   else the loss only);
 - K seeds of one agent: `stacked.StackedAgents` (one vmapped update of all K) drawing from a
-  `stacked.StackedSampler` of the seeds' samplers, where `why_not_stacked` finds nothing against it; else
-  the caller (`offline_rl.runs.train_seeds`) trains the seeds one after another, each as one agent.
+  `stacked.StackedSampler` of the seeds' samplers, where `why_not_stacked` finds nothing against it; with
+  `compile=True` its update is `functional_step.StackedFunctionalStep`, the K seeds' loss, gradient, Adam and
+  Polyak as one compiled pure function on the same stacked tensors (bench/bench_speed.py: faster per seed-step
+  than the eager stacked step at 4 seeds; bench/results/speed.json); else the caller
+  (`offline_rl.runs.train_seeds`) trains the seeds one after another, each as one agent.
 
     updater, sampler = updaters.make_updater(agents, samplers)      # K = len(agents) >= 1
     training.train_agents(updater, sampler, steps, seeds=seeds)
@@ -21,33 +24,36 @@ from typing import Any, Sequence
 
 import torch
 
-from offline_rl.functional_step import FunctionalStep, why_not_functional
+from offline_rl.functional_step import FunctionalStep, StackedFunctionalStep, why_not_functional
 from offline_rl.stacked import StackedAgents, StackedSampler, why_not_stackable
 from offline_rl.training import OneAgent
 
-COMPILED_RUNS_ONE_BY_ONE = ("--compile: compiled runs one after another (the eager stacked step is faster than a "
-                            "compiled vmap)")
+COMPILED_RUNS_ONE_BY_ONE = ("--compile: compiled runs one after another (the stacked seeds' update does not fit one "
+                            "compiled pure function: {reason})")
 
 
 def why_not_stacked(agents: Sequence[Any], samplers: Sequence[Any], compile: bool = False) -> str | None:
     """None when the K seeds' `agents` (with their `samplers`) train stacked as one; else why not, in words.
 
-    Compiled runs are not stacked (`COMPILED_RUNS_ONE_BY_ONE`); the agent must stack (`stacked.why_not_stackable`),
-    its sampler draw transitions (`sample_indices`), and the seeds share one config."""
-    if compile:
-        return COMPILED_RUNS_ONE_BY_ONE
+    The agent must stack (`stacked.why_not_stackable`), its sampler draw transitions (`sample_indices`), and the
+    seeds share one config; with `compile`, its update must also fit one pure function
+    (`functional_step.why_not_functional`: Adam, no gradient clip; else `COMPILED_RUNS_ONE_BY_ONE`)."""
     reason = why_not_stackable(agents[0])
     if reason is None and not hasattr(samplers[0], "sample_indices"):
         reason = f"its sampler {type(samplers[0]).__name__} does not draw transitions"
     if reason is None and len({dataclasses.astuple(a.config) for a in agents}) > 1:
         reason = "the seeds' configs differ"
+    if reason is None and compile:
+        functional = why_not_functional(agents[0])
+        return None if functional is None else COMPILED_RUNS_ONE_BY_ONE.format(reason=functional)
     return None if reason is None else f"{type(agents[0]).__name__} does not stack: {reason}"
 
 
 def make_updater(agents: Sequence[Any], samplers: Sequence[Any], compile: bool = False) -> tuple[Any, Any]:
     """The loop's (updater, sampler) for `agents`, each with its sampler: one agent as itself (compiled in place
-    with `compile`), K > 1 stacked as one (the caller has checked `why_not_stacked`; `StackedAgents` refuses
-    agents that cannot stack)."""
+    with `compile`), K > 1 stacked as one, with `compile` its update one compiled pure function
+    (`StackedFunctionalStep`; the caller has checked `why_not_stacked`; `StackedAgents` and `StackedFunctionalStep`
+    refuse agents that do not fit, with the reason)."""
     if len(agents) != len(samplers) or not agents:
         raise ValueError(f"make_updater needs one sampler per agent, got {len(agents)} agents and "
                          f"{len(samplers)} samplers")
@@ -55,9 +61,10 @@ def make_updater(agents: Sequence[Any], samplers: Sequence[Any], compile: bool =
         if compile:
             compile_agent(agents[0])
         return OneAgent(agents[0]), samplers[0]
-    if compile:
-        raise ValueError(COMPILED_RUNS_ONE_BY_ONE)
-    return StackedAgents(agents), StackedSampler(samplers)
+    stacked = StackedAgents(agents)
+    if compile:  # an instance attribute: the loop calls updater.train_step; sync_agents and load_agents stay
+        stacked.train_step = StackedFunctionalStep(stacked)
+    return stacked, StackedSampler(samplers)
 
 
 def compile_agent(agent: Any, whole_step: bool | None = None, **compile_kwargs: Any) -> Any:

@@ -12,10 +12,13 @@ import copy
 
 import pytest
 import test_stacked
+import torch
 from roundoff import assert_close_after_steps
 
 from offline_rl import algos
-from offline_rl.functional_step import FunctionalStep, why_not_functional
+from offline_rl.functional_step import FunctionalStep, StackedFunctionalStep, adam_and_polyak_, why_not_functional
+from offline_rl.networks import polyak_update_tensors
+from offline_rl.stacked import StackedAgents, StackedSampler
 from offline_rl.utils import seed_everything
 
 STEPS = 20
@@ -124,3 +127,128 @@ def test_compile_agent_compiles_the_whole_update_where_it_fits(pen, cartpole):
         assert_close_after_steps(dict(_tensors(compiled.state_dict()))[key], value, 5, key)
     clipped = compile_agent(_build("bc", *cartpole, grad_clip=1.0)[0], backend="eager")
     assert not isinstance(clipped.train_step, FunctionalStep) and "loss" in vars(clipped)  # the loss, compiled
+
+
+def test_adam_and_polyak_is_torch_optim_adams_step():
+    """The one Adam step both pure-function forms call equals torch.optim.Adam's, step by step, to a few units of
+    round-off of each update: 1e-6 of the larger learning rate, the size of one update (parameters start at 0, so their
+    ulps are those of the updates). In float32 the bias correction 1 - beta2^t at small t is off by 1e-5 relative,
+    1e-5 of every early update (the error this test was written against); Adam computes it in Python floats."""
+    generator = torch.Generator().manual_seed(0)
+    shapes = [(8, 5), (5,), (3, 2, 4)]
+    eager = [torch.zeros(s, requires_grad=True) for s in shapes]
+    optimizer = torch.optim.Adam([{"params": eager[:2], "lr": 1e-3}, {"params": eager[2:], "lr": 3e-4}])
+    params = [torch.zeros(s) for s in shapes]
+    exp_avgs, exp_avg_sqs = [torch.zeros(s) for s in shapes], [torch.zeros(s) for s in shapes]
+    steps = [torch.tensor(0.0) for _ in shapes]
+    lrs = [torch.tensor(1e-3), torch.tensor(1e-3), torch.tensor(3e-4)]
+    targets, eager_targets = [torch.ones(s) for s in shapes], [torch.ones(s) for s in shapes]
+    for _ in range(10):
+        grads = [torch.randn(s, generator=generator) * 10.0 ** torch.randint(-6, 2, s, generator=generator)
+                 for s in shapes]
+        for p, g in zip(eager, grads):
+            p.grad = g.clone()
+        optimizer.step()
+        polyak_update_tensors(eager_targets, [p.detach() for p in eager], 0.005)
+        adam_and_polyak_(params, grads, exp_avgs, exp_avg_sqs, steps, lrs, 0.9, 0.999, 1e-8, targets, params, 0.005)
+        for p, q, t, u in zip(params, eager, targets, eager_targets):
+            torch.testing.assert_close(p, q.detach(), rtol=1e-6, atol=1e-6 * 1e-3)
+            torch.testing.assert_close(t, u, rtol=1e-6, atol=1e-6 * 1e-3)
+    state = optimizer.state[eager[0]]
+    torch.testing.assert_close(exp_avg_sqs[0], state["exp_avg_sq"], rtol=1e-6, atol=0.0)
+    assert steps[0].item() == state["step"].item() == 10
+
+
+# ---- K stacked seeds as one pure function (functional_step.StackedFunctionalStep, issue 30)
+def _stacked(name, ds, spec, seeds, **overrides):
+    """StackedAgents of `seeds` built as `offline-rl train --seeds` builds them, and their stacked sampler."""
+    built = [test_stacked._build(name, ds, spec, s, **overrides) for s in seeds]
+    return StackedAgents([a for a, _ in built]), StackedSampler([s for _, s in built])
+
+
+def _assert_stacked_functional_equals_stacked_train_step(name, ds, spec, steps=STEPS, compile=False,
+                                                         per_seed_grad=False, seeds=(0, 1, 2), **overrides):
+    """`steps` updates of the same K seeds by StackedFunctionalStep and by StackedAgents.train_step: every metric
+    at every step, and after `sync_agents()` every tensor of each seed's state (weights, targets, Adam moments
+    and step count), its learning rates and step counter agree to round-off."""
+    eager, eager_sampler = _stacked(name, ds, spec, seeds, **overrides)
+    functional, functional_sampler = _stacked(name, ds, spec, seeds, **overrides)
+    functional.train_step = StackedFunctionalStep(functional, compile=compile, per_seed_grad=per_seed_grad)
+    for i in range(steps):
+        expected, got = eager.train_step(eager_sampler.sample()), functional.train_step(functional_sampler.sample())
+        assert set(got) == set(expected)
+        for k in expected:
+            assert got[k].shape == (len(seeds),), k
+            assert_close_after_steps(got[k], expected[k], i + 1, f"step {i}: metric {k}")
+    eager.sync_agents()
+    functional.sync_agents()
+    for seed, a, b in zip(seeds, eager.agents, functional.agents):
+        named_a, named_b = dict(_tensors(a.state_dict())), dict(_tensors(b.state_dict()))
+        assert named_a.keys() == named_b.keys() and any(".exp_avg_sq" in key for key in named_a)
+        for key, value in named_a.items():
+            assert_close_after_steps(named_b[key], value, steps, f"seed {seed}: {key}")
+        assert a.step == b.step == steps
+        assert [g["lr"] for g in a.optimizer.param_groups] == [g["lr"] for g in b.optimizer.param_groups]
+    # the seeds differ (their own weights and batches), so agreeing slice by slice is not trivial
+    first = [dict(_tensors(a.state_dict()["nets"])) for a in functional.agents[:2]]
+    assert any(not torch.equal(first[0][k], first[1][k]) for k in first[0])
+    return eager, functional, eager_sampler, functional_sampler
+
+
+@pytest.mark.parametrize("per_seed_grad", [False, True], ids=["grad-of-sum", "grad-inside-vmap"])
+def test_stacked_functional_update_equals_stacked_train_step_continuous_iql(pen, per_seed_grad):
+    """Continuous IQL with its cosine actor learning rate (a schedule the pure function must follow) and the
+    data's observation statistics (buffers the seeds share)."""
+    _assert_stacked_functional_equals_stacked_train_step(
+        "iql", *pen, per_seed_grad=per_seed_grad, actor_schedule="cosine", schedule_steps=STEPS, actor_lr=1e-3,
+        normalize_obs=True)
+
+
+@pytest.mark.parametrize("name", ["cql", "iql"])
+def test_stacked_functional_update_equals_stacked_train_step_discrete(cartpole, name):
+    _assert_stacked_functional_equals_stacked_train_step(name, *cartpole)
+
+
+def test_stacked_functional_update_follows_a_resume(pen):
+    """A resume loads checkpoints into the agents and `StackedAgents.load_agents()` stacks new tensors (and a new
+    optimizer): the functional step must update those, as the eager stacked step does, not the old ones."""
+    eager, functional, eager_sampler, functional_sampler = _assert_stacked_functional_equals_stacked_train_step(
+        "iql", *pen, steps=3)
+    saved = [copy.deepcopy(a.state_dict()) for a in eager.agents]
+    for stacked in (eager, functional):
+        for agent, state in zip(stacked.agents, saved):
+            agent.load_state_dict(copy.deepcopy(state))
+        stacked.load_agents()
+    for _ in range(3):
+        eager.train_step(eager_sampler.sample())
+        functional.train_step(functional_sampler.sample())
+    eager.sync_agents()
+    functional.sync_agents()
+    for a, b in zip(eager.agents, functional.agents):
+        named_b = dict(_tensors(b.state_dict()))
+        for key, value in _tensors(a.state_dict()):
+            assert_close_after_steps(named_b[key], value, 6, key)
+        assert b.step == 6
+
+
+def test_stacked_functional_step_refuses_what_does_not_fit(cartpole):
+    """A gradient clip and an optimizer other than Adam are refused with the reason (the eager stacked step
+    handles both)."""
+    clipped, _ = _stacked("bc", *cartpole, (0, 1), grad_clip=1.0)
+    with pytest.raises(ValueError, match="cannot run as one pure function: it clips its gradient norm"):
+        StackedFunctionalStep(clipped, compile=False)
+    built = [test_stacked._build("cql", *cartpole, s) for s in (0, 1)]
+    for agent, _ in built:
+        agent.optimizer = torch.optim.SGD(agent.optimizer.param_groups[0]["params"], lr=1e-3)
+    with pytest.raises(ValueError, match="its optimizer is SGD, not torch.optim.Adam"):
+        StackedFunctionalStep(StackedAgents([a for a, _ in built]), compile=False)
+
+
+@pytest.mark.slow
+def test_compiled_stacked_functional_update_equals_stacked_train_step(pen, tmp_path, monkeypatch):
+    """The K seeds' update under torch.compile(fullgraph=True) (Inductor's kernels) equals StackedAgents.train_step
+    over 20 steps, with the cosine actor learning rate (one-layer networks keep the cold compile short; a cache of
+    its own, as in test_compiled_functional_update_equals_train_step)."""
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))
+    _assert_stacked_functional_equals_stacked_train_step(
+        "iql", *pen, compile=True, hidden=(16,), actor_schedule="cosine", schedule_steps=STEPS, actor_lr=1e-3)

@@ -10,6 +10,7 @@ from roundoff import assert_close_after_steps, roundoff_tolerance
 
 from offline_rl import algos
 from offline_rl.data import DatasetSpec, OfflineDataset
+from offline_rl.functional_step import StackedFunctionalStep
 from offline_rl.loop_config import LoopConfig
 from offline_rl.stacked import StackedAgents, StackedSampler, why_not_stackable
 from offline_rl.training import train_agents
@@ -111,8 +112,7 @@ def test_what_does_not_stack_says_why(pen, cartpole):
     assert why_not_stackable(compiled) is None
     compile_agent(compiled, whole_step=False, backend="eager")  # (torch.compile compiles on the first call only)
     assert "compiled loss" in why_not_stackable(compiled)  # read from the agent itself, not from a flag
-    assert "compiled runs one after another" in why_not_stacked([compiled, compiled], [sampler, sampler],
-                                                                compile=True)
+    assert "compiled loss" in why_not_stacked([compiled, compiled], [sampler, sampler], compile=True)
     a0, _ = _build("cql", cds, cspec, 0)
     a1, _ = _build("cql", cds, cspec, 1, hidden=(16, 16))
     with pytest.raises(ValueError, match="differ in their names or shapes"):
@@ -165,3 +165,48 @@ def test_stacked_run_resumes_to_the_uninterrupted_result(cartpole, tmp_path):
         assert a["step"] == b["step"] == 20 and a["log"] == b["log"]
         ta, tb = dict(_tensors(a["agent"])), dict(_tensors(b["agent"]))
         assert all(torch.equal(ta[k], tb[k]) for k in ta), s
+
+
+def test_compiled_seeds_stack_as_one_pure_function_where_they_fit(pen, cartpole):
+    """`train --seeds --compile` (updaters): K seeds whose update fits one pure function train stacked, their update
+    a compiled StackedFunctionalStep; a gradient clip sends compiled runs one after another, with the reason (the
+    eager stacked step still stacks it)."""
+    built = [_build("iql", *pen, s) for s in (0, 1)]
+    agents, samplers = [a for a, _ in built], [s for _, s in built]
+    assert why_not_stacked(agents, samplers, compile=True) is None
+    updater, sampler = make_updater(agents, samplers, compile=True)
+    assert isinstance(updater, StackedAgents) and isinstance(sampler, StackedSampler)
+    assert isinstance(updater.train_step, StackedFunctionalStep) and updater.train_step.compiled
+    clipped = [_build("bc", *cartpole, s, grad_clip=1.0) for s in (0, 1)]
+    reason = why_not_stacked([a for a, _ in clipped], [s for _, s in clipped], compile=True)
+    assert "compiled runs one after another" in reason and "clips its gradient norm" in reason
+    assert why_not_stacked([a for a, _ in clipped], [s for _, s in clipped]) is None
+
+
+def test_stacked_functional_run_checkpoints_and_resumes_as_the_eager_stacked_run(cartpole, tmp_path):
+    """The training loop driving StackedAgents with the pure-function update (its eager form; the compiled one is
+    the same function, tests/test_functional_step.py): each seed's checkpoint equals the eager stacked run's to
+    round-off, and a resumed run (load_agents stacks new tensors) equals the uninterrupted one."""
+    from offline_rl.training import load_checkpoint
+
+    def run(steps, out, functional, resume=False):
+        built = [_build("iql", *cartpole, s) for s in (0, 1)]
+        updater, sampler = make_updater([a for a, _ in built], [s for _, s in built])
+        if functional:
+            updater.train_step = StackedFunctionalStep(updater, compile=False)
+        train_agents(updater, sampler, LoopConfig(steps=steps, log_every=5, checkpoint_every=10, eval_every=0,
+                                                  final_episodes=0),
+                     seeds=[0, 1], out_dirs=[out / "s0", out / "s1"], resume=resume, progress=False)
+
+    run(20, tmp_path / "eager", functional=False)
+    run(20, tmp_path / "full", functional=True)
+    run(10, tmp_path / "part", functional=True)
+    run(20, tmp_path / "part", functional=True, resume=True)
+    for s in ("s0", "s1"):
+        eager, full, part = (load_checkpoint(tmp_path / d / s / "checkpoint.pt") for d in ("eager", "full", "part"))
+        assert eager["step"] == full["step"] == part["step"] == 20
+        te, tf, tp = (dict(_tensors(c["agent"])) for c in (eager, full, part))
+        assert te.keys() == tf.keys() == tp.keys()
+        for k in te:
+            assert torch.equal(tf[k], tp[k]), (s, k)  # the same kernels in the same order: bit for bit
+            assert_close_after_steps(tf[k].float(), te[k].float(), 20, f"{s} {k}")
