@@ -197,13 +197,46 @@ else:
         print(line)
     for name, verdict, detail in ch.pen_claims(pen):
         report.claim(name, verdict, detail)
+
+# %% [markdown]
+# ## Exercise 2's alpha, chosen from the log, from the benchmark's record
+# Exercise 2 picks its "best alpha" by the online returns, which a learner with a log and no simulator does not
+# have. Without `--quick`, the lesson reads its sweep scored the way this lesson scores lesson 6's candidates
+# (`bench/results/select_ex2.json`, written by `bench/bench_select_ex2.py`): the 7 alphas of each of its 5 seeds
+# (one weak log each, CQL at 3000 steps, the solution's runs) are the candidates, their truth the exercise's own
+# online return (20 episodes), and BC and %BC on the same log and budget the baselines. The behaviour is known
+# exactly here (the log's collector: the weak heuristic with 10% random actions), so importance sampling uses the
+# true $\mu$, and the weighted doubly robust estimate adds FQE's Q as its control variate. Beside the estimators:
+# exercise 2's own offline rule (the smallest alpha whose peak training `q_max` stays within $1/(1-\gamma) = 100$),
+# the package's default alpha, and a random alpha.
+
+# %%
+EX2_FROM = "auto"  # exercise 2's selection record: "auto" (bench/results/select_ex2.json, not read under --quick),
+# a file, or "none"
+ex2_path = record_path(EX2_FROM, ch.EX2_RECORD, args.quick)
+ex2_record = ch.read_ex2_record(ex2_path) if ex2_path else None
+report.add("ex2_record", None if ex2_record is None else
+           {k: ex2_record.get(k) for k in ("command", "design", "summary", "claims", "truth_against_ex2_sweep",
+                                           "seconds", "cpu", "load_average_start", "load_average_end")})
+if ex2_record is None:
+    print("no record of exercise 2's selection read (--quick, or EX2_FROM = 'none')")
+else:
+    ex2_summary = ex2_record["summary"]
+    print(f"exercise 2's alphas, {len(ex2_summary['seeds'])} seeds, from {ex2_record['command']}; BC "
+          f"{claims.mean_pm_std(ex2_summary['baselines']['bc'])}, %BC "
+          f"{claims.mean_pm_std(ex2_summary['baselines']['filtered_bc'])} on the same logs")
+    report.table(*ch.ex2_rows(ex2_summary), title="exercise 2: choosing cql_alpha per seed, scored against its truth")
+    for name, verdict, detail in ch.ex2_claims(ex2_summary):
+        report.claim(name, verdict, detail + "; read from exercise 2's selection record")
 report.save()
 
 # %% [markdown]
 # ## What to take away
 # What the recorded full run says (`bench/results/lesson7_full_summary.json`, 2026-12-25, 3 seeds x 3 CartPole
 # datasets, 25 candidates per log; the pen from `bench/results/select_pen.json`, one seed, 12 candidates per
-# dataset). It ran in 5 minutes on 2 idle cores after lesson 6 (FQE 36-57 s per log for its 25 candidates).
+# dataset; exercise 2's alphas from `bench/results/select_ex2.json`, 5 seeds, 7 alphas per log). It ran in 4 min
+# 50 s on 2 cores beside other engineers' runs (not idle), reading back lesson 6's 45 runs (FQE 33-63 s per log for
+# its 25 candidates); its lesson-6 numbers are the earlier record's (run on idle cores), to the last digit.
 # - **The agent's own Q ranks backwards.** Over the value-based candidates, its Spearman with the true return is
 #   -0.17 ± 0.23 over the 9 logs, and FQE's 0.75 ± 0.14 (`fqe_ranks_better_than_own_q` holds). Lessons 1-2's
 #   warning in numbers: the policies that claim the most are the ones whose Q ran away.
@@ -230,12 +263,28 @@ report.save()
 #   points below the best: the goal fails on both. No rule of the record was good on both: the log-likelihood
 #   picked the best on `switch-v0` (and 59.4 below it on `mixed-v0`), the own Q the best on `mixed-v0` (30.6 below
 #   on `switch-v0`); IQL's defaults at 20k were 7.8 and 31.9 below; a random pick 19.8 and 45.9.
+# - **Exercise 2's alpha** (7 alphas x 5 seeds, the solution's runs: their online returns equal
+#   `bench/results/ex2_sweep.json`'s in every run): FQE ranks each seed's alphas at 0.62 ± 0.27 and picks alpha 0 or
+#   0.3, 24 ± 22% below the seed's best alpha. The pick beats BC and %BC in every seed (258 ± 93 against 42.6 ± 3.9
+#   and 51.8 ± 6.2: `ex2_fqe_pick_beats_bc` and `ex2_fqe_pick_beats_filtered_bc` hold), but on this weak log
+#   every rule's pick except the agreement's beats BC in every seed. Its regret, 88 ± 101, is below a random
+#   alpha's 180 ± 58 in 4 seeds of 5 (`ex2_fqe_regret_below_random` is not resolved: only a gap above 71 could
+#   show), and the goal is not resolved.
+#   Why it misses: FQE's estimates of alpha 3 (the best alpha in 3 seeds) and alpha 1 are above 100, more than
+#   CartPole's rewards allow, in every seed (107-213), so it never picks them. Here the agents' own Q ranks
+#   better, 0.76 ± 0.10 (`ex2_fqe_ranks_better_than_own_q` fails), only because alpha orders Q: it picks alpha 0,
+#   the least conservative, in every seed (45% below). The best rule was exercise 2's own, read from the training
+#   log: the smallest alpha whose peak `q_max` stays within 100 picks alpha 3 in every seed, 9 ± 11% below the
+#   best; the default alpha (1) was 35 ± 8% below, the doubly robust estimate 35 ± 8%, WIS with an argmax target
+#   82 ± 4%, a random alpha 51 ± 6%.
 #
 # So, read from these records: **on CartPole FQE does better than what a learner would try first (the agent's
 # own Q and the held-out TD error did worse than a random pick), but no offline criterion finds the best
 # policy**: with 3 seeds on CartPole and one on the pen, none met the goal on every dataset (FQE's means meet it
 # on few_expert only, 7.9% and 0.65, within its seeds' spread), and the most reliable choice was the lessons'
-# settings at the largest budget, the rule lesson 6 gives. One suspect, tested: FQE estimates the discounted
+# settings at the largest budget, the rule lesson 6 gives. For one method's hyper-parameter (exercise 2's alpha),
+# the best offline choice was no estimator either, but the warning sign of lessons 1-2 read as a rule: the least
+# conservatism whose Q stays within what the rewards allow. One suspect, tested: FQE estimates the discounted
 # value (gamma 0.99), under which a policy that lasts 300 steps and one that lasts 500 are worth 95.1 and 99.3,
 # 4.2 apart, so an error of a few points in a fit reorders them. Refitting at gamma 0.998 (worth 225.8 and 316.2;
 # target rate 0.2 and 10000 steps, the same target time constant) made it worse, not better: only 1-10 of a log's

@@ -124,3 +124,21 @@ def test_lesson7_quick_end_to_end(tmp_path):
                         env={**os.environ, "MPLBACKEND": "Agg", "OFFLINE_RL_THREADS": "1"})
     assert p2.returncode == 0, p2.stderr[-3000:]
     assert "15 of 15 runs read back" in p2.stdout
+
+
+def test_exercise2_selection_record_is_what_its_logs_and_claims_say():
+    """bench/results/select_ex2.json (when recorded): its summary is `ex2_summarize` of its own logs, and its stored
+    verdicts are `ex2_claims` of that summary (what lesson 7 registers from it), so the lesson and the record agree."""
+    if not ch.EX2_RECORD.is_file():
+        pytest.skip("no bench/results/select_ex2.json (python bench/bench_select_ex2.py writes it)")
+    rec = ch.read_ex2_record(ch.EX2_RECORD)
+    again = ch.ex2_summarize(rec["logs"])
+    for p in ch.EX2_PICKERS:
+        for stored, recomputed in zip(rec["summary"]["pickers"][p]["per_seed"], again["pickers"][p]["per_seed"]):
+            assert stored["alpha"] == recomputed["alpha"]
+            stored_regret = math.nan if stored["regret"] is None else stored["regret"]  # NaN is null in JSON
+            assert stored_regret == pytest.approx(recomputed["regret"], nan_ok=True)
+    assert {c["name"]: c["verdict"] for c in rec["claims"]} == \
+        {name: v.outcome for name, v, _ in ch.ex2_claims(rec["summary"])}
+    assert len(rec["summary"]["seeds"]) == len(rec["design"]["seeds"])
+    assert all(len(x["rows"]) == len(rec["design"]["alphas"]) for x in rec["logs"])

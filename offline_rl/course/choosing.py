@@ -15,7 +15,11 @@ evaluations; the estimators never see them.
   of its pick, and whether the pick beats BC and %BC; `budget_choices`: each run's budget picked by FQE against
   its largest budget;
 - `summary_rows`, `plot_estimates`, `plot_spearman`: the lesson's table and figures;
-- `read_pen_record`: the pen candidates scored the same way (bench/bench_select_pen.py's record).
+- `read_pen_record`: the pen candidates scored the same way (bench/bench_select_pen.py's record);
+- exercise 2's alpha sweep as candidates (bench/bench_select_ex2.py's jobs and record): `ex2_train_job` (one run
+  of the solution's design, its networks kept), `score_ex2_log` (every estimate of one seed's alphas, the behaviour
+  known exactly), `ex2_log_metrics` / `ex2_summarize` / `ex2_claims` / `ex2_rows` (the picks, regrets and
+  verdicts), `read_ex2_record`.
 
 The truth has noise of its own: each true return is the mean of `which_method.FULL.eval_episodes` (20) online
 episodes, so two candidates a few dozen points apart may be in either order; the regret is measured against it.
@@ -31,20 +35,38 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from offline_rl import plotting
+from offline_rl import algos, plotting
+from offline_rl.algos.cql import CQLConfig
+from offline_rl.checkpoints import load_checkpoint
+from offline_rl.course import cartpole
 from offline_rl.course import which_method as wm
-from offline_rl.course.claims import FAILS, HOLDS, NOT_RESOLVED, Verdict, all_of, mean_std, spearman
+from offline_rl.course.claims import (
+           FAILS,
+           HOLDS,
+           NOT_RESOLVED,
+           Verdict,
+           all_of,
+           bound_verdict,
+           mean_pm_std,
+           mean_std,
+           paired_verdict,
+           spearman,
+)
+from offline_rl.course.exercise_runs import ex2
+from offline_rl.data import DatasetSpec
 from offline_rl.ope import (
            FQEConfig,
            action_log_likelihood,
+           collector_behaviour_probs,
            fit_fqe_stacked,
            fitted_behaviour_probs,
            heldout_td_error,
            own_initial_q,
            per_decision_wis,
            policy_from_agent,
+           weighted_doubly_robust,
 )
-from offline_rl.utils import configure_threads, read_json
+from offline_rl.utils import configure_threads, read_json, write_json
 
 # The Decision Transformer is no candidate: the estimators evaluate a policy pi(a | s) of the observation, and
 # the DT acts on the episode so far (its returns-to-go and context).
@@ -189,10 +211,12 @@ def fqe_of_log(dataset: str, seed: int, candidates: Sequence[Mapping[str, Any]],
 
 
 # ---------------------------------------------------------------------- scoring the estimators
-def oriented_scores(rows: Sequence[Mapping[str, Any]], estimator: str) -> np.ndarray:
+def oriented_scores(rows: Sequence[Mapping[str, Any]], estimator: str,
+                    estimators: Mapping[str, tuple[str, bool]] = ESTIMATORS) -> np.ndarray:
     """Each candidate's score under `estimator`, higher = judged better; NaN where it gives none (a proxy of the
-    agent's own Q on BC, an FQE estimate outside every value the rewards allow)."""
-    _, higher = ESTIMATORS[estimator]
+    agent's own Q on BC, an FQE estimate outside every value the rewards allow). `estimators`: the table that
+    says which way each estimator points (lesson 6's candidates: ESTIMATORS; exercise 2's: EX2_ESTIMATORS)."""
+    _, higher = estimators[estimator]
     values = np.array([r[estimator] for r in rows], dtype=np.float64)
     if estimator == "fqe":
         values = np.where([r["fqe_possible"] for r in rows], values, np.nan)
@@ -455,7 +479,293 @@ def pen_claims(pen: Mapping[str, Any]) -> list[tuple[str, Verdict, str]]:
     return out
 
 
-__all__ = ["CANDIDATE_METHODS", "Candidate", "ESTIMATORS", "PICKERS", "budget_choices", "candidate_jobs",
+# ---------------------------------------------------------------------- exercise 2's alpha sweep
+# The candidates are exercise 2's CQL runs (one per cql_alpha, on one weak log per seed), trained with the
+# solution's design (ex2.ALPHAS, ex2.DATA, ex2.CQL, ex2.FULL); their truth is the exercise's own online return (its
+# 20 final episodes). BC and %BC on the same log and budget are the baselines every "beats" is against.
+EX2_RECORD = wm.REPO_ROOT / "bench" / "results" / "select_ex2.json"
+EX2_SWEEP_RECORD = wm.REPO_ROOT / "bench" / "results" / "ex2_sweep.json"  # the solution's record of the same runs
+# BC and %BC as exercise 2's control trains BC (`ex2.bc_returns`: raw observations), %BC on the best quarter.
+EX2_BASELINES: dict[str, dict[str, Any]] = {"bc": {"normalize_obs": False},
+                                            "filtered_bc": {"normalize_obs": False, "top_fraction": wm.TOP_FRACTION}}
+EX2_DEFAULT_ALPHA = CQLConfig().cql_alpha  # the package's default penalty weight: the choice with no estimator
+EX2_QUICK = {"alphas": (ex2.ALPHAS[0], EX2_DEFAULT_ALPHA), "seeds": 1,
+             "budget": {"steps": 40, "batch_size": 64, "eval_episodes": 2}}  # the pipeline, not a verdict
+# Each estimator of exercise 2's candidates and which way it points. The behaviour is known exactly (the log's
+# collector: the weak heuristic with ex2.DATA's random fraction), so importance sampling needs no fitted mu.
+EX2_ESTIMATORS: dict[str, tuple[str, bool]] = {
+    "fqe": ESTIMATORS["fqe"],
+    **{k: (label.replace("WIS", "WIS (known mu)"), up) for k, (label, up) in ESTIMATORS.items() if k.startswith("wis")},
+    "dr_greedy": ("weighted DR (known mu, FQE's Q), argmax target", True),
+    **{k: ESTIMATORS[k] for k in ("own_q", "heldout_td", "agreement")},
+}
+# Two rules with no estimator: exercise 2's own offline criterion (the smallest alpha whose peak training q_max
+# stays within 1/(1 - gamma), `ex2.offline_pick`, here per seed) and the package's default alpha.
+EX2_PICKERS = ("oracle", *EX2_ESTIMATORS, "q_within_bound", "default_alpha", "random")
+
+
+def ex2_policy_path(cache_dir: str | Path, seed: int, alpha: float) -> Path:
+    """Where `ex2_train_job` keeps the networks of the CQL run (alpha, seed)."""
+    return Path(cache_dir) / f"cql_alpha{alpha:g}_seed{seed}.pt"
+
+
+def ex2_run_settings(method: str, alpha: float | None) -> tuple[str, dict[str, Any]]:
+    """`cartpole.run`'s algorithm and overrides for one run of exercise 2's design: "cql" at `alpha` with ex2.CQL
+    (the solution's `train_and_evaluate`), or a baseline ("bc", "filtered_bc") as EX2_BASELINES trains it."""
+    if method == "cql":
+        if alpha is None:
+            raise ValueError("a CQL run of exercise 2 needs its cql_alpha")
+        return "cql", {"cql_alpha": float(alpha), **ex2.CQL}
+    if method not in EX2_BASELINES:
+        raise ValueError(f"unknown method '{method}' for exercise 2's candidates; choose cql, "
+                         + ", ".join(EX2_BASELINES))
+    return "bc", dict(EX2_BASELINES[method])
+
+
+def ex2_train_job(method: str, seed: int, cache_dir: str, steps: int, batch_size: int, eval_episodes: int,
+                  alpha: float | None = None) -> dict[str, Any]:
+    """One run of exercise 2's design on the log `cartpole.dataset(seed=seed, **ex2.DATA)`, trained and evaluated
+    by `cartpole.run` exactly as the solution does (same seeds, so the same return as bench/results/ex2_sweep.json);
+    a CQL run keeps its networks (`ex2_policy_path`). A plain, picklable result (a job of
+    `offline_rl.parallel.run_parallel`): {"method", "alpha", "seed", "true_return", "returns", "q_max", "path",
+    "train_steps_per_s"}. With the same job already in `cache_dir` (its .json and, for CQL, its networks), that
+    result is read back instead."""
+    job = {"method": method, "alpha": alpha, "seed": int(seed), "steps": int(steps), "batch_size": int(batch_size),
+           "eval_episodes": int(eval_episodes), "data": ex2.DATA, "settings": ex2_run_settings(method, alpha)[1]}
+    policy = ex2_policy_path(cache_dir, seed, alpha) if method == "cql" else None
+    cache = policy.with_suffix(".json") if policy is not None else Path(cache_dir) / f"{method}_seed{seed}.json"
+    if cache.is_file() and (policy is None or policy.is_file()):
+        saved = read_json(cache)
+        if saved.get("job") == job:
+            return {**saved["result"], "reused": True}
+    configure_threads()
+    algo, overrides = ex2_run_settings(method, alpha)
+    ds = cartpole.dataset(seed=seed, **ex2.DATA)
+    r = cartpole.run(algo, ds, steps, seed=seed, batch_size=batch_size, eval_episodes=eval_episodes,
+                     keep_agent=True, **overrides)
+    if policy is not None:
+        wm.save_policy(policy, r.agent)
+    out = {"method": method, "alpha": alpha, "seed": int(seed), "true_return": float(r.final_return),
+           "returns": [float(x) for x in r.final_returns],
+           "q_max": r.peak("q_max") if "q_max" in r.metrics else math.nan,
+           "path": str(policy) if policy is not None else None, "train_steps_per_s": r.steps_per_s}
+    write_json(cache, {"job": job, "result": out})
+    return out
+
+
+def ex2_load_cql(path: str | Path, alpha: float, seed: int, batch_size: int, device: str = "cpu") -> Any:
+    """The CQL agent `ex2_train_job("cql", seed, alpha=alpha, ...)` trained: built as `cartpole.run` builds it,
+    then given the saved networks."""
+    algo, overrides = ex2_run_settings("cql", alpha)
+    spec = DatasetSpec.from_dataset(cartpole.dataset(seed=seed, **ex2.DATA))
+    agent = algos.get_algo(algo).make_agent(spec, device=device, batch_size=batch_size, **overrides)
+    payload = load_checkpoint(path, map_location=device)
+    if payload.get("kind") != "policy":
+        raise ValueError(f"{path} is not a policy written by which_method.save_policy")
+    for name, state in payload["nets"].items():
+        getattr(agent, name).load_state_dict(state)
+    return agent
+
+
+def score_ex2_log(seed: int, candidates: Sequence[Mapping[str, Any]], fqe: Mapping[str, Any], batch_size: int,
+                  device: str = "cpu") -> dict[str, Any]:
+    """Every offline estimate of exercise 2's candidates (`ex2_train_job`'s CQL results) trained on the log of
+    `seed`, as `score_log` computes them for lesson 6's, but with the behaviour known exactly: the log's
+    collector took a uniformly random action with probability f = ex2.DATA's random_fraction and the weak
+    heuristic's otherwise, mu(a | s) = f / 2 + (1 - f) [a = h(s)] (`collector_behaviour_probs`). Adds the
+    weighted doubly robust estimate of the argmax target (FQE's Q as its control variate). Reads only the log
+    (and a second log of the same behaviour for the held-out TD error), never a true return."""
+    configure_threads()
+    t0 = time.perf_counter()
+    log = cartpole.dataset(seed=seed, device=device, **ex2.DATA)
+    heldout = cartpole.dataset(seed=HELDOUT_SEED + seed, device=device, **ex2.DATA)
+    agents = [ex2_load_cql(c["path"], c["alpha"], seed, batch_size, device) for c in candidates]
+    greedy = [policy_from_agent(a) for a in agents]
+    config = FQEConfig(gamma=GAMMA, seed=seed, device=device, **fqe)
+    estimates = fit_fqe_stacked(greedy, log, config, progress=False)
+    bounds = log.value_bounds(GAMMA)
+    t_fqe = time.perf_counter()
+    mu = collector_behaviour_probs(log, heuristic=cartpole.weak_heuristic)
+    rows = []
+    for c, agent, pi, est in zip(candidates, agents, greedy, estimates):
+        wis_greedy = per_decision_wis(pi, mu, log, GAMMA)
+        wis_soft = per_decision_wis(policy_from_agent(agent, temperature=WIS_TEMPERATURE), mu, log, GAMMA)
+        dr = weighted_doubly_robust(pi, mu, log, GAMMA, est.q_function).value if est.q_function is not None \
+            else math.nan
+        possible = bool(math.isfinite(est.value) and bounds["lower"] <= est.value <= bounds["upper"])
+        rows.append({**c, "fqe": est.value, "fqe_ci": [est.ci_low, est.ci_high], "fqe_possible": possible,
+                     "fqe_td_trend": td_trend(est.td_loss_curve), "wis_greedy": wis_greedy.value,
+                     "wis_greedy_alive": wis_greedy.alive_episodes, "wis_soft": wis_soft.value,
+                     "wis_soft_ess": wis_soft.ess, "dr_greedy": dr, "n_episodes": log.n_episodes,
+                     "own_q": own_initial_q(agent, log), "heldout_td": heldout_td_error(agent, heldout, GAMMA),
+                     "agreement": action_log_likelihood(pi, log)["agreement"]})
+    t_end = time.perf_counter()
+    return {"seed": int(seed), "rows": sorted(rows, key=lambda r: r["alpha"]), "value_bounds": bounds,
+            "fqe_config": asdict(config),
+            "seconds": {"fqe": t_fqe - t0, "wis_and_proxies": t_end - t_fqe, "total": t_end - t0}}
+
+
+def ex2_pick(rows: Sequence[Mapping[str, Any]], picker: str) -> int | None:
+    """The index (in `rows`, sorted by alpha) of the candidate `picker` chooses, or None when it chooses none
+    ("random", an estimator that scored no candidate, a default alpha that was not trained)."""
+    if picker == "oracle":
+        return int(np.argmax([r["true_return"] for r in rows]))
+    if picker == "default_alpha":
+        return next((i for i, r in enumerate(rows) if r["alpha"] == EX2_DEFAULT_ALPHA), None)
+    if picker == "q_within_bound":  # ex2.offline_pick's rule on this seed alone
+        return next((i for i, r in enumerate(rows) if r["q_max"] <= cartpole.Q_POSSIBLE_MAX), len(rows) - 1)
+    if picker == "random":
+        return None
+    scores = oriented_scores(rows, picker, EX2_ESTIMATORS)
+    return int(np.where(np.isfinite(scores), scores, -np.inf).argmax()) if np.isfinite(scores).any() else None
+
+
+def pick_outcome(truth: np.ndarray, pick: int | None, baselines: Mapping[str, float]) -> dict[str, float]:
+    """What a pick among candidates with true returns `truth` is worth: its true return, the best one, its regret
+    (best - pick, in return and in % of the best) and whether it beats each baseline's true return
+    (`beats_<name>`: 1.0 or 0.0). `pick=None` is the uniformly random pick: the expected values over the
+    candidates (the beats as shares)."""
+    best = float(truth.max())
+    picked = truth if pick is None else truth[pick:pick + 1]
+    regret = float((best - picked).mean())
+    return {"pick_return": float(picked.mean()), "best_return": best, "regret": regret,
+            "regret_pct": 100.0 * regret / best,
+            **{f"beats_{name}": float((picked > ref).mean()) for name, ref in baselines.items()}}
+
+
+def ex2_log_metrics(log: Mapping[str, Any], picker: str) -> dict[str, Any]:
+    """How `picker` does on one seed's candidates (`log`: score_ex2_log's result with "baselines", the true
+    returns of BC and %BC on the same log): its rank correlation with the truth over the candidates it scores
+    (estimators only), its pick (the alpha), `pick_outcome`."""
+    rows = log["rows"]
+    truth = np.array([r["true_return"] for r in rows], dtype=np.float64)
+    rho, n_scored = math.nan, len(rows)
+    if picker in EX2_ESTIMATORS:
+        scores = oriented_scores(rows, picker, EX2_ESTIMATORS)
+        scored = np.isfinite(scores)
+        n_scored = int(scored.sum())
+        rho = spearman(scores[scored], truth[scored]) if n_scored >= 2 else math.nan
+    pick = ex2_pick(rows, picker)
+    if pick is None and picker != "random":  # it chose nothing: no outcome to score
+        return {"spearman": rho, "alpha": None, "n_scored": 0,
+                **{k: math.nan for k in pick_outcome(truth, 0, log["baselines"])}}
+    return {"spearman": rho, "alpha": None if pick is None else rows[pick]["alpha"], "n_scored": n_scored,
+            **pick_outcome(truth, pick, log["baselines"])}
+
+
+EX2_STATISTICS = ("spearman", "pick_return", "regret", "regret_pct", "beats_bc", "beats_filtered_bc")
+
+
+def ex2_summarize(logs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Per picker: the per-seed metrics and each statistic's mean and std over the seeds; the baselines' true
+    returns per seed; the share of episodes WIS with an argmax target keeps; the share of FQE estimates within
+    the value bounds."""
+    logs = sorted(logs, key=lambda x: x["seed"])
+    pickers = {}
+    for p in EX2_PICKERS:
+        per_seed = [ex2_log_metrics(x, p) for x in logs]
+        pickers[p] = {"per_seed": per_seed,
+                      **{f"{k}_{stat}": mean_std([m[k] for m in per_seed])[i] for k in EX2_STATISTICS
+                         for i, stat in enumerate(("mean", "std"))}}
+    return {"seeds": [x["seed"] for x in logs], "pickers": pickers,
+            "baselines": {b: [x["baselines"][b] for x in logs] for b in EX2_BASELINES},
+            "wis_greedy_alive_share": [float(np.mean([r["wis_greedy_alive"] / r["n_episodes"] for r in x["rows"]]))
+                                       for x in logs],
+            "fqe_possible_share": [float(np.mean([r["fqe_possible"] for r in x["rows"]])) for x in logs]}
+
+
+def is_number(x: float | None) -> bool:
+    """A finite number (a NaN read back from a JSON record is None)."""
+    return x is not None and math.isfinite(x)
+
+
+def paired_or_open(a: Sequence[float | None], b: Sequence[float | None], effect: float) -> Verdict:
+    """`claims.paired_verdict`, or not resolved with an infinite detectable gap when a seed has no number (a rule
+    that picked nothing there), as `claims.bound_verdict` treats a NaN."""
+    if not all(is_number(x) for x in [*a, *b]):
+        return Verdict(NOT_RESOLVED, detectable_gap=math.inf)
+    return paired_verdict(a, b, effect)
+
+
+def ex2_claims(summary: Mapping[str, Any]) -> list[tuple[str, Verdict, str]]:
+    """Exercise 2's claims from `ex2_summarize`'s numbers (the seeds are paired: each seed's candidates and
+    baselines share its log and its evaluation episodes), each a three-valued verdict with its stated effect:
+    FQE's pick beats BC, and %BC, by the return effect lesson 6 uses (`which_method.RETURN_EFFECT`); its regret
+    is below a random pick's by that effect; it meets the course's goal (within 10% of the best, Spearman at
+    least 0.6); FQE ranks the alphas better than the agents' own Q (by 0.2 in Spearman)."""
+    p = summary["pickers"]
+    fqe, rnd, own = p["fqe"]["per_seed"], p["random"]["per_seed"], p["own_q"]["per_seed"]
+    picks = [m["pick_return"] for m in fqe]
+    effect = wm.RETURN_EFFECT
+    out = []
+    for b, label in (("bc", "BC"), ("filtered_bc", "%BC")):
+        ref = summary["baselines"][b]
+        out.append((f"ex2_fqe_pick_beats_{b}", paired_or_open(picks, ref, effect),
+                    f"exercise 2: the true return of FQE's alpha {mean_pm_std(picks)} against {label} on the same "
+                    f"log and budget {mean_pm_std(ref)} (paired over {len(ref)} seeds); holds if higher in every "
+                    f"seed, fails if the per-seed lead cannot be {effect:g} even at the edge of its spread"))
+    regrets, random_regrets = [m["regret"] for m in fqe], [m["regret"] for m in rnd]
+    out.append(("ex2_fqe_regret_below_random", paired_or_open(random_regrets, regrets, effect),
+                f"exercise 2: regret@1 of FQE's alpha {mean_pm_std(regrets)} against a random alpha's expected "
+                f"{mean_pm_std(random_regrets)} (return below the seed's best alpha; paired over seeds); holds if "
+                f"lower in every seed, fails if it cannot be {effect:g} lower even at the edge of the spread"))
+    regret_pct, rho = [m["regret_pct"] for m in fqe], [m["spearman"] for m in fqe]
+    out.append(("ex2_fqe_meets_the_goal", all_of([bound_verdict(regret_pct, 10.0, below=True),
+                                                  bound_verdict(rho, 0.6, below=False)]),
+                f"exercise 2: FQE's alpha is {mean_pm_std(regret_pct)}% below the best alpha's true return (goal: "
+                f"under 10%) and its Spearman with the truth over the {len(p['fqe']['per_seed'])} seeds' alphas is "
+                f"{mean_pm_std(rho, 2)} (goal: at least 0.6), mean ± std over seeds; holds if both bands are on the "
+                "goal's side"))
+    own_rho = [m["spearman"] for m in own]
+    out.append(("ex2_fqe_ranks_better_than_own_q", paired_or_open(rho, own_rho, 0.2),
+                f"exercise 2: Spearman with the true return over the alphas, FQE {mean_pm_std(rho, 2)} against the "
+                f"agents' own Q {mean_pm_std(own_rho, 2)} (paired over seeds); holds if higher in every seed, fails "
+                "if it cannot be 0.2 higher even at the edge of the spread"))
+    return out
+
+
+def ex2_picker_label(p: str) -> str:
+    return {"oracle": "oracle (the true returns)", "random": "a random alpha (expected)",
+            "q_within_bound": f"smallest alpha with peak q_max <= {cartpole.Q_POSSIBLE_MAX:g} (exercise 2's rule)",
+            "default_alpha": f"the default alpha ({EX2_DEFAULT_ALPHA:g})"}.get(p) or EX2_ESTIMATORS[p][0]
+
+
+def ex2_rows(summary: Mapping[str, Any]) -> tuple[list[str], list[list[Any]]]:
+    """The table of exercise 2's pickers: Spearman with the truth, the alphas picked per seed, regret@1 (return and
+    % of the best) and how often the pick beats BC and %BC (means over seeds)."""
+    headers = ["picker", "Spearman (mean ± std)", "alpha per seed", "regret@1 (return)", "regret@1 (% of best)",
+               "pick > BC", "pick > %BC"]
+    n = len(summary["seeds"])
+    rows = []
+    for p in EX2_PICKERS:
+        m = summary["pickers"][p]
+        rho = f"{fmt(m['spearman_mean'])} ± {fmt(m['spearman_std'])}" if is_number(m["spearman_mean"]) else "-"
+        alphas = "-" if p == "random" else ", ".join("-" if s["alpha"] is None else f"{s['alpha']:g}"
+                                                      for s in m["per_seed"])
+        beats = ["-" if not is_number(m[k + "_mean"]) else f"{m[k + '_mean'] * n:.0f}/{n}" if p != "random"
+                 else f"{m[k + '_mean']:.0%}" for k in ("beats_bc", "beats_filtered_bc")]
+        rows.append([ex2_picker_label(p), rho, alphas, fmt(m["regret_mean"], 0),
+                     f"{fmt(m['regret_pct_mean'], 0)} ± {fmt(m['regret_pct_std'], 0)}", *beats])
+    return headers, rows
+
+
+def read_ex2_record(path: str | Path) -> dict[str, Any]:
+    """bench/bench_select_ex2.py's record (exercise 2's alphas scored offline against their truth), checked."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file (python bench/bench_select_ex2.py writes it)")
+    rec = read_json(path)
+    summary = rec.get("summary") if isinstance(rec, dict) else None
+    if not isinstance(summary, dict) or not {"seeds", "pickers", "baselines"} <= set(summary) \
+            or set(summary["pickers"]) != set(EX2_PICKERS):
+        raise ValueError(f"{path} is not exercise 2's selection record: expected {{'summary': {{'seeds', 'pickers' "
+                         f"({', '.join(EX2_PICKERS)}), 'baselines'}}, ...}} (bench/bench_select_ex2.py)")
+    return rec
+
+
+__all__ = ["CANDIDATE_METHODS", "Candidate", "ESTIMATORS", "EX2_ESTIMATORS", "EX2_PICKERS", "PICKERS",
+           "ex2_claims", "ex2_load_cql", "ex2_log_metrics", "ex2_pick", "ex2_rows", "ex2_summarize", "ex2_train_job",
+           "pick_outcome", "read_ex2_record", "score_ex2_log", "budget_choices", "candidate_jobs",
            "candidates_of", "fqe_of_log", "log_metrics", "oriented_scores", "pen_claims", "pen_lines", "plot_estimates",
            "plot_spearman", "read_pen_record", "score_log", "summarize", "summary_rows", "td_trend",
            "value_based_spearman"]
