@@ -406,11 +406,13 @@ def table(r: dict) -> str:
              "eager_epoch": "ours, eager, EpochSampler batches (what `train iql` runs since PackedSampler went)",
              "compiled": "ours, `compile_agent` (`offline-rl train --compile`)",
              "compiled_whole_step": "ours, torch.compile over the whole update (loss, backward, Adam, Polyak)"}
-    lines = [f"Measured {r['started']}: {r['rounds']} interleaved rounds, one torch thread, load average "
-             f"{r['load_average_start'][0]:.1f} at the start, {min(r['load_average_per_round']):.1f}-"
-             f"{max(r['load_average_per_round']):.1f} during the rounds, {r['load_average_end'][0]:.1f} at the end "
-             f"(other jobs shared the 2 cores)" + (f", pinned to core(s) {r['cores']}" if "cores" in r else "") +
-             f"; `{r['command']}`.", "",
+    sys.path.insert(0, str(HERE))
+    from bench_jax_iql import load_words  # "on otherwise idle cores" or "under load", as the JAX table says it
+
+    lines = [f"Measured {r['started']}: {r['rounds']} interleaved rounds, one torch thread, "
+             f"{load_words(r['load_average_start'][0], list(r['load_average_per_round']))}, "
+             f"{r['load_average_end'][0]:.1f} at the end" +
+             (f", pinned to core(s) {r['cores']}" if "cores" in r else "") + f"; `{r['command']}`.", "",
              "| variant | seed-steps/s | per CPU-second | ratio to TorchRL per CPU-second (rounds) | per wall-second "
              "| fraction of the matmul floor |",
              "|---|---|---|---|---|---|",
