@@ -16,7 +16,12 @@ core, per CPU-second:
   fp32 and would change results);
 - `inductor_cpp_gemm`: Inductor's own C++ GEMM template (`max_autotune` with `max_autotune_gemm_backends="CPP"`,
   which dispatches by instruction set, not vendor) on a linear layer's forward and backward: whether it
-  compiles a training graph at all;
+  compiles a training graph at all (it needs weights that are constants: inference with freezing);
+- `inductor_cpp_bmm`: the same template where a training graph allows it, the batched products (`bmm`,
+  `baddbmm`: the twin Q's, and every product of K stacked seeds, `offline_rl.stacked`): the products of one
+  step and of a 4-seed stacked step (shapes and strides as recorded) in one Inductor graph autotuned between the
+  template and ATen's oneMKL call (`max_autotune_gemm_backends="CPP,ATEN"`), against the same graph compiled
+  without autotuning (oneMKL for every product), in the same process;
 - `mkl_shim` (the ceiling, bench only): oneMKL's vendor check answered "Intel" by a shared library with one
   function, `int mkl_serv_intel_cpu_true(void) { return 1; }`, built with gcc into a temporary folder at run
   time and loaded with LD_PRELOAD. It replaces a function inside the vendor's library: a measured finding,
@@ -50,9 +55,13 @@ LABELS = {"native": "native (nothing set)", "mkl_enable_instructions": "`MKL_ENA
           "mkl_cbwr": "`MKL_CBWR=AVX512`",
           "mkldnn_fp32_ieee": "`torch.backends.mkldnn.matmul.fp32_precision = \"ieee\"`",
           "inductor_cpp_gemm": "Inductor's C++ GEMM template (`max_autotune_gemm_backends=\"CPP\"`)",
+          "inductor_cpp_bmm": "the same template on the batched products (where training allows it)",
           "mkl_shim": "the LD_PRELOAD shim (ceiling; bench only)"}
 ROUTES = {"native": {}, "mkl_enable_instructions": {"MKL_ENABLE_INSTRUCTIONS": "AVX512"},
-          "mkl_cbwr": {"MKL_CBWR": "AVX512"}, "mkldnn_fp32_ieee": {}, "inductor_cpp_gemm": {}, "mkl_shim": {}}
+          "mkl_cbwr": {"MKL_CBWR": "AVX512"}, "mkldnn_fp32_ieee": {}, "inductor_cpp_gemm": {}, "inductor_cpp_bmm": {},
+          "mkl_shim": {}}
+ONCE = ("inductor_cpp_gemm", "inductor_cpp_bmm")  # findings that compile: measured in the first round only
+BATCHED = ("aten::bmm", "aten::baddbmm")
 
 
 def build_shim(folder: Path) -> Path:
@@ -78,6 +87,80 @@ def pen_step_matmuls() -> list:
     n = 256
     batch = Batch(torch.randn(n, 45), torch.rand(n, 24) * 2 - 1, torch.randn(n), torch.randn(n, 45), torch.zeros(n))
     return matmul_calls(lambda: agent.train_step(batch))
+
+
+def stacked_step_matmuls(k: int = 4) -> list:
+    """The matrix products of one eager update of `k` stacked seeds (`offline_rl.stacked`) at the pen's sizes."""
+    import torch
+
+    sys.path.insert(0, str(HERE))
+    from bench_speed import matmul_calls
+
+    from offline_rl.algos.iql_continuous import IQLContinuousAgent
+    from offline_rl.data import Batch
+    from offline_rl.stacked import StackedAgents
+
+    agents = []
+    for seed in range(k):
+        torch.manual_seed(seed)
+        agents.append(IQLContinuousAgent(45, 24, normalize_obs=False))
+    n = 256
+    batch = Batch(torch.randn(k, n, 45), torch.rand(k, n, 24) * 2 - 1, torch.randn(k, n), torch.randn(k, n, 45),
+                  torch.zeros(k, n))
+    stacked = StackedAgents(agents)
+    return matmul_calls(lambda: stacked.train_step(batch))
+
+
+def inductor_cpp_bmm(steps: int) -> dict[str, Any]:
+    """CPU microseconds per step of the batched products (of one step, and of a 4-seed stacked step) in one
+    Inductor graph: autotuned between the C++ template and oneMKL, and compiled without autotuning (oneMKL)."""
+    import torch
+
+    sys.path.insert(0, str(HERE))
+    from bench_speed import MatmulReplay
+
+    out: dict[str, Any] = {}
+    for name, calls in (("one_step", pen_step_matmuls()), ("stacked_4", stacked_step_matmuls(4))):
+        replay = MatmulReplay([c for c in calls if c[0] in BATCHED])
+        if not replay.calls:
+            continue
+
+        def products(*tensors, calls=replay.calls):
+            args, outs = list(tensors), []
+            for op, ts in calls:
+                outs.append(op(*args[:len(ts)]))
+                args = args[len(ts):]
+            return outs
+
+        flat = [t for _, ts in replay.calls for t in ts]
+        timed = {}
+        for form, options in (("autotuned", {"max_autotune": True, "max_autotune_gemm_backends": "CPP,ATEN"}),
+                              ("mkl", {})):
+            compiled = torch.compile(products, options=options)
+            try:
+                t0 = time.perf_counter()
+                got = compiled(*flat)
+                timed[f"{form}_compile_seconds"] = time.perf_counter() - t0
+            except Exception as e:  # the lowering error is the finding
+                timed[f"{form}_result"] = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:300]}"
+                continue
+            timed[f"{form}_max_abs_diff"] = max(float((a - b).abs().max()) for a, b in zip(got, products(*flat)))
+            for _ in range(2):
+                compiled(*flat)
+            c0 = time.process_time()
+            for _ in range(steps):
+                compiled(*flat)
+            timed[f"{form}_cpu_us"] = (time.process_time() - c0) / steps * 1e6
+            torch._dynamo.reset()  # the next form compiles afresh
+        out[name] = {"products": len(replay.calls), **timed}
+    parts = []
+    for n, v in out.items():
+        if "autotuned_cpu_us" in v and "mkl_cpu_us" in v:
+            parts.append(f"{n}: {v['products']} batched products, autotuned {v['autotuned_cpu_us']:.0f} us vs "
+                         f"oneMKL {v['mkl_cpu_us']:.0f} us ({v['mkl_cpu_us'] / v['autotuned_cpu_us']:.2f}x)")
+        else:
+            parts.append(f"{n}: " + "; ".join(str(x) for k, x in v.items() if k.endswith("_result")))
+    return {**out, "result": "; ".join(parts)}
 
 
 def inductor_cpp_gemm_compiles() -> str:
@@ -111,6 +194,8 @@ def measure(route: str, steps: int) -> dict[str, Any]:
         torch.backends.mkldnn.matmul.fp32_precision = "ieee"
     if route == "inductor_cpp_gemm":
         return {"result": inductor_cpp_gemm_compiles()}
+    if route == "inductor_cpp_bmm":
+        return inductor_cpp_bmm(steps)
     replay = MatmulReplay(pen_step_matmuls())
     out: dict[str, Any] = {"cpu_us_per_step": replay.cpu_seconds_per_step(steps) * 1e6, "products": len(replay.calls)}
     if route == "mkldnn_fp32_ieee":  # did any product go to oneDNN? (its verbose mode prints one line per call)
@@ -182,7 +267,7 @@ def main(argv=None) -> int:
     loads = []
     for i in range(args.rounds):
         for route, env in ROUTES.items():
-            if route == "inductor_cpp_gemm" and i > 0:
+            if route in ONCE and i > 0:
                 continue  # a yes-or-no finding (and a compile): once
             env = {**os.environ, **single, **env, **({"LD_PRELOAD": str(shim)} if route == "mkl_shim" else {})}
             cmd = ["taskset", "-c", str(args.core), sys.executable, str(Path(__file__).resolve()), "--measure", route,
