@@ -234,9 +234,9 @@ report.save()
 # ## What to take away
 # What the recorded full run says (`bench/results/lesson7_full_summary.json`, 2026-12-25, 3 seeds x 3 CartPole
 # datasets, 25 candidates per log; the pen from `bench/results/select_pen.json`, one seed, 12 candidates per
-# dataset; exercise 2's alphas from `bench/results/select_ex2.json`, 5 seeds, 7 alphas per log). It ran in 4 min
-# 50 s on 2 cores beside other engineers' runs (not idle), reading back lesson 6's 45 runs (FQE 33-63 s per log for
-# its 25 candidates); its lesson-6 numbers are the earlier record's (run on idle cores), to the last digit.
+# dataset; exercise 2's alphas from `bench/results/select_ex2.json`, 5 seeds, 7 alphas per log). It ran in 5 min
+# 33 s on 2 otherwise idle cores right after lesson 6, reading back lesson 6's 45 runs (FQE 39-83 s per log for its
+# 25 candidates); its lesson-6 numbers are the lesson 6 record's, to the last digit.
 # - **The agent's own Q ranks backwards.** Over the value-based candidates, its Spearman with the true return is
 #   -0.17 ± 0.23 over the 9 logs, and FQE's 0.75 ± 0.14 (`fqe_ranks_better_than_own_q` holds). Lessons 1-2's
 #   warning in numbers: the policies that claim the most are the ones whose Q ran away.
