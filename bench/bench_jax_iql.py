@@ -28,6 +28,9 @@ networks, losses and optimizer (the official IQL is JAX):
    - `functional`: after `compile_agent(agent)` (what `train --compile` applies): `offline_rl.functional_step.
      FunctionalStep`, the whole update (the agent's own loss, torch.func.grad, Adam and Polyak in `_foreach` ops)
      as one pure function under torch.compile(fullgraph=True);
+   - `functional_4` (bench only, the analogue of `lax.scan`): 4 of `FunctionalStep`'s updates in one compiled call
+     (`steps_per_call`: a function of 4 batches and the 4 steps' learning rates, under torch.compile(fullgraph=True)),
+     checked equal to 8 single updates before timing; it stays here unless it pays;
    - `matmul_floor`: the eager step's matrix products alone (bench/bench_speed.py's `MatmulReplay`, shapes and
      strides recorded with torch.profiler), the fp32 floor of a step on this core;
    - `xla_matmul_floor`: the same products (shapes) in one jitted JAX function: whether XLA's kernels are faster;
@@ -70,6 +73,7 @@ NAMES = {"jax_jit": "JAX, one jitted update per call", "jax_scan10": "JAX, 10 up
          "eager": "offline-rl `train_step`, eager",
          "compiled": "offline-rl, the loss compiled (`compile_agent(agent, whole_step=False)`)",
          "functional": "offline-rl, the whole update compiled (`compile_agent`, `--compile`: `FunctionalStep`)",
+         "functional_4": "offline-rl, 4 whole updates per compiled call (bench only, `steps_per_call`)",
          "matmul_floor": "the eager step's matmuls alone (the floor)",
          "xla_matmul_floor": "the same matmuls in one jitted JAX call (XLA's floor)",
          "sampler": "our sampler alone (batches)"}
@@ -126,6 +130,9 @@ def compile_times(r: dict[str, Any]) -> str:
         parts = [f"the loss-only compile {r['torch_compile_seconds']:.0f} s ({r['torch_compile_cpu_seconds']:.0f} "
                  f"CPU-s)", f"the whole update (`FunctionalStep`) {r['functional_compile_seconds']:.0f} s "
                  f"({r['functional_compile_cpu_seconds']:.0f} CPU-s)"]
+        if "functional_4_compile_seconds" in r:
+            parts.append(f"{STEPS_PER_CALL} whole updates per call {r['functional_4_compile_seconds']:.0f} s "
+                         f"({r['functional_4_compile_cpu_seconds']:.0f} CPU-s)")
     else:
         parts = [f"`compile_agent` {r['torch_compile_seconds']:.0f} s"]
     if "jax_jit_compile_seconds" in r:
@@ -236,6 +243,73 @@ def init_state(agent) -> tuple:
     p = jax.tree_util.tree_map(jnp.asarray, agent_params(agent))
     params = {"v": p["v"], "q": p["q"], "actor": p["actor"]}
     return params, p["q_target"], optax.adam(agent.config.lr).init(params)
+
+
+STEPS_PER_CALL = 4
+
+
+def steps_per_call(step: Any, n: int = STEPS_PER_CALL, compile: bool = True) -> Callable:
+    """`n` of a FunctionalStep's updates in one compiled call, the analogue of `lax.scan` (bench only: it reaches
+    into FunctionalStep's tensors). Returns call(batches) -> the last update's metrics, doing what `n` calls of
+    `step` do: the agent's learning rates of each of the n steps, its step counter advanced by n (`compile=False`:
+    the same function eagerly, for the equality check)."""
+    import dataclasses
+
+    import torch
+
+    from offline_rl.algos import protocol
+
+    def updates(params, fixed, exp_avgs, exp_avg_sqs, steps, lrs_rows, batches):
+        metrics = None
+        for lrs, fields in zip(lrs_rows, batches):
+            metrics = step.update(params, fixed, exp_avgs, exp_avg_sqs, steps, lrs, fields)
+        return metrics
+
+    compiled = torch.compile(updates, fullgraph=True, dynamic=False) if compile else updates
+    agent = step.agent
+
+    def call(batches: list) -> dict:
+        first, rows = agent.step, []
+        for k in range(n):  # the schedule's rates of steps first .. first + n - 1, as n single calls would set them
+            agent.step = first + k
+            rates = protocol.learning_rates(agent)
+            rows.append(torch.tensor(rates, dtype=torch.float32) if rates is not None else step.lrs.clone())
+        agent.step = first
+        step._nets.train()
+        fields = [tuple(getattr(b, f.name) for f in dataclasses.fields(b)) for b in batches]
+        exp_avgs, exp_avg_sqs, counts = step._adam_state()
+        metrics = compiled(step.params, step.fixed_tensors, exp_avgs, exp_avg_sqs, counts, rows, fields)
+        agent.step = first + n
+        if rows:  # the optimizer's groups left at the last step's rates, as the agent's own train_step leaves them
+            for group, lr in zip(agent.optimizer.param_groups, rows[-1].tolist()):
+                group["lr"] = lr
+        return metrics
+    return call
+
+
+def steps_per_call_check(make_agent_and_sampler: Callable, n: int = STEPS_PER_CALL) -> dict[str, Any]:
+    """2 calls of `steps_per_call` against 2n single FunctionalStep updates (both eager) from the same weights on
+    the same batches: the largest parameter difference relative to 1 + |p|, against tests/roundoff.py's bound."""
+    import torch
+
+    from offline_rl.functional_step import FunctionalStep
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from roundoff import roundoff_tolerance
+
+    (a, sampler_a), (b, sampler_b) = make_agent_and_sampler(), make_agent_and_sampler()
+    single, one_call = FunctionalStep(a, compile=False), FunctionalStep(b, compile=False)
+    multi = steps_per_call(one_call, n, compile=False)
+    for _ in range(2 * n):
+        single(sampler_a.sample())
+    for _ in range(2):
+        multi([sampler_b.sample() for _ in range(n)])
+    worst = max(float(((x - y).abs() / (1 + y.abs())).max()) for x, y in zip(single.params, one_call.params))
+    bound = roundoff_tolerance(torch.float32, 2 * n)
+    same_lr = all(abs(g["lr"] - h["lr"]) <= 1e-9 * max(1.0, abs(g["lr"]))
+                  for g, h in zip(a.optimizer.param_groups, b.optimizer.param_groups))
+    return {"max_param_diff": worst, "bound": bound, "updates": 2 * n, "same_step": a.step == b.step,
+            "same_learning_rates": same_lr, "ok": worst <= bound and a.step == b.step and same_lr}
 
 
 def make_update(hp: dict) -> Callable:
@@ -481,6 +555,16 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
     result["functional_compile_seconds"], result["functional_compile_cpu_seconds"] = time.perf_counter() - t0, \
         time.process_time() - c0
 
+    result["steps_per_call_equality"] = steps_per_call_check(agent_and_sampler)
+    if not result["steps_per_call_equality"]["ok"]:
+        raise SystemExit(f"steps_per_call differs from single updates: {result['steps_per_call_equality']}")
+    multi_agent, multi_sampler = agent_and_sampler()
+    multi = steps_per_call(FunctionalStep(multi_agent))
+    t0, c0 = time.perf_counter(), time.process_time()
+    multi([multi_sampler.sample() for _ in range(STEPS_PER_CALL)])
+    result["functional_4_compile_seconds"], result["functional_4_compile_cpu_seconds"] = \
+        time.perf_counter() - t0, time.process_time() - c0
+
     fields = ("observations", "actions", "rewards", "next_observations", "terminations")
     data = {k: jnp.asarray(getattr(ds, k).numpy()) for k in fields}
     _, idx_sampler = agent_and_sampler()
@@ -518,13 +602,19 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
     replay = MatmulReplay(matmul_calls(lambda: eager.train_step(eager_sampler.sample())))
     sampler_alone = make_sampler(ds, eager, seed=1)
 
+    def multi_block(n: int) -> None:
+        metrics = None
+        for _ in range(max(1, n // STEPS_PER_CALL)):
+            metrics = multi([multi_sampler.sample() for _ in range(STEPS_PER_CALL)])
+        metrics["loss_q"].item()
+
     def sampler_block(n: int) -> None:
         for _ in range(n):
             sampler_alone.sample()
     blocks: dict[str, Callable[[int], None]] = {
         "jax_jit": jax_block("jit", one, idx_one, 1), "jax_scan10": jax_block("scan", scan, idx_ten, 10),
         "eager": torch_block(eager.train_step, eager_sampler), "compiled": torch_block(comp.train_step, comp_sampler),
-        "functional": torch_block(functional, functional_sampler),
+        "functional": torch_block(functional, functional_sampler), "functional_4": multi_block,
         "matmul_floor": replay.cpu_seconds_per_step,  # (2 untimed warm-up replays, then n timed)
         "xla_matmul_floor": xla_matmul_replay(replay.calls),
         "sampler": sampler_block}
@@ -571,7 +661,8 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
         "ratio_to_jax_jit_wall": {k: statistics.median(ratio(wall, k)) for k in timed_wall},
         # floor time per step / a variant's time per step = its rate / the floor's rate, in the same round
         "fraction_of_matmul_floor_cpu": {k: statistics.median(a / f for a, f in zip(cpu[k], cpu["matmul_floor"]))
-                                         for k in ("jax_jit", "jax_scan10", "eager", "compiled", "functional")},
+                                         for k in ("jax_jit", "jax_scan10", "eager", "compiled", "functional",
+                                                   "functional_4")},
         "matmul_calls_per_step": len(replay.calls)})
     # ---- where the torch step's time goes (the issue asks for it when a target is not met)
     result["profile"] = {

@@ -64,3 +64,39 @@ def test_the_check_sees_a_different_loss():
     tol = bench_jax_iql.roundoff_tolerance_one_step() * (1 + abs(ours))
     assert abs(same - ours) <= tol
     assert abs(other - ours) > 1000 * tol
+
+
+class _FixedBatches:
+    """A sampler of hand-made batches, one after another (the same sequence for every copy)."""
+
+    def __init__(self, normalized: bool):
+        self.batches = [_agent_and_batch(normalized)[1] for _ in range(8)]
+        for k, b in enumerate(self.batches):  # different batches: each draws on its own seed
+            torch.manual_seed(k + 1)
+            b.rewards = torch.randn_like(b.rewards)
+        self.i = 0
+
+    def sample(self) -> Batch:
+        self.i += 1
+        return self.batches[(self.i - 1) % len(self.batches)]
+
+
+def test_steps_per_call_equals_single_updates(monkeypatch):
+    """4 updates in one call (bench only) leave the agent where single FunctionalStep calls do, learning rates and
+    step counter included; the check fails when a call takes its batches in another order."""
+    def agent_and_sampler():
+        return _agent_and_batch(False)[0], _FixedBatches(False)
+
+    check = bench_jax_iql.steps_per_call_check(agent_and_sampler)
+    assert check["ok"], check
+    assert check["updates"] == 2 * bench_jax_iql.STEPS_PER_CALL
+
+    original = bench_jax_iql.steps_per_call
+
+    def rotated(step, n=bench_jax_iql.STEPS_PER_CALL, compile=True):
+        inner = original(step, n, compile)
+        return lambda batches: inner(batches[1:] + batches[:1])
+
+    monkeypatch.setattr(bench_jax_iql, "steps_per_call", rotated)
+    broken = bench_jax_iql.steps_per_call_check(agent_and_sampler)
+    assert not broken["ok"], broken
