@@ -62,7 +62,7 @@ from offline_rl.data import DatasetSpec
 from offline_rl.functional_step import FunctionalStep
 from offline_rl.parallel import run_parallel
 from offline_rl.updaters import compile_agent
-from offline_rl.utils import StrictParser, read_json, seed_everything
+from offline_rl.utils import StrictParser, read_json, seed_everything, write_record
 
 RECORD = REPO_ROOT / "bench" / "results" / "course_compile.json"
 PAYS_FRACTION = 0.10  # "pays": the predicted saving is more than a tenth of the lesson's full CPU time
@@ -433,12 +433,6 @@ def summary_lines(record: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def write_record(record: Mapping[str, Any], path: Path) -> None:
-    """The record as JSON (`complete` false until every kind and lesson is in it)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"complete": False, **record}, indent=1) + "\n")
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     p = StrictParser(prog="bench_course_compile.py", description=__doc__.split("\n")[0])
@@ -514,7 +508,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 entry["lesson_worker"] = lesson_worker_overhead(builder, job, cache)
                 print(f"{kind} as a lesson's worker: +{entry['lesson_worker']['overhead_cpu_s']:.1f} CPU-s warm "
                       f"(process tree)", flush=True)
-            write_record(record, Path(a.out))  # as it goes: an interrupted run keeps what it measured
+            write_record(a.out, {"complete": False, **record})  # as it goes: an interrupted run keeps what it measured
     record["lesson_worker_extra_s"] = lesson_worker_extra_s(record["kinds"])
     record["lessons"] = lesson_predictions(record["kinds"], runs_by_lesson, a.rounds)
     record["shared_cache"] = check_shared_cache()
@@ -532,7 +526,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             "machines have their own caches.")
     record["summary"] = summary_lines(record)
     record["complete"] = True
-    write_record(record, Path(a.out))
+    write_record(a.out, {"complete": False, **record})
     print("\n".join(record["summary"]))
     print(f"wrote {os.path.relpath(a.out, REPO_ROOT) if Path(a.out).resolve().is_relative_to(REPO_ROOT) else a.out}")
     return 0

@@ -62,8 +62,11 @@ from offline_rl.parallel import run_parallel
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 RUNS_FROM = "auto"  # lesson 6's runs: "auto" (results/lesson_06/runs when it is there, else OUT/runs), a folder
 PEN_FROM = "auto"  # the pen record: "auto" (bench/results/select_pen.json, not read under --quick), a file, "none"
+EX2_FROM = "auto"  # exercise 2's selection record: "auto" (bench/results/select_ex2.json, not under --quick), a file,
+# or "none"
 ARGS = ""  # any other option, as on the command line (all of them: offline-rl lesson 7 --help)
-args = lesson_args(7, quick=QUICK, options=lesson_options.choosing_options(RUNS_FROM, PEN_FROM), first_cell=ARGS)
+args = lesson_args(7, quick=QUICK, options=lesson_options.choosing_options(RUNS_FROM, PEN_FROM, EX2_FROM),
+                   first_cell=ARGS)
 report = LessonReport(args)
 opts = args.options
 BUDGET = wm.QUICK if args.quick else wm.FULL
@@ -211,15 +214,13 @@ else:
 # the package's default alpha, and a random alpha.
 
 # %%
-EX2_FROM = "auto"  # exercise 2's selection record: "auto" (bench/results/select_ex2.json, not read under --quick),
-# a file, or "none"
-ex2_path = record_path(EX2_FROM, ch.EX2_RECORD, args.quick)
+ex2_path = record_path(opts.ex2_from, ch.EX2_RECORD, args.quick)
 ex2_record = ch.read_ex2_record(ex2_path) if ex2_path else None
 report.add("ex2_record", None if ex2_record is None else
            {k: ex2_record.get(k) for k in ("command", "design", "summary", "claims", "truth_against_ex2_sweep",
                                            "seconds", "cpu", "load_average_start", "load_average_end")})
 if ex2_record is None:
-    print("no record of exercise 2's selection read (--quick, or EX2_FROM = 'none')")
+    print("no record of exercise 2's selection read (--quick, or --ex2-from none)")
 else:
     ex2_summary = ex2_record["summary"]
     print(f"exercise 2's alphas, {len(ex2_summary['seeds'])} seeds, from {ex2_record['command']}; BC "

@@ -298,10 +298,9 @@ class StackedFunctionalStep(_PureUpdate):
 
     def _seed_losses(self, params: list[torch.Tensor], fixed: list[torch.Tensor], shared: list[torch.Tensor],
                      fields: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The (K,) losses and metrics: `StackedAgents._one_loss` over the seeds (vmap, seed dimension 0)."""
-        return vmap(self.stacked._one_loss, in_dims=(0, 0, None, 0), randomness="error")(
-            dict(zip(self.trained, params)), dict(zip(self.fixed_names, fixed)),
-            dict(zip(self.shared_names, shared)), fields)
+        """The (K,) losses and metrics: StackedAgents' own vmap of `_one_loss` over the seeds (`stacked._loss`)."""
+        return self.stacked._loss(dict(zip(self.trained, params)), dict(zip(self.fixed_names, fixed)),
+                                  dict(zip(self.shared_names, shared)), fields)
 
     def _one_seed_loss(self, params: list[torch.Tensor], fixed: list[torch.Tensor], shared: list[torch.Tensor],
                        fields: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:

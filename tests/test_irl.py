@@ -241,8 +241,6 @@ def test_recap_statistics_on_hand_made_numbers():
     assert recap.max_scaled_difference(np.array([0.0, 2.0]), np.array([0.0, 1.0])) == 0.0  # same up to scale
     assert recap.max_scaled_difference(np.array([-2.0, 1.0]), np.array([0.0, 1.0])) == 1.0
     assert recap.unique_argmax_is(np.array([0, 3, 1]), 1) and not recap.unique_argmax_is(np.array([3, 3, 1]), 0)
-    assert recap.correlation_climbs([[0.0, 0.5, 0.9], [-0.1, 0.4, 0.8]])
-    assert not recap.correlation_climbs([[0.0, 0.5, 0.9], [-0.1, 0.4, 0.3]])  # one seed falls back
     assert recap.spearman(np.array([1, 2, 3]), np.array([10, 20, 30])) == 1.0
     assert recap.pearson(np.ones(3), np.arange(3)) == 0.0  # constant: no correlation, not nan
     assert abs(recap.mean_pairwise_corr(np.array([[1, 2, 3], [2, 4, 6], [3, 2, 1.0]])) + 1 / 3) < 1e-12

@@ -37,7 +37,6 @@ import numpy as np
 
 from offline_rl import algos, plotting
 from offline_rl.algos.cql import CQLConfig
-from offline_rl.checkpoints import load_checkpoint
 from offline_rl.course import cartpole
 from offline_rl.course import which_method as wm
 from offline_rl.course.claims import (
@@ -559,12 +558,7 @@ def ex2_load_cql(path: str | Path, alpha: float, seed: int, batch_size: int, dev
     algo, overrides = ex2_run_settings("cql", alpha)
     spec = DatasetSpec.from_dataset(cartpole.dataset(seed=seed, **ex2.DATA))
     agent = algos.get_algo(algo).make_agent(spec, device=device, batch_size=batch_size, **overrides)
-    payload = load_checkpoint(path, map_location=device)
-    if payload.get("kind") != "policy":
-        raise ValueError(f"{path} is not a policy written by which_method.save_policy")
-    for name, state in payload["nets"].items():
-        getattr(agent, name).load_state_dict(state)
-    return agent
+    return wm.load_policy_into(path, agent, device)
 
 
 def score_ex2_log(seed: int, candidates: Sequence[Mapping[str, Any]], fqe: Mapping[str, Any], batch_size: int,

@@ -68,8 +68,9 @@ def which_method_options(pen_from: str = "auto") -> argparse.ArgumentParser:
     return extra
 
 
-def choosing_options(runs_from: str = "auto", pen_from: str = "auto") -> argparse.ArgumentParser:
-    """Lesson 7's own options (`runs_from`, `pen_from`: their defaults, the lesson's first cell)."""
+def choosing_options(runs_from: str = "auto", pen_from: str = "auto", ex2_from: str = "auto"
+                     ) -> argparse.ArgumentParser:
+    """Lesson 7's own options (`runs_from`, `pen_from`, `ex2_from`: their defaults, the lesson's first cell)."""
     extra = argparse.ArgumentParser(add_help=False)
     extra.add_argument("--runs-from", default=runs_from, metavar="DIR",
                        help="the folder of lesson 6's runs whose policies are the candidates: 'auto' (results/"
@@ -78,6 +79,9 @@ def choosing_options(runs_from: str = "auto", pen_from: str = "auto") -> argpars
     extra.add_argument("--pen-from", default=pen_from,
                        help="the pen selection record: 'auto' (bench/results/select_pen.json when it exists and the "
                             "run is not --quick), a file, or 'none'")
+    extra.add_argument("--ex2-from", default=ex2_from,
+                       help="exercise 2's selection record: 'auto' (bench/results/select_ex2.json when it exists and "
+                            "the run is not --quick), a file, or 'none'")
     add_workers_option(extra, "processes for the runs and the logs")
     return extra
 

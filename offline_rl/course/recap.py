@@ -161,12 +161,6 @@ def maxent_runs(grid: GridWorld, seeds: Sequence[int], rounds: int, gamma: float
     return full_runs, top_runs, continued, top
 
 
-def correlation_climbs(corr: np.ndarray) -> bool:
-    """corr (seeds, reports): round 0 < the first report < the last report, in every seed."""
-    c = np.atleast_2d(np.asarray(corr, dtype=np.float64))
-    return bool(((c[:, 1] > c[:, 0]) & (c[:, -1] > c[:, 1])).all())
-
-
 # ====================================================================== the CartPole expert and its clones
 class JoltState(gym.Wrapper):
     """CartPole whose start *state* is jolted: after reset, state += U(-jolt, jolt) on every component

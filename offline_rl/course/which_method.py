@@ -179,10 +179,15 @@ def load_policy(path: str | Path, method: str, dataset: str, seed: int, quick: b
                 device: str = "cpu", batch_size: int | None = None) -> Any:
     """The agent `run_job(method, dataset, seed, ...)` trained, as it was at the budget `path` holds: built as
     run_job builds it (same data, same settings), then given the saved networks."""
+    return load_policy_into(path, build_agent(method, dataset, seed, quick=quick, device=device,
+                                              batch_size=batch_size), device)
+
+
+def load_policy_into(path: str | Path, agent: Any, device: str = "cpu") -> Any:
+    """`agent` (built as the run that saved `path` built it) given the networks `save_policy` wrote there."""
     payload = load_checkpoint(path, map_location=device)
     if payload.get("kind") != "policy":
         raise ValueError(f"{path} is not a policy written by which_method.save_policy")
-    agent = build_agent(method, dataset, seed, quick=quick, device=device, batch_size=batch_size)
     for name, state in payload["nets"].items():
         getattr(agent, name).load_state_dict(state)
     return agent
