@@ -53,16 +53,15 @@ import torch
 from bench_jax_iql import cpu_model  # the bench scripts' CPU description (model, AVX2, AVX-512)
 from time_lessons import read_full  # a lesson's full run from its /usr/bin/time -v record
 
-from offline_rl import algos
+from offline_rl import runs
 from offline_rl.arguments import int_at_least
 from offline_rl.course import REPO_ROOT, cartpole
 from offline_rl.course import which_method as wm
 from offline_rl.course.exercise_runs import ex2
-from offline_rl.data import DatasetSpec
 from offline_rl.functional_step import FunctionalStep
 from offline_rl.parallel import run_parallel
 from offline_rl.updaters import compile_agent
-from offline_rl.utils import StrictParser, read_json, seed_everything, write_record
+from offline_rl.utils import StrictParser, read_json, write_record
 
 RECORD = REPO_ROOT / "bench" / "results" / "course_compile.json"
 PAYS_FRACTION = 0.10  # "pays": the predicted saving is more than a tenth of the lesson's full CPU time
@@ -248,19 +247,15 @@ def verdict(saved_per_round: Sequence[float], full_cpu_s: float, fraction: float
 
 # ---------------------------------------------------------------------- one kind, in its own pinned process
 def build(builder: str, job: Mapping[str, Any]) -> tuple[Any, Any]:
-    """(agent, sampler) of a job, built as its lesson builds them: `which_method.run_job`'s build_agent and
-    sampler, or `cartpole.run`'s (its dataset, `make_agent(spec, batch_size=..., **overrides)`, `sampler_for`)."""
+    """(agent, sampler) of a job, built as its lesson builds them: `which_method.run_job`'s (`build_run`), or
+    `cartpole.run`'s (its dataset, then `runs.build(algo, dataset, seed, overrides={"batch_size": ...,
+    **overrides})`)."""
     if builder == "which_method":
-        agent = wm.build_agent(job["method"], job["dataset"], job["seed"], batch_size=job["batch_size"])
-        ds = wm.make_dataset(job["dataset"], job["seed"])
-        module = algos.get_algo(wm.METHODS[job["method"]][0])
-        return agent, algos.sampler_for(module, ds.to(agent.device), agent, job["seed"])
+        return wm.build_run(job["method"], job["dataset"], job["seed"], batch_size=job["batch_size"])
     ds = cartpole.dataset(seed=job["seed"], **(job.get("data") or {}))
-    seed_everything(job["seed"])  # as cartpole.run: seeded, then make_agent
-    module = algos.get_algo(job["algo"])
     overrides = {k: v for k, v in job.items() if k not in RUN_ARGUMENTS}
-    agent = module.make_agent(DatasetSpec.from_dataset(ds), device="cpu", batch_size=job["batch_size"], **overrides)
-    return agent, algos.sampler_for(module, ds.to(agent.device), agent, job["seed"])
+    return runs.build(job["algo"], ds, job["seed"], overrides={"batch_size": job["batch_size"], **overrides},
+                      device="cpu")  # as cartpole.run builds them
 
 
 def _cpu() -> float:
@@ -399,16 +394,16 @@ def lesson_predictions(kinds: Mapping[str, Mapping[str, Any]], runs_by_lesson: M
     the medians, against its full CPU time, and the verdict."""
     out = {}
     extra = lesson_worker_extra_s(kinds)
-    for lesson, runs in runs_by_lesson.items():
+    for lesson, lesson_runs in runs_by_lesson.items():
         measured = {k: kind_rates(v, None, extra) for k, v in kinds.items()}
-        per_round = [predict_saving(runs, {k: kind_rates(v, r, extra) for k, v in kinds.items()})["saved_s"]
+        per_round = [predict_saving(lesson_runs, {k: kind_rates(v, r, extra) for k, v in kinds.items()})["saved_s"]
                      for r in range(rounds)]
-        first, later = predict_saving(runs, measured, True), predict_saving(runs, measured, False)
+        first, later = predict_saving(lesson_runs, measured, True), predict_saving(lesson_runs, measured, False)
         full_s, source = full_cpu_seconds(lesson)
-        eager_train_s = sum(steps / measured[k]["eager"] for k, steps in runs if k in measured)
+        eager_train_s = sum(steps / measured[k]["eager"] for k, steps in lesson_runs if k in measured)
         if full_s is None:  # exercise 2: against its eager training seconds alone, a lower bound of its full time
             full_s, source = eager_train_s, "no full-run record: its runs' eager training CPU seconds predicted here"
-        row = {"runs": len(runs), "steps_per_run": sorted({s for _, s in runs}), "full_cpu_s": full_s,
+        row = {"runs": len(lesson_runs), "steps_per_run": sorted({s for _, s in lesson_runs}), "full_cpu_s": full_s,
                "full_time_from": source, "eager_training_cpu_s_predicted": eager_train_s,
                "first_run": first, "later_run_saved_s": later["saved_s"], "first_run_saved_s_per_round": per_round}
         row.update(verdict(per_round, full_s))

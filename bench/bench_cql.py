@@ -8,8 +8,9 @@ dataset to an .npz and runs the d3rlpy half as a subprocess with that environmen
     python bench/bench_cql.py --d3rlpy-python .venv-d3rlpy/bin/python      # writes bench/results/cql.json
 
 What is timed:
-- ours: the shared training loop `offline_rl.training.train` (sampling, train_step, metric logging every
-  100 steps) -- what `offline-rl train cql` runs -- and, for reference, a bare `train_step` loop;
+- ours: the agent and sampler `offline_rl.runs.build` makes, trained by the shared training loop `runs.fit`
+  (sampling, train_step, metric logging every 100 steps) -- what `offline-rl train cql` runs -- and, for
+  reference, a bare `train_step` loop;
 - d3rlpy: a bare loop `algo.update(dataset.sample_transition_batch(256))` (its cheapest path, no
   logging) and `algo.fit(...)` with a no-op logger (what a user runs).
 The ratio reported is ours (shared loop) over d3rlpy's bare update loop: the comparison least
@@ -83,15 +84,14 @@ def d3rlpy_worker(npz: str, steps: int, batch: int, threads: int, device: str) -
 def ours(ds, steps: int, batch: int, device: str) -> dict:
     import torch
 
-    from offline_rl.algos.cql import CQLAgent, CQLConfig
-    from offline_rl.data import DatasetSpec, EpochSampler
-    from offline_rl.training import train
+    from offline_rl.loop_config import LoopConfig
+    from offline_rl.runs import build, fit
+    from offline_rl.updaters import make_updater
 
-    spec = DatasetSpec.from_dataset(ds)
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
-    torch.manual_seed(0)
-    agent = CQLAgent.from_spec(spec, CQLConfig(batch_size=batch, hidden=(256, 256), lr=3e-4, cql_alpha=1.0), device)
-    sampler = EpochSampler(ds, batch, seed=0)
+    # d3rlpy's settings, seed 0 (build seeds everything, then makes the agent and its epoch sampler)
+    settings = {"batch_size": batch, "hidden": (256, 256), "lr": 3e-4, "cql_alpha": 1.0}
+    agent, sampler = build("cql", ds, 0, overrides=settings, device=device)
     for _ in range(20):
         agent.train_step(sampler.sample())
     sync()
@@ -102,11 +102,10 @@ def ours(ds, steps: int, batch: int, device: str) -> dict:
     sync()
     bare = steps / (time.perf_counter() - t0)
 
-    torch.manual_seed(0)
-    agent = CQLAgent.from_spec(spec, CQLConfig(batch_size=batch, hidden=(256, 256), lr=3e-4, cql_alpha=1.0), device)
-    sampler = EpochSampler(ds, batch, seed=0)
+    agent, sampler = build("cql", ds, 0, overrides=settings, device=device)
+    loop_config = LoopConfig(steps=steps, log_every=100, eval_every=0, final_episodes=0, checkpoint_every=0)
     t0 = time.perf_counter()
-    train(agent, sampler, steps, log_every=100, progress=False)
+    fit(*make_updater([agent], [sampler]), loop_config, seeds=[0], progress=False)
     sync()
     loop = steps / (time.perf_counter() - t0)
     return {"shared_loop_steps_per_s": loop, "bare_train_step_steps_per_s": bare, "threads": torch.get_num_threads(),

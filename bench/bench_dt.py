@@ -55,8 +55,8 @@ def bench_ours(npz: Path, warmup: int, steps: int, precision: str, device: str =
     import gymnasium as gym
     import torch
 
-    from offline_rl.algos import decision_transformer as dt
-    from offline_rl.data import DatasetSpec, OfflineDataset
+    from offline_rl.data import OfflineDataset
+    from offline_rl.runs import build
 
     torch.set_num_threads(1)
     d = np.load(npz)
@@ -65,9 +65,7 @@ def bench_ours(npz: Path, warmup: int, steps: int, precision: str, device: str =
                                     d["terminals"], d["timeouts"], observation_space=env.observation_space,
                                     action_space=env.action_space, device=device,
                                     metadata={"env_id": "CartPole-v1", "max_episode_steps": 500})
-    spec = DatasetSpec.from_dataset(ds)
-    agent = dt.make_agent(spec, device, precision=precision, **SIZES)
-    sampler = dt.make_sampler(ds, agent, seed=0)
+    agent, sampler = build("dt", ds, 0, overrides={"precision": precision, **SIZES})  # seeded 0, as `train dt`
     for _ in range(warmup):
         agent.train_step(sampler.sample())
     if torch.cuda.is_available() and device != "cpu":

@@ -21,18 +21,6 @@ Speed, in the same benchmark run (the CPU is shared: numbers are noisy, ratios f
     python bench/bench_iql_pen.py --steps 2000 --seeds 0 --torchrl-steps 1000     # a smoke run
 Writes bench/results/iql_pen.json and prints a table.
 
-Mixed-quality data (`--mixed`, lesson 5's record): IQL (tutorial), BC (tutorial) and the Decision Transformer
-(preset `small`, 3,000 steps, no evaluation during training; its seeds `--dt-seeds`, default `--seeds`) on
-`dapg/pen/mixed-v0` over seeds, the tutorial
-protocol for IQL and BC; then IQL's beta x expectile sweep (beta 0.03, 0.3, 3 x tau 0.7, 0.9, and BC) at a shorter
-budget (`--sweep-steps`, `--sweep-seeds`). Every run is `offline-rl train ...` through
-`offline_rl.course.pen.train_run`, spread over `--workers` processes (one torch thread each); runs whose
-summary.json exists are reused, interrupted ones resume from their checkpoint. For each IQL run the record
-also holds how much of the actor's advantage weight falls on the best quarter of the episodes.
-
-    python bench/bench_iql_pen.py --mixed --minari-path DIR     # -> bench/results/pen_mixed.json
-    python bench/bench_iql_pen.py --mixed --minari-path DIR --stages table   # the table only
-    python bench/bench_iql_pen.py --mixed --markdown            # the README's pen tables, from the record
 DIR is a folder of Minari datasets holding the dataset (default $MINARI_DATASETS_PATH).
 """
 
@@ -115,9 +103,9 @@ def speed_ab(args) -> dict:
     sys.path.insert(0, str(HERE))
     import torchrl_iql_baseline as trl
 
-    from offline_rl.algos.iql_continuous import make_agent, make_sampler
     from offline_rl.data import DatasetSpec, OfflineDataset
     from offline_rl.evaluation import evaluate
+    from offline_rl.runs import build
     from offline_rl.utils import configure_threads
 
     configure_threads(int(_env()["OFFLINE_RL_THREADS"]))
@@ -142,10 +130,10 @@ def speed_ab(args) -> dict:
     spec = DatasetSpec.from_dataset(ds)
     from offline_rl.updaters import compile_agent
 
-    agents = {"ours": make_agent(spec)}
-    if args.compile_ab:  # what `offline-rl train --compile` applies
-        agents["ours_compiled"] = compile_agent(make_agent(spec))
-    sampler = make_sampler(ds, agents["ours"], seed=0)  # what `offline-rl train iql` samples with
+    ours, sampler = build("iql", ds, seed=0)  # what `offline-rl train iql` builds and samples with
+    agents = {"ours": ours}
+    if args.compile_ab:  # what `offline-rl train --compile` applies (to an agent built the same way)
+        agents["ours_compiled"] = compile_agent(build("iql", ds, seed=0)[0])
 
     def ours_block(agent, n: int, name: str = "") -> float:
         c0, t0 = time.process_time(), time.perf_counter()
@@ -220,165 +208,6 @@ def torchrl_protocol(args) -> dict:
     return r
 
 
-def run_mixed(args) -> dict:
-    """IQL, BC and DT on mixed-quality data over seeds, then the beta x expectile sweep: the record that
-    lesson 5 (and lesson 6) read. Written after each stage, so a bench cut short keeps what finished."""
-    from offline_rl.course import pen
-    from offline_rl.data import OfflineDataset
-    from offline_rl.parallel import run_parallel
-
-    ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path)
-    protocol = {k: getattr(args, k) for k in ("steps", "eval_every", "eval_episodes", "final_episodes")}
-    dt_protocol = dict(protocol, steps=args.dt_steps, eval_every=0)
-    args.dt_preset = None if args.dt_preset in (None, "none", "default") else args.dt_preset
-    sweep_protocol = dict(pen.SWEEP_PROTOCOL, steps=args.sweep_steps, final_episodes=args.sweep_final_episodes)
-    runs = Path(args.runs)
-    common = {"dataset": args.dataset, "minari_path": args.minari_path, "device": args.device}
-
-    def job(algo, preset, seed, proto, overrides=None, tag=""):
-        name = f"{algo}_{preset or 'default'}{tag}_s{seed}"
-        return dict(algo=algo, preset=preset, seed=seed, out=str(runs / name), overrides=overrides or {},
-                    **common, **proto)
-
-    order = [x for x in args.stages.split(",") if x]
-    unknown = set(order) - {"table", "dt", "sweep"}
-    if unknown:
-        raise SystemExit(f"--stages: unknown stage(s) {', '.join(sorted(unknown))}; choose from table, dt, sweep")
-    tag = f"_{args.sweep_steps // 1000}k"
-    sweep = [job("iql", "tutorial", s, sweep_protocol, {"beta": b, "expectile": t}, tag=f"{tag}_b{b:g}_t{t:g}")
-             for s in args.sweep_seeds for t in pen.SWEEP_EXPECTILES for b in pen.SWEEP_BETAS]
-    sweep += [job("bc", "tutorial", s, sweep_protocol, tag=tag) for s in args.sweep_seeds]
-    by_stage = {"table": [j for s in args.seeds for j in (job("iql", "tutorial", s, protocol),
-                                                          job("bc", "tutorial", s, protocol))],
-                "dt": [job("dt", args.dt_preset, s, dt_protocol) for s in
-                       (args.seeds if args.dt_seeds is None else args.dt_seeds)],
-                "sweep": sweep}
-    stages = [(name, by_stage[name]) for name in order]
-    command = "python bench/bench_iql_pen.py " + " ".join(sys.argv[1:])
-    extra = {"dataset_facts": pen.dataset_facts(ds), "dt_protocol": dt_protocol, "dt_preset": args.dt_preset,
-             "sweep_protocol": sweep_protocol,
-             "seeds": args.seeds, "sweep_seeds": args.sweep_seeds, "workers": args.workers,
-             "dt_seeds": args.seeds if args.dt_seeds is None else args.dt_seeds,
-             "threads": int(_env()["OFFLINE_RL_THREADS"]), "load_average_start": os.getloadavg()}
-    rows: list[dict] = []
-    t0 = time.perf_counter()
-    for stage, jobs in stages:
-        print(f"{stage}: {len(jobs)} runs over {args.workers} workers", flush=True)
-        for j in jobs:
-            print("  $ offline-rl " + " ".join(pen.train_argv(j["algo"], j["dataset"], j["out"], j["seed"],
-                                                               j["preset"], j["minari_path"], j["steps"],
-                                                               j["eval_every"], j["eval_episodes"],
-                                                               j["final_episodes"], j["overrides"])), flush=True)
-        os.environ.update({k: v for k, v in _env().items() if k in ("MUJOCO_GL",)})
-        got = run_parallel(pen.train_run, jobs, workers=args.workers, desc=stage)
-        for r in got:
-            r["stage"] = stage
-            if r["algo"] == "iql":  # where the actor's weight goes: the best quarter of the episodes vs the rest
-                w = pen.weight_stats_of_run(r["dir"], ds)
-                r["top_weight_share"] = w["top_weight_share"]
-                r["weights"] = w
-            print(f"  {r['algo']} {r['overrides'] or ''} seed {r['seed']} ({r['steps']} steps): normalized "
-                  f"{r['final_normalized_score']:.1f}" + (f", best quarter's weight share {r['top_weight_share']:.2f}"
-                                                           if "top_weight_share" in r else ""), flush=True)
-        rows += got
-        extra.update(load_average_end=os.getloadavg(), bench_seconds=time.perf_counter() - t0,
-                     summary=summarize_mixed(rows))
-        pen.write_record(args.json, args.dataset, protocol, rows, command, **extra)
-        print(f"  record written to {args.json}", flush=True)
-    print_mixed(json.loads(Path(args.json).read_text()))
-    return extra
-
-
-def summarize_mixed(rows: list[dict]) -> dict:
-    """Mean +- std over seeds for each (algo, overrides, steps) setting."""
-    groups: dict[str, list[dict]] = {}
-    for r in rows:
-        over = ",".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
-                        for k, v in sorted((r.get("overrides") or {}).items()))
-        groups.setdefault(f"{r['algo']}/{r['preset'] or 'default'}/{r['steps']}" + (f"/{over}" if over else ""),
-                          []).append(r)
-    out = {}
-    for g, rs in groups.items():
-        out[g] = {k: _agg(rs, k) for k in ("final_normalized_score", "final_return_mean", "best_eval_normalized",
-                                           "train_seconds", "wall_seconds", "top_weight_share")}
-        out[g]["seeds"] = [r["seed"] for r in rs]
-    return out
-
-
-def print_mixed(rec: dict) -> None:
-    f = rec["dataset_facts"]
-    print(f"\n{rec['dataset']}: data mean {f['normalized_mean']:.1f}, best quarter {f['top_normalized_mean']:.1f}, "
-          f"rest {f['rest_normalized_mean']:.1f} (normalized); load average {rec['load_average_start'][0]:.1f} -> "
-          f"{rec['load_average_end'][0]:.1f}")
-    print(f"{'setting':<44} {'final normalized':>26} {'best eval':>22} {'weight share':>14}")
-    for g, q in rec["summary"].items():
-        fn, be, ws = q["final_normalized_score"], q["best_eval_normalized"], q["top_weight_share"]
-        print(f"{g:<44} {fn['mean']:>8.1f} +- {fn['std']:5.1f} (n={fn['n']}) "
-              + (f"{be['mean']:>12.1f} +- {be['std']:5.1f}" if be else f"{'-':>22}")
-              + (f"{ws['mean']:>14.2f}" if ws else f"{'-':>14}"))
-
-
-def markdown_mixed(rec: dict) -> str:
-    """The README's pen tables, from a record (never typed in): the seeds table and the sweep."""
-    from offline_rl.course import pen
-
-    f, proto, runs = rec["dataset_facts"], rec["protocol"], rec["runs"]
-
-    def cell(rows, key, digits=1, values=True):
-        v = [r[key] for r in rows if r.get(key) is not None]
-        if not v:
-            return "—"
-        mu, sd = pen.mean_std(v)
-        shown = f" ({', '.join(f'{x:.{digits}f}' for x in v)})" if values and len(v) > 1 else ""
-        return f"{mu:.{digits}f} ± {sd:.{digits}f}{shown}" if len(v) > 1 else f"{mu:.{digits}f}"
-
-    ep_steps = next((r["max_episode_steps"] for r in runs if r.get("max_episode_steps")), "?")
-    lines = [f"`{rec['dataset']}`: {f['episodes']} episodes; normalized episode returns: mean "
-             f"{f['normalized_mean']:.1f}, best quarter {f['top_normalized_mean']:.1f}, the rest "
-             f"{f['rest_normalized_mean']:.1f}. IQL and BC: "
-             f"{proto['steps']} iterations, {proto['eval_episodes']} evaluation episodes every {proto['eval_every']}, "
-             f"final {proto['final_episodes']} episodes of {ep_steps} steps; "
-             + (f"DT (preset `{rec.get('dt_preset')}`): {rec['dt_protocol']['steps']} steps, final "
-                f"{rec['dt_protocol']['final_episodes']} episodes. " if pen.select_all(runs, "dt") else
-                "no DT run in this record. ")
-             + "Mean ± std over seeds (population std); per-seed values in brackets.", "",
-             "| run | seeds | final normalized | final raw return | best 20-episode eval (online max, not an offline "
-             "choice) | weight on the best quarter |"
-             " train time per run |",
-             "|---|---|---|---|---|---|---|"]
-    for algo, steps, name in (("iql", proto["steps"], "IQL `tutorial`"), ("bc", proto["steps"], "BC `tutorial`"),
-                              ("dt", rec["dt_protocol"]["steps"], f"DT `{rec.get('dt_preset') or 'default'}`")):
-        rows = [r for r in pen.select(runs, algo, {}, steps=steps)]
-        if not rows:
-            continue
-        share = cell(rows, "top_weight_share", 2, values=False)
-        t = pen.mean_std([r["train_seconds"] for r in rows])[0]
-        lines.append(f"| {name} | {', '.join(str(r['seed']) for r in rows)} | {cell(rows, 'final_normalized_score')} | "
-                     f"{cell(rows, 'final_return_mean', 0, values=False)} | "
-                     f"{cell(rows, 'best_eval_normalized', values=False)} | {share} | {t / 60:.0f} min |")
-    sp = rec.get("sweep_protocol")
-    grid = pen.sweep_grid(runs, sp["steps"]) if sp else {}
-    if grid:
-        bc = pen.select(runs, "bc", {}, steps=sp["steps"])
-        lines += ["", f"IQL's beta x expectile sweep ({sp['steps']} iterations, final {sp['final_episodes']} episodes, "
-                      f"seed(s) {', '.join(map(str, rec.get('sweep_seeds', [])))}): final normalized score "
-                      "(weight on the best quarter)" + (f"; BC at the same budget {cell(bc, 'final_normalized_score')}"
-                                                         if bc else ""), "",
-                  "| beta | " + " | ".join(f"tau {t:g}" for t in pen.SWEEP_EXPECTILES) + " |",
-                  "|---|" + "---|" * len(pen.SWEEP_EXPECTILES)]
-        for b in pen.SWEEP_BETAS:
-            cells = []
-            for t in pen.SWEEP_EXPECTILES:
-                g = grid.get((b, t))
-                cells.append("—" if g is None else f"{g['mean']:.1f}" + (f" ± {g['std']:.1f}" if len(g["scores"]) > 1
-                                                                          else "")
-                             + (f" ({g['top_weight_share']:.2f})" if g["top_weight_share"] is not None else ""))
-            lines.append(f"| {b:g} | " + " | ".join(cells) + " |")
-    lines += ["", f"From `bench/results/pen_mixed.json` (`{rec['command']}`; load average "
-                  f"{rec['load_average_start'][0]:.1f} -> {rec['load_average_end'][0]:.1f})."]
-    return "\n".join(lines)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", default="dapg/pen/expert-25ep-v0")
@@ -408,36 +237,7 @@ def main(argv=None) -> int:
     p.add_argument("--order", default="quality,ab,torchrl", help="which parts, in which order")
     p.add_argument("--no-run", action="store_true", help="quality: only collect the runs that exist")
     p.add_argument("--reuse-ab", default=None, metavar="JSON", help="take the `ab` part from an earlier result")
-    p.add_argument("--mixed", action="store_true", help="the mixed-quality record instead (dataset dapg/pen/mixed-v0, "
-                   "IQL/BC/DT over --seeds, then the beta x expectile sweep) -> bench/results/pen_mixed.json")
-    p.add_argument("--workers", type=int, default=2, help="--mixed: runs trained at once (one process each)")
-    p.add_argument("--markdown", action="store_true", help="--mixed: print the README tables of the record only")
-    p.add_argument("--dt-steps", type=int, default=3000, help="--mixed: DT training steps")
-    p.add_argument("--stages", default="table,dt,sweep", help="--mixed: which parts (table: IQL and BC over "
-                   "--seeds; dt: the DT over --seeds; sweep: beta x expectile and BC over --sweep-seeds)")
-    p.add_argument("--dt-seeds", type=int, nargs="*", default=None, help="--mixed: the DT's seeds (default --seeds)")
-    p.add_argument("--sweep-steps", type=int, default=10_000)
-    p.add_argument("--dt-preset", default="small", help="--mixed: the DT's preset (small: embedding 64, 2 layers; "
-                   "'none': the default config)")
-    p.add_argument("--sweep-final-episodes", type=int, default=100)
-    p.add_argument("--sweep-seeds", type=int, nargs="*", default=[0])
     args = p.parse_args(argv)
-    if args.mixed and args.markdown:
-        print(markdown_mixed(json.loads(Path(args.json if "--json" in (sys.argv[1:] if argv is None else argv)
-                                             else HERE / "results" / "pen_mixed.json").read_text())))
-        return 0
-    if args.mixed:
-        argv_list = list(sys.argv[1:] if argv is None else argv)
-        if "--dataset" not in argv_list:
-            args.dataset = "dapg/pen/mixed-v0"
-        if "--runs" not in argv_list:
-            args.runs = str(HERE / "runs" / "pen_mixed")
-        if "--json" not in argv_list:
-            args.json = str(HERE / "results" / "pen_mixed.json")
-        Path(args.runs).mkdir(parents=True, exist_ok=True)
-        run_mixed(args)
-        print(f"\nwritten to {args.json}")
-        return 0
     if args.torchrl_steps is None:
         args.torchrl_steps = args.steps
     corl_seeds = args.seeds if args.corl_seeds is None else args.corl_seeds

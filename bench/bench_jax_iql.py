@@ -503,11 +503,11 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
     sys.path.insert(0, str(HERE))
     from bench_speed import MatmulReplay, matmul_calls
 
-    from offline_rl.algos.iql_continuous import make_agent, make_sampler
-    from offline_rl.data import DatasetSpec, OfflineDataset
+    from offline_rl.data import OfflineDataset
     from offline_rl.functional_step import FunctionalStep
+    from offline_rl.runs import build
     from offline_rl.updaters import compile_agent
-    from offline_rl.utils import configure_threads, seed_everything, versions
+    from offline_rl.utils import configure_threads, versions
 
     configure_threads(1)
     torch.set_num_interop_threads(1)
@@ -521,12 +521,9 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
         "matmul_path": "mkl_shim" if args.mkl_shim else "native", "inductor_cache": inductor_cache_state(),
         "load_average_start": os.getloadavg()}
     ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path)
-    spec = DatasetSpec.from_dataset(ds)
 
     def agent_and_sampler():
-        seed_everything(0)
-        agent = make_agent(spec)  # the tutorial preset
-        return agent, make_sampler(ds, agent, seed=0)
+        return build("iql", ds, seed=0)  # seed_everything(0), the tutorial preset, its sampler
 
     # ---- 1. equality on one pen batch
     agent, sampler = agent_and_sampler()
@@ -600,7 +597,7 @@ def run(args, thread_settings: dict[str, str]) -> dict[str, Any]:
         return block
 
     replay = MatmulReplay(matmul_calls(lambda: eager.train_step(eager_sampler.sample())))
-    sampler_alone = make_sampler(ds, eager, seed=1)
+    _, sampler_alone = build("iql", ds, seed=1)  # another seed's batches, to time the sampler alone
 
     def multi_block(n: int) -> None:
         metrics = None
@@ -805,6 +802,8 @@ def main(argv=None) -> int:
     p.add_argument("--table-only", action="store_true", help="print (and with --update-readme write) the section "
                    "of an existing --json; run nothing")
     args = p.parse_args(argv)
+    if args.profile_steps < 3:  # top_ops profiles 3 windows of profile_steps // 3 calls each
+        p.error(f"--profile-steps must be at least 3 (three profiled windows), got {args.profile_steps}")
     args.json = args.json or str(HERE / "results" / ("jax_iql_mkl_shim.json" if args.mkl_shim else "jax_iql.json"))
     if args.mkl_shim and not args.table_only and not os.environ.get("OFFLINE_RL_MKL_SHIM"):
         relaunch_with_mkl_shim(sys.argv[1:] if argv is None else list(argv))

@@ -11,7 +11,7 @@ tutorial's 0.7 and 0.9.
     python bench/bench_pen_sweep.py --minari-path DIR --out /tmp/ps --steps 500 --seeds 0-1 --json /tmp/ps.json
     python bench/bench_pen_sweep.py --collect-only --minari-path DIR --out DIR2   # the record of the runs done
 
-Writes bench/results/pen_sweep.json: every run's row (`pen.record_row`, with its q_mean at the end and the share
+Writes bench/results/pen_sweep.json: every run's row (`record_row`, with its q_mean at the end and the share
 of the actor's advantage weight on the best quarter of the episodes), per cell the final normalized score's mean
 +- std over seeds (ddof 0) with the per-seed values, and which cells beat which beyond the seed spread (mean - std
 of one above mean + std of the other).
@@ -48,8 +48,9 @@ def sweep_command(args, beta: float, expectile: float) -> list[str]:
 
 def collect(args) -> list[dict]:
     """The rows of every finished run of the grid in --out (cells or seeds not run yet are left out)."""
-    from offline_rl.course import pen
+    from offline_rl.best_episodes import weight_stats_of_run
     from offline_rl.data import OfflineDataset
+    from offline_rl.recorded_runs import record_row
 
     ds = OfflineDataset.from_minari(args.dataset, minari_path=args.minari_path)
     rows = []
@@ -61,8 +62,8 @@ def collect(args) -> list[dict]:
             s = json.loads(summary.read_text())
             if s["steps"] != args.steps:
                 continue
-            row = pen.record_row(seed_dir, "iql", "tutorial", {"beta": beta, "expectile": expectile})
-            row["top_weight_share"] = pen.weight_stats_of_run(seed_dir, ds)["top_weight_share"]
+            row = record_row(seed_dir, "iql", "tutorial", {"beta": beta, "expectile": expectile})
+            row["top_weight_share"] = weight_stats_of_run(seed_dir, ds)["top_weight_share"]
             rows.append(row)
     return rows
 

@@ -1,7 +1,7 @@
 """Choosing a pen policy without the environment: FQE and two proxies against the candidates' online scores.
 
 On each pen log (`dapg/pen/switch-v0` and `dapg/pen/mixed-v0`), seed 0, four methods are trained through
-`offline_rl.course.pen.train_run` (what `offline-rl train` runs): BC, %BC (top_fraction 0.25), IQL with the
+`offline_rl.recorded_runs.train_run` (what `offline-rl train` runs): BC, %BC (top_fraction 0.25), IQL with the
 tutorial preset (expectile 0.7, beta 3) and IQL with expectile 0.9, beta 10. Each is kept at 5k, 10k and 20k
 steps: the 5k run is trained, then a copy of its folder is resumed to 10k, and a copy of that to 20k
 (`offline_rl.runs.resume`, which ends with the parameters of one uninterrupted run), so the three checkpoints
@@ -74,9 +74,9 @@ def candidate_dir(runs: Path, dataset: str, method: str, steps: int) -> Path:
 
 def train_candidates(dataset: str, method: str, budgets: list[int], runs: Path, minari_path: str, seed: int,
                      final_episodes: int) -> dict[int, dict[str, Any]]:
-    """The method's run at every budget (ascending), each one's `pen.record_row`; trains what is missing."""
+    """The method's run at every budget (ascending), each one's `recorded_runs.record_row`; trains what is missing."""
     from offline_rl import runs as runs_api
-    from offline_rl.course import pen
+    from offline_rl.recorded_runs import record_row, train_run
     from offline_rl.utils import read_json, write_json
 
     algo, preset, overrides = METHODS[method]
@@ -87,9 +87,9 @@ def train_candidates(dataset: str, method: str, budgets: list[int], runs: Path, 
         done = summary.is_file() and read_json(summary).get("steps") == steps
         if not done:
             print(f"training {method} on {dataset} to {steps} steps into {out}", flush=True)
-        if previous is None:  # the first budget: a fresh run (pen.train_run reuses or resumes it when it can)
-            pen.train_run(algo, dataset, str(out), seed=seed, preset=preset, minari_path=minari_path, steps=steps,
-                          eval_every=0, final_episodes=final_episodes, overrides=overrides)
+        if previous is None:  # the first budget: a fresh run (recorded_runs.train_run reuses or resumes it when it can)
+            train_run(algo, dataset, str(out), seed=seed, preset=preset, minari_path=minari_path, steps=steps,
+                      eval_every=0, final_episodes=final_episodes, overrides=overrides)
         elif not done:
             resumable = (out / "checkpoint.pt").is_file() and (out / "run.json").is_file() and \
                 read_json(out / "run.json")["args"]["steps"] == steps
@@ -104,7 +104,7 @@ def train_candidates(dataset: str, method: str, budgets: list[int], runs: Path, 
             if not result.ok:
                 raise RuntimeError(f"{out} diverged: {result.diverged}")
             write_json(out / "wall.json", {"wall_seconds": time.perf_counter() - t0, "load_average": os.getloadavg()})
-        rows[steps] = pen.record_row(out, algo, preset, overrides)
+        rows[steps] = record_row(out, algo, preset, overrides)
         previous = out
     return rows
 

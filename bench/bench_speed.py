@@ -136,12 +136,11 @@ def run(args) -> dict:
     sys.path.insert(0, str(HERE))
     import torchrl_iql_baseline as trl
 
-    from offline_rl.algos.iql_continuous import make_agent, make_sampler
     from offline_rl.data import DatasetSpec, OfflineDataset
     from offline_rl.functional_step import StackedFunctionalStep
     from offline_rl.networks import polyak_update
-    from offline_rl.stacked import StackedAgents, StackedSampler
-    from offline_rl.updaters import compile_agent
+    from offline_rl.runs import build
+    from offline_rl.updaters import compile_agent, make_updater
     from offline_rl.utils import seed_everything, versions
 
     torch.set_num_threads(1)
@@ -166,18 +165,16 @@ def run(args) -> dict:
         updater.step()
 
     def agent_and_sampler(seed: int):
-        seed_everything(seed)
-        agent = make_agent(spec)
-        return agent, make_sampler(ds, agent, seed)
+        return build("iql", ds, seed)  # seed_everything(seed), the tutorial preset, its sampler
 
     steppers: dict[str, tuple] = {}  # name -> (step function returning metrics or None, seed-steps per call)
     eager, eager_sampler = agent_and_sampler(0)
     steppers["eager"] = (lambda: eager.train_step(eager_sampler.sample()), 1)
     if args.old_rev:
         old_mod = _load_old_iql(args.old_rev)
+        _, old_sampler = build("iql", ds, 0)  # seed 0's batches, as the eager agent's
         seed_everything(0)
-        old = old_mod.make_agent(spec)
-        old_sampler = make_sampler(ds, eager, 0)
+        old = old_mod.make_agent(spec)  # the old revision's own agent (its module, not this package's build)
         steppers["old"] = (lambda: old.train_step(old_sampler.sample()), 1)
     comp, comp_sampler = agent_and_sampler(0)
     compile_agent(comp)
@@ -199,15 +196,15 @@ def run(args) -> dict:
 
         update = torch.compile(update, dynamic=False)
         steppers["compiled_whole_step"] = (lambda: update(whole_sampler.sample()), 1)
-    for k in args.stack:
+    for k in args.stack:  # K seeds built one by one, stacked as `train --seeds` stacks them
         built = [agent_and_sampler(s) for s in range(k)]
-        st, ss = StackedAgents([a for a, _ in built]), StackedSampler([s for _, s in built])
+        st, ss = make_updater([a for a, _ in built], [s for _, s in built])
         steppers[f"stacked_{k}"] = ((lambda st=st, ss=ss: st.train_step(ss.sample())), k)
     for k in args.stack_compiled:  # issue 30: the same stacked tensors, one compiled pure function
         for per_seed_grad in (False, True) if k in args.per_seed_grad else (False,):
             name = f"stacked_compiled_{'pergrad_' if per_seed_grad else ''}{k}"
             built = [agent_and_sampler(s) for s in range(k)]
-            st, ss = StackedAgents([a for a, _ in built]), StackedSampler([s for _, s in built])
+            st, ss = make_updater([a for a, _ in built], [s for _, s in built])
             st.train_step = StackedFunctionalStep(st, per_seed_grad=per_seed_grad)
             t0 = time.perf_counter()
             st.train_step(ss.sample())
@@ -318,17 +315,13 @@ def compile_check(spec, ds, steps: int) -> dict:
     order (the same mathematics, sums in another order)."""
     import torch
 
-    from offline_rl.algos.iql_continuous import make_agent, make_sampler
     from offline_rl.data import Batch
+    from offline_rl.runs import build
     from offline_rl.updaters import compile_agent
-    from offline_rl.utils import seed_everything
 
-    agents = []
-    for _ in range(3):
-        seed_everything(0)
-        agents.append(make_agent(spec))
+    built = [build("iql", ds, 0) for _ in range(3)]  # three agents of the same weights, each with seed 0's batches
+    agents, samplers = [agent for agent, _ in built], [sampler for _, sampler in built]
     compile_agent(agents[1])
-    samplers = [make_sampler(ds, a, 0) for a in agents]
     perm = torch.randperm(agents[0].config.batch_size, generator=torch.Generator().manual_seed(1))
     fields = ("observations", "actions", "rewards", "next_observations", "terminations")
 
@@ -577,6 +570,8 @@ def main(argv=None) -> int:
     p.add_argument("--table-only", action="store_true", help="print (and with --update-readme write) the table "
                    "of an existing --json; run nothing")
     args = p.parse_args(argv)
+    if any(k < 2 for k in args.stack + args.stack_compiled):  # one seed is the eager variant, not a stack
+        p.error(f"--stack and --stack-compiled take K >= 2 seeds, got {args.stack + args.stack_compiled}")
     from offline_rl.utils import read_json, write_record
 
     if args.table_only:

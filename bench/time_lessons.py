@@ -52,6 +52,8 @@ FULL_RECORDS: dict[str, tuple[str, str | None]] = {
     "5": ("lesson5_full_time.txt", None),
     "6": ("lesson6_full_time.txt", None),
     "7": ("lesson7_full_time.txt", None),
+    "ex1": ("ex1_full_time.txt", None),
+    "ex2": ("ex2_full_time.txt", None),
 }
 # Words of a record's header that say the machine was busy with another job (checked first), or that it was idle.
 LOADED_WORDS = ("not idle", "ran beside", "beside it", "shared the")

@@ -47,8 +47,11 @@ What your functions receive (B = batch size, A = 2 actions for CartPole):
                                              0.0 otherwise, also at the 500-step time limit (s' had a future)
 Everything else (data, network, target network, training loop, evaluation, the figure and the numbers) is
 provided: offline_rl/course/exercise_runs/ex1.py, the experiment that the last lines of this file hand your
-q_loss to. It also trains behavioral cloning on the same data and budget, the control every "beats" needs:
-before you look at the figure, say which of the three you expect to balance longest, and why.
+q_loss to. It also trains behavioral cloning, and filtered BC (%BC: BC on the best quarter of the episodes by
+return, ties kept), on the same data, seeds and budget: the controls every "beats" needs. Its claims (the
+conservative run beats the naive one, BC and %BC) get three verdicts: holds, fails, or not resolved with the smallest
+gap the seeds could have detected. Before you look at the figure, say which of the four you expect to balance
+longest, and why.
 Run:   offline-rl exercise 1 [--quick]     (or python exercises/ex1_naive_vs_conservative.py)
 Check: offline-rl check 1
 """

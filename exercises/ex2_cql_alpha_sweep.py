@@ -29,14 +29,17 @@ You write two functions (marked YOUR CODE HERE in exercises/ex2_cql_alpha_sweep.
       neither end and both gaps exceed their spreads.
 Provided (offline_rl/course/exercise_runs/ex2.py, the experiment the last lines of this file hand your two
 functions to): the design (ALPHAS, SEEDS, DATA, CQL, the FULL and QUICK budgets), `sweep`, which runs your
-train_and_evaluate for every (seed, alpha) in worker processes (one per core), `bc_returns`, the control
+train_and_evaluate for every (seed, alpha) in worker processes (one per core), `bc_returns`, the controls
 (behavioral cloning on the same data and budget: where the best alpha does not beat it, conservatism only
-bought imitation), and `main`, which prints the table, saves the figure and the numbers
-(results/exercise_02/sweep.json). The Q panel has a log axis and the ceiling 1/(1 - gamma) = 100: where is Q
+bought imitation; and filtered BC, %BC, the same BC on the best quarter of the episodes by return), and `main`,
+which prints the table, the claims that the best alpha and the offline choice beat BC and %BC (three verdicts:
+holds, fails, or not resolved with the smallest gap the seeds could have detected), saves the figure and the
+numbers (results/exercise_02/sweep.json). The Q panel has a log axis and the ceiling 1/(1 - gamma) = 100: where is Q
 above what CartPole can pay, and what does the policy return there? Is the curve a U beyond the seed spread?
 Say what you expect before the full run.
 Run:   offline-rl exercise 2 [--quick]   (or python exercises/ex2_cql_alpha_sweep.py; the full sweep: 35 runs +
-                                          5 of BC, ~11 CPU-minutes: ~6 min on 2 free cores)
+                                          5 each of BC and %BC, about 13 CPU-minutes: 19 min of wall time on 2
+                                          cores shared with other jobs, bench/results/ex2_full_time.txt)
 Check: offline-rl check 2     (it reads the sweep.json of your full run and compares it with the
                                solution's record, bench/results/ex2_sweep.json)
 """

@@ -59,9 +59,8 @@
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from offline_rl import plotting
+from offline_rl import plotting, runs
 from offline_rl.algos import decision_transformer as dt
 from offline_rl.course import LessonReport, cartpole, claims, lesson_args, show_source
 from offline_rl.data import DatasetSpec
@@ -141,7 +140,8 @@ report.figure(plotting.save(fig, args.out / "data_returns.png"),
 # %% [markdown]
 # ## Training: supervised learning on windows, and a held-out part of the data
 #
-# One seed = one dataset, one model, one sampler. `train` is the toolbox's shared loop; the agent's
+# One seed = one dataset, one model, one sampler, built by `runs.build` as `offline-rl train dt` builds them
+# (seeded, then the model, then its window sampler). `train` is the toolbox's shared loop; the agent's
 # `train_step` is one AdamW step (weight decay 1e-4, linear warm-up, gradient norm clipped at 0.25) on the
 # masked cross-entropy above. A fifth of each seed's episodes is held out (`OfflineDataset.split_episodes`:
 # whole episodes, drawn with the seed) and never trained on; at every log window the loop measures the same
@@ -153,14 +153,12 @@ report.figure(plotting.save(fig, args.out / "data_returns.png"),
 show_source(KeepLowestHeldout)
 agents, kept, logs, budget, heldout, best = {}, {}, {}, {}, {}, {}
 for seed in SEEDS:
-    torch.manual_seed(seed)
     train_part, heldout[seed] = datasets[seed].split_episodes(HOLDOUT, seed=seed)
     spec = DatasetSpec.from_dataset(train_part)
     best[seed] = float(train_part.episode_returns().max())  # the best episode the model trained on
-    agent = dt.make_agent(spec, args.torch_device, preset=PRESET, dataset=train_part, lr=LR)
+    agent, sampler = runs.build("dt", train_part, seed, PRESET, {"lr": LR}, device=args.torch_device)
     keeper = KeepLowestHeldout(heldout[seed])
-    res = train(agent, dt.make_sampler(train_part, agent, seed=seed), STEPS, seed=seed, log_every=LOG_EVERY,
-                progress=False, window_metrics=keeper)
+    res = train(agent, sampler, STEPS, seed=seed, log_every=LOG_EVERY, progress=False, window_metrics=keeper)
     kept[seed] = dt.make_agent(spec, args.torch_device, preset=PRESET, dataset=train_part, lr=LR)
     keeper.restore(kept[seed])  # the weights at the lowest held-out loss
     agents[seed], logs[seed], budget[seed] = agent, res["log"], keeper.best_step

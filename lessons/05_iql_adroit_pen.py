@@ -51,21 +51,23 @@
 # needs 3 seeds of each method. So the full lesson trains seed 0
 # of BC and IQL here at a *shortened* protocol, 10,000 iterations and no evaluation during training (the
 # bench's sweep protocol; `--steps 50000 --seeds 0 1 2` trains the whole table here at the tutorial's
-# protocol instead), sets them beside the bench record of the same runs (`--from FILE`, default
-# bench/results/pen_mixed.json when it was made on the same data; `--from none` reads nothing), and reads the
-# three-dataset table (bench/results/pen_datasets.json) and the beta/tau sweep (bench/results/pen_sweep.json),
-# saying which numbers it read.
+# protocol instead), and reads one pen record, bench/results/pen_datasets.json (`--datasets-from FILE`; `none`
+# reads nothing): the three-dataset table, the seeds and budgets not trained here, and the record's runs of the
+# same commands, which it sets its own beside (read only when the record was made on this run's data). The
+# beta/tau sweep comes from bench/results/pen_sweep.json. The lesson says which numbers it read.
 
 # %%
 import sys
 
+from offline_rl import best_episodes, recorded_runs, runs
 from offline_rl.algos.bc import BehavioralCloning
-from offline_rl.algos.iql_continuous import IQLContinuousAgent, make_agent, make_sampler
+from offline_rl.algos.iql_continuous import IQLContinuousAgent, make_sampler
 from offline_rl.algos.iql_losses import advantage_weights, expectile_loss
 from offline_rl.course import LessonReport, lesson_args, lesson_options, pen, pen_lesson, show_source
-from offline_rl.data import DatasetSpec, EpochSampler
+from offline_rl.data import DatasetSpec
 from offline_rl.networks import TanhNormalActor
 from offline_rl.parallel import run_parallel
+from offline_rl.pen_protocol import MIXED_ID
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 DATASET = None  # a Minari dataset id (None: the order in the introduction); `--dataset ID` sets it too
@@ -99,7 +101,7 @@ if chosen is None:
 ds, dataset_id, minari_path, source = chosen
 NOISE = dataset_id.startswith("tiny/")
 spec = DatasetSpec.from_dataset(ds)
-facts = pen.dataset_facts(ds)
+facts = best_episodes.dataset_facts(ds)
 env = ds.recover_environment()
 pen_lesson.print_data(dataset_id, source, facts, env)  # its size, its environment, its episodes' returns
 
@@ -111,14 +113,18 @@ env.close()
 # ## 2. The replay buffer
 # The dataset is a table of float32 tensors (the tutorial's `DoubleToFloat`). Batches of 256 are drawn
 # *without replacement*: a stream of random permutations, so every transition is used once per epoch.
+# `runs.build` makes the agent and this sampler as `offline-rl train iql` does: seeded, the agent, then the
+# algorithm's `make_sampler`.
 
 # %%
 show_source(make_sampler)
-sampler = EpochSampler(ds, 256 if len(ds) >= 256 else 32, seed=args.seed)
+iql_over = pen_lesson.iql_overrides(opts.preset, PROTOCOL)  # corl: its schedule spans the run's steps
+small = {} if len(ds) >= 256 else {"batch_size": 32}  # tiny data (the tests'): batches that fit in one epoch
+agent, sampler = runs.build("iql", ds, args.seed, opts.preset, {**iql_over, **small}, device=args.torch_device)
 print({k: tuple(getattr(sampler.sample(), k).shape) for k in ("observations", "actions", "rewards")})
 
 # %% tags=["harness"]
-sampler = pen_lesson.report_sampler(report, ds, sampler.batch_size, args.seed)
+sampler = pen_lesson.report_sampler(report, ds, sampler)
 
 # %% [markdown]
 # ## 3. The losses, as the code runs them
@@ -142,15 +148,13 @@ sampler = pen_lesson.report_sampler(report, ds, sampler.batch_size, args.seed)
 # %%
 show_source(IQLContinuousAgent.losses, expectile_loss, advantage_weights, TanhNormalActor.log_prob,
             BehavioralCloning.losses)
-iql_over = pen_lesson.iql_overrides(opts.preset, PROTOCOL)  # corl: its schedule spans the run's steps
-agent = make_agent(spec, device=args.torch_device, preset=opts.preset, **iql_over)
 print(agent.config)
 pen_lesson.print_losses(agent.losses(sampler.sample()))
 
 # %% [markdown]
 # ## 4. BC and IQL, trained side by side
 # Each run is exactly `offline-rl train ALGO --dataset D --preset P --steps N --eval-every 1000
-# --eval-episodes 20 --final-episodes 100 --seed S` (`offline_rl.course.pen.train_run` calls
+# --eval-episodes 20 --final-episodes 100 --seed S` (`offline_rl.recorded_runs.train_run` calls
 # `offline_rl.runs.train_run`, as the command does; the full lesson: N = 10,000 and `--eval-every 0`; the
 # tutorial's protocol with `--steps 50000`), the
 # runs spread over the cores with `offline_rl.parallel.run_parallel`, one torch thread each. The shared loop
@@ -160,7 +164,7 @@ pen_lesson.print_losses(agent.losses(sampler.sample()))
 # %%
 common = dict(dataset=dataset_id, minari_path=minari_path, device=args.device, reuse=not opts.fresh, **PROTOCOL)
 jobs = pen_lesson.train_jobs(SEEDS, args.out / "runs", common, opts.preset, iql_over, opts.with_dt, DT_PROTOCOL)
-rows_here = run_parallel(pen.train_run, jobs, workers=1 if args.quick else opts.workers, desc="pen runs")
+rows_here = run_parallel(recorded_runs.train_run, jobs, workers=1 if args.quick else opts.workers, desc="pen runs")
 iql_dir, iql_summary, bc_summaries = pen_lesson.report_runs(report, rows_here)
 
 # %% [markdown]
@@ -185,19 +189,28 @@ q_end = pen_lesson.report_curves(report, iql_summary["curves"], refs, PROTOCOL, 
 # %% [markdown]
 # ## 5. Three datasets, one question
 # One seed says little here: the pen either reaches its goal orientation (about +50 a step) or drops, so
-# the 100 final episodes of one policy spread over thousands, and the policies of two seeds differ. First,
-# this lesson's own runs beside the bench record of the same commands (`bench/results/pen_mixed.json`, made
-# by `python bench/bench_iql_pen.py --mixed`, read only when it was made on this run's data). The same command
-# with the same versions on the same kind of CPU gives the same numbers; where they differ the run prints what
-# differs. The course's rerun of 2026-12-25 trained the same critic (q_mean 801.3 in both) and evaluated it to
-# other returns (IQL seed 0: 43.0 against the record's 33.2), under MuJoCo 4.2.0 instead of 4.0.1 and on an
-# AVX-512 CPU instead of an AVX2 one: the pen's contacts turn a difference in the last bits into other
-# episodes, so across machines a seed's score moves by about one seed spread.
+# the 100 final episodes of one policy spread over thousands, and the policies of two seeds differ. First, the
+# table over seeds on mixed-v0, read from the one pen record (`bench/results/pen_datasets.json`, made by
+# `python bench/bench_pen_datasets.py`, whose `--extend` added the runs below that are not at its own budgets):
+# BC, %BC and IQL at the tutorial's 50,000 iterations, and the Decision Transformer at both of its budgets, 700
+# steps (the budget its held-out loss chose) and 3000. Then this lesson's own runs beside the record's runs of the
+# same commands (its seed 0 of BC and IQL at 10,000 iterations, added to the record with `--extend`), each with
+# the command and versions that made the record's run.
+#
+# The same command with the same versions on the same kind of CPU gives the same numbers, and the record shows it:
+# its BC and IQL seed 0 at 10,000 iterations were trained on the machine kind of the recorded full run (an AMD
+# EPYC with AVX-512, MuJoCo 4.2.0), and that run of 2026-12-25 reproduced both to the last digit (IQL 43.0, BC
+# 18.9; `reproduces_record_*: true`). Across CPU kinds that need not hold: AVX2 and AVX-512 kernels round
+# differently, and the pen's contacts turn a difference in the last bits into other episodes. An earlier
+# record of these commands (made under an older build of the package, on another machine, under MuJoCo 4.0.1;
+# retired, so that one mixed-v0 record remains) had IQL 41.1 and BC 10.6: between builds and machines a seed's
+# score moved by about one seed spread, and the run prints which versions differ.
 
 # %%
-record, record_path = pen_lesson.read_bench_record(report, opts.record, args.quick, NOISE, dataset_id, facts)
-table, TABLE_PROTOCOL = pen_lesson.score_table(report, rows_here, record, record_path, PROTOCOL, DT_PROTOCOL,
-                                               opts.preset, iql_over)
+datasets_record = pen_lesson.read_datasets_record(report, opts.datasets_record, args.quick or NOISE)
+record = pen_lesson.read_bench_record(report, datasets_record, dataset_id, facts)  # its runs on this run's data
+table, TABLE_PROTOCOL = pen_lesson.score_table(report, rows_here, record, (datasets_record or {}).get("file"),
+                                               PROTOCOL, DT_PROTOCOL, opts.preset, iql_over)
 pen_lesson.compare_with_record(report, rows_here, record)  # the runs here beside the record's same runs
 lo = pen_lesson.data_levels(facts)
 
@@ -224,18 +237,25 @@ pen_lesson.warn_quick(args.quick, QUICK_NOTE)
 # `python bench/bench_pen_datasets.py --minari-path DIR` (bench/results/pen_datasets.json; the lesson reads it).
 
 # %%
-datasets_record = pen_lesson.read_datasets_record(report, opts.datasets_record, args.quick or NOISE)
+pen_lesson.print_datasets_table(datasets_record)
 
 # %% [markdown]
 # What the course's record says (the claims below print the numbers, from whatever record this run read):
 # on the **expert** data IQL and the DT are within a few points of BC, but the spreads (up to 19 points) are too
 # wide to say that no method beats BC by 10 points: not resolved; %BC, left with 6 of the 25 episodes, falls far
-# below; the DT beats %BC, so "the DT does not beat %BC" fails there. On **mixed-v0** the two filters, %BC and
-# the DT asked for the best return, lead, and %BC beats BC by a wide margin; IQL recovers part of that gap over
-# BC and stays below %BC (that it does not beat %BC by 10 points holds). Whether the DT leads %BC by 10 points
-# there is not resolved. On **switch-v0** the prediction that IQL beats %BC is not resolved: IQL's mean is 4-5
-# points above BC's and %BC's, inside a spread of 18 points; nor is whether the DT leads %BC by 10, and the only
-# difference beyond the spread is the DT above BC. Why the DT does well there is not measured here.
+# below; the DT beats %BC, so "the DT does not beat %BC" fails there. On **mixed-v0** %BC beats BC by a wide
+# margin; IQL recovers part of that gap over BC and stays below %BC (that it does not beat %BC by 10 points
+# holds). The DT's comparators there are named in `pen_lesson.PREDICTIONS`: %BC, the other filter, and IQL, the
+# value-based method (the DT-against-IQL claim was added with the 3000-step runs, after the 700-step numbers
+# were recorded). The DT beats IQL beyond the spread at both budgets (63.9 ± 6.8 after 700 steps, 82.4 ± 8.3
+# after 3000, against 41.7 ± 5.5). Against %BC (58.8 ± 11.0) the budget decides: after 700 steps whether the DT
+# leads by 10 points is not resolved (the test could detect only a gap above 17.8), after 3000 it is above %BC
+# beyond the spread, so "the DT does not beat %BC by 10 points" fails there. The budget its held-out loss chose
+# (700 steps, the median over the three sets) is not the one that scores best on mixed-v0: a lower held-out
+# action loss is not a higher return. On **switch-v0** the prediction that IQL beats %BC is not resolved:
+# IQL's mean is 4-5 points above BC's and %BC's, inside a spread of 18 points; nor is whether the DT leads %BC
+# by 10, and the only difference beyond the spread is the DT above BC. Why the DT does well there is not
+# measured here.
 
 # %% tags=["harness"]
 pen_lesson.report_datasets(report, datasets_record)
@@ -262,8 +282,8 @@ if datasets_record:
 # spread of A, so beta 1 still grades some weights): the printed clipped fractions say by how much.
 
 # %%
-iql_agent, _ = pen.load_agent(iql_dir)
-aw = pen.advantage_weights_on_data(iql_agent, ds)
+iql_agent, _ = recorded_runs.load_agent(iql_dir)
+aw = best_episodes.advantage_weights_on_data(iql_agent, ds)
 wts = pen_lesson.weights_on_data(report, ds, aw, iql_agent.config, q_end)  # best quarter vs the rest, every beta
 weights_png = pen_lesson.plot_weights(args.out / "advantage_weights.png", ds, wts)
 report.figure(weights_png, "the orange (best-quarter) weights sitting right of the blue ones in the middle panel, "
@@ -294,7 +314,7 @@ pen_lesson.report_weights(report, wts, args.quick, NOISE)
 # %%
 grid, sweep_rec = pen_lesson.read_sweep(report, opts.sweep_record, args.quick or NOISE)
 if grid:
-    mixed_levels = (datasets_record or {}).get("summary", {}).get(pen.MIXED_ID)
+    mixed_levels = (datasets_record or {}).get("summary", {}).get(MIXED_ID)
     report.figure(pen_lesson.plot_sweep(args.out / "beta_tau_sweep.png", grid, sweep_rec, mixed_levels, lo, wts.split),
                   "whether any (beta, tau) point's seeds sit apart from the others' on the left (the dashed BC and "
                   "dash-dotted %BC lines at the same budget), and on the right whether more weight on the best "
@@ -337,12 +357,13 @@ except (RuntimeError, ValueError) as e:  # no OpenGL (or no MP4 writer) here: sa
 
 # %% [markdown]
 # ## Take-away: which method when, and back to lesson 3
-# From the three-dataset record (3 seeds; "ties" = inside the seed spread):
+# From the three-dataset record, as the recorded full run of 2026-12-25 read it
+# (bench/results/lesson5_full_summary.json; 3 seeds; "ties" = inside the seed spread):
 #
 # | the data's quality | what to use | what the record shows |
 # |---|---|---|
 # | expert throughout | BC | BC, IQL, DT tie; %BC drops 3/4 of good data |
-# | varies *between* episodes | filter: %BC, or the DT at the best return | they tie, far above BC; IQL between |
+# | varies *between* episodes | filter: %BC or the DT | far above BC, IQL between; DT > IQL (both budgets), %BC (3000) |
 # | varies *within* episodes | no winner resolved | all within the spread, but the DT above BC |
 #
 # So the course's answer to "when does offline RL beat imitation?" on these pen sets is: not where the

@@ -58,8 +58,8 @@ import numpy as np
 
 from offline_rl.course import LessonReport, claims, lesson_args, lesson_options, record_path, show_source
 from offline_rl.course import which_method as wm
-from offline_rl.course.pen import SCORE_EFFECT  # the gap in normalized score a pen claim counts
 from offline_rl.parallel import run_parallel
+from offline_rl.pen_protocol import SCORE_EFFECT  # the gap in normalized score a pen claim counts
 
 QUICK = False  # True: a small budget (seconds to a minute), for a first look; `--quick` sets it too
 PEN_FROM = "auto"  # the pen record: "auto" (bench/results/pen_datasets.json, not read under --quick), a file, "none"

@@ -42,6 +42,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from offline_rl.data import write_minari
+from offline_rl.pen_protocol import EXPERT_250_ID, EXPERT_ID, MIXED_ID, SWITCH_ID  # the sets' ids, declared there
 
 ENV_ID = "AdroitHandPen-v1"
 EPISODE_STEPS = 100  # D4RL's pen episodes (gym.make gives gymnasium-robotics' 200)
@@ -60,10 +61,6 @@ SEGMENT_STEPS = (5, 20)  # switch-v0: the length of each controller's segment, u
 SECONDS_PER_STEP = 1.0e-3  # about what one env step + two MLP calls took on a 2-core EPYC (for the ETA line)
 RESET_SEED_STRIDE = 10_000_000  # `seed` s shifts every reset seed by s * this (seed 0: the shared copies' seeds)
 
-MIXED_ID = "dapg/pen/mixed-v0"
-EXPERT_ID = "dapg/pen/expert-25ep-v0"
-EXPERT_250_ID = "dapg/pen/expert-250ep-v0"
-SWITCH_ID = "dapg/pen/switch-v0"
 LOCAL_NOTE = ("A local stand-in set built by offline-rl (`offline-rl dataset build-pen`) from the public DAPG "
               "pen expert's weights; not a public Minari dataset.")
 

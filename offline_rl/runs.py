@@ -223,11 +223,17 @@ def agent_options(config: RunConfig, recorded_config: dict[str, Any] | None = No
     return config.preset, {"batch_size": config.batch, **config.overrides} if config.batch else dict(config.overrides)
 
 
-def build(algo: str, dataset: Any, seed: int, preset: str | None = None, overrides: dict[str, Any] | None = None,
+def build(algo: Any, dataset: Any, seed: int, preset: str | None = None, overrides: dict[str, Any] | None = None,
           *, device: str | None = None, minari_path: str | None = None, clip_actions: bool = False) -> tuple[Any, Any]:
     """One seed's agent and the sampler of its batches, built as `offline-rl train` builds them:
     `seed_everything(seed)`, the algorithm's `make_agent(spec, preset=preset, dataset=dataset, **overrides)`, then
     its sampler (`algos.sampler_for`, seeded by `seed`).
+
+    `algo`: a name in `algos.ALGOS`, or an algorithm of the caller's own: any object with the protocol's
+    `make_agent(spec, device, preset, dataset, **overrides)` and, optionally, `make_sampler(dataset, agent, seed)`
+    (`offline_rl.algos`; without it, an EpochSampler of the agent's batch size), e.g. exercise 1's agent with the
+    learner's loss (`course.cartpole.LossFnAlgo`) or exercise 3's DT with the learner's parts. One build path,
+    so a custom agent is seeded and sampled exactly as the package's are.
 
     `dataset`: an in-memory `OfflineDataset` (moved to `device` when given; the agent goes where the data is) or a
     Minari id (read from `minari_path` onto `device`, default cuda when available; `clip_actions` clips its
@@ -239,10 +245,13 @@ def build(algo: str, dataset: Any, seed: int, preset: str | None = None, overrid
     from offline_rl import algos
     from offline_rl.data import DatasetSpec, OfflineDataset
 
-    try:
-        module = algos.get_algo(algo)
-    except ValueError as e:
-        raise RunSetupError(str(e)) from None
+    if isinstance(algo, str):
+        try:
+            module = algos.get_algo(algo)
+        except ValueError as e:
+            raise RunSetupError(str(e)) from None
+    else:
+        module = algo
     if isinstance(dataset, str):
         dataset = OfflineDataset.from_minari(dataset, minari_path=minari_path, device=get_device(device),
                                              clip_actions=clip_actions)

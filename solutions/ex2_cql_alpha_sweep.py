@@ -1,12 +1,15 @@
 """Exercise 2 — the cql_alpha sweep and its U-shape (reference solution).
 
 The task is in exercises/ex2_cql_alpha_sweep.py; the experiment these functions are handed to is
-offline_rl/course/exercise_runs/ex2.py. The recorded result of the full run (`offline-rl solution 2`, 7 alphas x
-5 seeds, 2026-12-18), in bench/results/ex2_sweep.json: mean return 190.5, 279.4, 228.6, 312.5, 62.0, 44.9, 42.3 at
-alphas 0, 0.3, 1, 3, 10, 30, 100 (behaviour 44.6, BC 42.6 +- 3.9), peak q_max 3797 at alpha 0 falling to 42 at 100.
-The best alpha, 3, beats BC; the right end is below it beyond the spread (270 +- 83), the left end is not
-(122 +- 129: in seed 0, alpha 0 returned 391, more than alpha 3's 346), so "a U beyond the seed spread" does not
-hold on this design.
+offline_rl/course/exercise_runs/ex2.py. The recorded result of the full run (`offline-rl solution 2`, 7 alphas x 5
+seeds, 3000 steps, 2026-12-25), in bench/results/ex2_sweep.json (figure bench/results/ex2_sweep.png): mean return 190.5,
+279.4, 228.6, 312.5, 62.0, 44.9, 42.3 at alphas 0, 0.3, 1, 3, 10, 30, 100 (behaviour 44.6 ± 1.2, BC 42.6 ± 3.9, %BC
+51.8 ± 6.2: it clones 25-27 of each seed's 100 episodes, of mean return 61-68), peak q_max 3797 at alpha 0 falling to 42
+at 100. The best alpha, 3, beats BC and %BC in every seed, by 171-404 (both claims hold, with the 25-point effect); the
+offline choice, the smallest alpha whose mean peak q_max stays within 100, is the same alpha 3 (33.7 below each seed's
+own best alpha on average), so it beats both as well. The right end is below the best alpha beyond the spread
+(270.2 ± 83.2), the left end is not (121.9 ± 129.2: in seed 0, alpha 0 returned 391, more than alpha 3's 346), so the
+sweep shows no U beyond the seed spread on this design (`is_u` false).
 Run:   offline-rl solution 2 [--quick]
 """
 

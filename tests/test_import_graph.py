@@ -25,9 +25,18 @@ OPTIONAL_EXTRAS = {
 # is imported inside the functions that use it, so the help answers before torch has loaded. The subprocess test
 # below checks that the help does import each of them (so none is here without a reason).
 HELP_PATH = {"offline_rl.cli", "offline_rl.runs", "offline_rl.sweep", "offline_rl.utils"}
-# The core library: the package's own modules, the algorithms and off-policy evaluation (offline_rl/course/ is
-# the course harness, outside this rule; ope/fqe.py and ope/stacked_fqe.py are not yet held to it).
-NOT_CHECKED_FOR_INNER_IMPORTS = {"offline_rl.ope.fqe", "offline_rl.ope.stacked_fqe"}
+# The course harness (offline_rl/course/) is held to the same rule, with its own reasons: the book's and the
+# notebooks' extras (pip install -e ".[book]"), the video extra, and two laziness rules that keep processes light.
+COURSE_OPTIONAL_EXTRAS = {"jupytext", "markdown_it", "mdit_py_plugins", "latex2mathml", "pygments", "nbformat",
+                          "offline_rl.video"}  # imageio / ffmpeg: `pip install -e ".[video]"`
+COURSE_LAZY = {
+    # run_parallel's fresh worker processes import the job modules (cartpole, which_method, recap, compounding)
+    # and never plot: matplotlib would add 0.35-0.5 s to each worker (lesson 6 starts 54).
+    "offline_rl.plotting",
+    # course/__init__ is on `offline-rl --help`'s path: the claim statistics import NumPy, which the help does not
+    # need.
+    "offline_rl.course.claims",
+}
 
 
 def module_name(path: Path) -> str:
@@ -183,14 +192,37 @@ def test_the_training_loop_imports_no_speed_layer():
         assert not reached, f"{loop} imports the speed layer: {sorted(reached)} (the loop takes a ready updater)"
 
 
+def _allowed(target: str, allowed: set[str]) -> bool:
+    return any(target == x or target.startswith(x + ".") for x in allowed)
+
+
 def test_the_core_library_imports_at_the_top():
-    core = [n for n in MODULES if not n.startswith("offline_rl.course") and n not in NOT_CHECKED_FOR_INNER_IMPORTS]
+    core = [n for n in MODULES if not n.startswith("offline_rl.course")]
     inner = [f"{MODULES[n].relative_to(PACKAGE.parent)}:{line}: {target}" for n in core
              for target, in_function, line in imports_of(n)
-             if in_function and n not in HELP_PATH and not any(target == x or target.startswith(x + ".")
-                                                                for x in OPTIONAL_EXTRAS)]
+             if in_function and n not in HELP_PATH and not _allowed(target, OPTIONAL_EXTRAS)]
     assert not inner, ("imports inside functions (move them to the top of the file, or say why in "
                        "tests/test_import_graph.py): " + "; ".join(inner))
+
+
+def test_the_course_harness_imports_at_the_top():
+    """offline_rl/course/: imports inside functions only for an optional extra or a reason in COURSE_LAZY."""
+    course = [n for n in MODULES if n.startswith("offline_rl.course")]
+    allowed = OPTIONAL_EXTRAS | COURSE_OPTIONAL_EXTRAS | COURSE_LAZY
+    inner = [f"{MODULES[n].relative_to(PACKAGE.parent)}:{line}: {target}" for n in course
+             for target, in_function, line in imports_of(n) if in_function and not _allowed(target, allowed)]
+    assert course, "the check found no course module"
+    assert not inner, ("imports inside functions of the course (move them to the top of the file, or say why in "
+                       "tests/test_import_graph.py): " + "; ".join(inner))
+
+
+def test_the_lazy_plotting_keeps_the_job_modules_free_of_matplotlib():
+    """COURSE_LAZY's reason, checked: importing a module whose functions run as worker jobs loads no matplotlib."""
+    code = ("import sys; import offline_rl.course.cartpole, offline_rl.course.which_method, "
+            "offline_rl.course.recap, offline_rl.course.compounding; print('matplotlib' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["train", "iql", "--help"]])

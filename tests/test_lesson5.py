@@ -1,5 +1,6 @@
 """Lesson 5 (the Adroit pen): it picks mixed-v0 when a local folder holds it and falls back as before, and
-its helpers (offline_rl.course.pen) measure what they say. Tiny data is generated here: nothing needs ../shared."""
+its helpers (offline_rl.course.pen, offline_rl.recorded_runs, offline_rl.best_episodes) measure what they say.
+Tiny data is generated here: nothing needs ../shared."""
 
 from __future__ import annotations
 
@@ -14,8 +15,10 @@ import numpy as np
 import pytest
 import torch
 
+from offline_rl import best_episodes, recorded_runs
 from offline_rl.course import pen
 from offline_rl.data import OfflineDataset
+from offline_rl.pen_protocol import DT_STEPS, EXPERT_ID, HUMAN_ID, MIXED_ID, SWEEP_BETAS, SWEEP_EXPECTILES, SWITCH_ID
 from offline_rl.utils import portable_paths
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,44 +41,58 @@ def _tiny(folder: Path, dataset_id: str, episodes: int = 8, steps: int = 20, see
 def tiny_minari(tmp_path_factory):
     """A Minari folder holding a tiny `dapg/pen/mixed-v0` (8 noise episodes of 20 steps): the id, not the data."""
     folder = tmp_path_factory.mktemp("minari")
-    _tiny(folder, pen.MIXED_ID)
+    _tiny(folder, MIXED_ID)
     return folder
 
 
 # ---------------------------------------------------------------------- the lesson end to end
-def _fake_record(path: Path, ds: OfflineDataset, protocol: dict, sweep_steps: int) -> None:
-    """A record in bench/results/pen_mixed.json's format: 3 seeds of IQL and BC at `protocol`, and a sweep at
-    `sweep_steps` (with BC) whose runs at one tau share their critic (q_mean_final), as real ones do."""
-    def row(algo, seed, score, steps, overrides=None, share=None, q_end=None):
-        return {"algo": algo, "preset": "tutorial", "overrides": overrides or {}, "seed": seed,
-                "final_normalized_score": score, "final_return_mean": 96.262799 + score * 29.8,
+def _fake_runs(protocol: dict, sweep_steps: int, dt_steps: tuple[int, ...]) -> list[dict]:
+    """The runs on mixed-v0 of a record in bench/results/pen_datasets.json's format: 3 seeds of IQL, BC and %BC at
+    `protocol`, of the DT at each of `dt_steps`, and a sweep at `sweep_steps` (with BC) whose runs at one tau share
+    their critic (q_mean_final), as real ones do."""
+    def row(method, algo, seed, score, steps, overrides=None, share=None, q_end=None):
+        return {"dataset": MIXED_ID, "method": method, "algo": algo, "preset": "tutorial", "overrides": overrides or {},
+                "seed": seed, "final_normalized_score": score, "final_return_mean": 96.262799 + score * 29.8,
                 "best_eval_normalized": None, "train_seconds": 1.0, "steps": steps, "top_weight_share": share,
                 "q_mean_final": q_end}
 
-    rows = [row("iql", s, 50.0 + s, protocol["steps"]) for s in (0, 1, 2)]
-    rows += [row("bc", s, 10.0 + s, protocol["steps"]) for s in (0, 1, 2)]
-    rows.append(row("bc", 0, 5.0, sweep_steps))
-    for tau in pen.SWEEP_EXPECTILES:
-        for i, beta in enumerate(pen.SWEEP_BETAS):
-            rows.append(row("iql", 0, 20.0 + 5 * i, sweep_steps, {"beta": beta, "expectile": tau}, 0.3 + 0.1 * i,
-                            q_end=100.0 * tau))
-    pen.write_record(path, pen.MIXED_ID, protocol, rows, "a test record", dataset_facts=pen.dataset_facts(ds),
-                     sweep_protocol={"steps": sweep_steps, "eval_every": 0, "eval_episodes": 2, "final_episodes": 4})
+    rows = [row("IQL", "iql", s, 50.0 + s, protocol["steps"]) for s in (0, 1, 2)]
+    rows += [row("BC", "bc", s, 10.0 + s, protocol["steps"]) for s in (0, 1, 2)]
+    rows += [row("%BC", "bc", s, 60.0 + s, protocol["steps"], {"top_fraction": 0.25}) for s in (0, 1, 2)]
+    rows += [row("DT", "dt", s, 40.0 + 30 * i + 5 * s, n) for i, n in enumerate(dt_steps) for s in (0, 1, 2)]
+    rows.append(row("BC", "bc", 0, 5.0, sweep_steps))
+    for tau in SWEEP_EXPECTILES:
+        for i, beta in enumerate(SWEEP_BETAS):
+            rows.append(row("IQL", "iql", 0, 20.0 + 5 * i, sweep_steps, {"beta": beta, "expectile": tau},
+                            0.3 + 0.1 * i, q_end=100.0 * tau))
+    return rows
 
 
-def _fake_datasets_record(path: Path) -> dict:
+def _fake_datasets_record(path: Path, ds: OfflineDataset | None = None, runs: list[dict] | None = None,
+                          protocol: dict | None = None) -> dict:
     """bench/results/pen_datasets.json's format: per dataset and method the scores over 3 seeds, made up so that
-    every prediction of the lesson holds except 'switch-v0: IQL beats %BC' (there the bands overlap)."""
+    every prediction of the lesson holds except 'switch-v0: IQL beats %BC' (there the bands overlap) and, on
+    mixed-v0, 'DT beats IQL' (not resolved); the DT also at 3000 steps on mixed-v0 (`other_budgets`), where it beats
+    IQL and %BC. With `ds`, mixed-v0's facts are its own and `runs` (`_fake_runs`) the record's runs on it, at
+    `protocol`, as `bench_pen_datasets.py --extend` leaves them."""
     from offline_rl.runs import aggregate
 
-    scores = {pen.EXPERT_ID: {"BC": [95, 100, 105], "%BC": [30, 40, 50], "IQL": [96, 101, 106], "DT": [90, 95, 100]},
-              pen.MIXED_ID: {"BC": [10, 14, 18], "%BC": [55, 60, 65], "IQL": [38, 42, 46], "DT": [40, 45, 50]},
-              pen.SWITCH_ID: {"BC": [55, 58, 61], "%BC": [50, 59, 68], "IQL": [55, 64, 73], "DT": [40, 45, 50]}}
+    scores = {EXPERT_ID: {"BC": [95, 100, 105], "%BC": [30, 40, 50], "IQL": [96, 101, 106], "DT": [90, 95, 100]},
+              MIXED_ID: {"BC": [10, 14, 18], "%BC": [55, 60, 65], "IQL": [38, 42, 46], "DT": [40, 45, 50]},
+              SWITCH_ID: {"BC": [55, 58, 61], "%BC": [50, 59, 68], "IQL": [55, 64, 73], "DT": [40, 45, 50]}}
     summary = {d: {m: aggregate([float(x) for x in v]) for m, v in ms.items()} for d, ms in scores.items()}
     data = {d: {"normalized_mean": 48.0, "top_normalized_mean": 110.0} for d in scores}
+    if ds is not None:
+        data[MIXED_ID] = best_episodes.dataset_facts(ds)
     rec = {"datasets": list(scores), "methods": ["BC", "%BC", "IQL", "DT"], "seeds": [0, 1, 2], "top_fraction": 0.25,
-           "data": data, "protocol": {"steps": 50000, "eval_every": 1000, "eval_episodes": 20, "final_episodes": 100},
-           "dt_protocol": {"steps": 900, "holdout_fraction": 0.2}, "summary": summary, "command": "a test record"}
+           "data": data, "protocol": protocol or {"steps": 50000, "eval_every": 1000, "eval_episodes": 20,
+                                                  "final_episodes": 100},
+           "dt_protocol": {"steps": 900, "holdout_fraction": 0.2}, "summary": summary, "command": "a test record",
+           "runs": runs or [],
+           "other_budgets": {"summary": {MIXED_ID: {"DT at 3000 steps": aggregate([70.0, 75.0, 80.0])}}},
+           "extended_by": [{"command": "a test extension", "rows": [f"{MIXED_ID} DT 3000 steps seed {s}"
+                                                                     for s in (0, 1, 2)],
+                            "versions": {"torch": "another"}}]}
     path.write_text(json.dumps(rec))
     return rec
 
@@ -94,7 +111,7 @@ def _fake_sweep_record(path: Path) -> dict:
                  for s in (0, 1, 2)]
     comparisons = {f"{a} beats {b}": cells[a]["mean"] - cells[a]["std"] > cells[b]["mean"] + cells[b]["std"]
                    for a in cells for b in cells if a != b}
-    rec = {"dataset": pen.MIXED_ID, "protocol": {"steps": 50000, "eval_every": 0, "final_episodes": 100},
+    rec = {"dataset": MIXED_ID, "protocol": {"steps": 50000, "eval_every": 0, "final_episodes": 100},
            "cells": cells, "comparisons": comparisons, "runs": runs, "command": "a test sweep"}
     path.write_text(json.dumps(rec))
     return rec
@@ -103,17 +120,15 @@ def _fake_sweep_record(path: Path) -> dict:
 def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, tiny_minari):
     """As the full lesson: its own runs at a shorter budget than the record's table, which it reads whole
     (and says so); its runs are set beside the record's runs of the same budget and config (the sweep)."""
-    ds = OfflineDataset.from_minari(pen.MIXED_ID, minari_path=tiny_minari)
+    ds = OfflineDataset.from_minari(MIXED_ID, minari_path=tiny_minari)
     steps = 40
-    record = tmp_path / "record.json"
-    _fake_record(record, ds, {"steps": 120, "eval_every": 40, "eval_episodes": 2, "final_episodes": 4},
-                 sweep_steps=steps)
+    record = tmp_path / "datasets.json"  # the one pen record: the three-dataset table and the runs on mixed-v0
+    protocol = {"steps": 120, "eval_every": 40, "eval_episodes": 2, "final_episodes": 4}
+    _fake_datasets_record(record, ds, _fake_runs(protocol, sweep_steps=steps, dt_steps=(900, 3000)), protocol)
     out = tmp_path / "out"
-    _fake_datasets_record(tmp_path / "datasets.json")
     _fake_sweep_record(tmp_path / "sweep.json")
     proc = subprocess.run([sys.executable, "-m", "offline_rl.cli", "lesson", "5", "--quick", "--out", str(out),
-                           "--steps", str(steps), "--minari-path", str(tiny_minari), "--from", str(record),
-                           "--datasets-from", str(tmp_path / "datasets.json"),
+                           "--steps", str(steps), "--minari-path", str(tiny_minari), "--datasets-from", str(record),
                            "--sweep-from", str(tmp_path / "sweep.json")],
                           env=_env(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
@@ -127,13 +142,17 @@ def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, 
         assert (out / png).stat().st_size > 1000, png
     if "video_error" not in n:
         assert (out / "iql_pen_episode.gif").stat().st_size > 1000
-    assert n["dataset"] == pen.MIXED_ID and "mixed-quality" in n["dataset_source"]
+    assert n["dataset"] == MIXED_ID and "mixed-quality" in n["dataset_source"]
     # summary.json names the record as another machine can read it (utils.write_record)
     assert n["record"] == portable_paths(str(record), folder=out) and n["table_protocol"]["steps"] == 120
     # the table is the record's (seeds 0-2 at 120 iterations); the 40-iteration runs here are not in it
-    for algo in ("iql", "bc"):
+    for algo in ("iql", "bc", "pct_bc"):
         assert n["scores"][algo]["seeds"] == [0, 1, 2] and n["scores"][algo]["read_from_record"] == [0, 1, 2]
         assert n["scores"][algo]["steps"] == 120
+    assert n["scores"]["pct_bc"]["mean"] == pytest.approx(61.0)  # %BC: BC's rows with top_fraction, not BC's
+    # the DT at both of its budgets in the record, each over its own 3 seeds
+    assert n["scores"]["dt"]["steps"] == 900 and n["scores"]["dt"]["mean"] == pytest.approx(45.0)
+    assert n["scores"]["dt_3000"]["steps"] == 3000 and n["scores"]["dt_3000"]["mean"] == pytest.approx(75.0)
     assert "read from" in proc.stdout and str(record) in proc.stdout and "are not in it" in proc.stdout
     # this lesson's IQL (beta 3, tau 0.7) and BC found their twins in the record (made up: not the same)
     assert n["reproduces_record_iql_s0"] is False and n["reproduces_record_bc_s0"] is False
@@ -147,6 +166,10 @@ def test_lesson5_picks_mixed_data_and_reads_the_table_from_the_record(tmp_path, 
     assert c["switch-v0: IQL beats %BC beyond the seed spread"] is False
     assert abs(s["detectable_gaps"]["switch-v0: IQL beats %BC beyond the seed spread"] - 2 * 9 * (2 / 3) ** 0.5) < 1e-6
     assert v["switch-v0: DT does not beat %BC by 10 points or more"] == "holds"
+    # the DT against its two comparators on mixed-v0, at the record's budget and at 3000 steps: three verdicts
+    assert v["mixed-v0: DT beats IQL beyond the seed spread"] == "not resolved"  # 45 +- 4.1 vs 42 +- 3.3
+    assert v["mixed-v0: DT at 3000 steps beats IQL beyond the seed spread"] == "holds"
+    assert v["mixed-v0: DT at 3000 steps does not beat %BC by 10 points or more"] == "fails"  # 75 +- 4.1 vs 60 +- 4.1
     assert n["best_beyond_spread_mixed-v0"] == "%BC" and n["best_beyond_spread_switch-v0"] is None
     # section 7: the sweep from its record; (10, 0.9) beats the tutorial's cell, so that claim fails
     assert len(n["sweep"]) == 4
@@ -163,27 +186,27 @@ def test_merge_seeds_joins_only_the_same_protocol():
 
     here = [row("iql", 0, 100, 1.0)]
     rec = [row("iql", s, 100, 10.0 + s) for s in (0, 1, 2)] + [row("iql", 0, 50, 99.0), row("bc", 1, 100, 5.0)]
-    rows, read = pen.merge_seeds(here, rec, "iql", {}, 100, joins=True)
+    rows, read = recorded_runs.merge_seeds(here, rec, "iql", {}, 100, joins=True)
     assert [r["final_normalized_score"] for r in rows] == [1.0, 11.0, 12.0] and read == [1, 2]
-    rows, read = pen.merge_seeds(here, rec, "iql", {}, 100, joins=False)  # another protocol here: all read
+    rows, read = recorded_runs.merge_seeds(here, rec, "iql", {}, 100, joins=False)  # another protocol here: all read
     assert [r["final_normalized_score"] for r in rows] == [10.0, 11.0, 12.0] and read == [0, 1, 2]
-    assert pen.merge_seeds(here, rec, "bc", {}, 100, joins=True) == ([rec[-1]], [1])
-    assert pen.merge_seeds(here, [], "iql", {"beta": 1.0}, 100, joins=True) == ([], [])
+    assert recorded_runs.merge_seeds(here, rec, "bc", {}, 100, joins=True) == ([rec[-1]], [1])
+    assert recorded_runs.merge_seeds(here, [], "iql", {"beta": 1.0}, 100, joins=True) == ([], [])
 
 
 # ---------------------------------------------------------------------- which data
 def test_choose_dataset_prefers_mixed_then_expert_then_noise(tmp_path, tiny_minari):
     chosen = pen.choose_dataset(None, tiny_minari, quick=False)
-    assert chosen[1] == pen.MIXED_ID and chosen[2] == str(tiny_minari)
+    assert chosen[1] == MIXED_ID and chosen[2] == str(tiny_minari)
     only_expert = tmp_path / "expert_only"
-    _tiny(only_expert, pen.EXPERT_ID, episodes=2, steps=10)
-    assert pen.choose_dataset(None, only_expert, quick=False)[1] == pen.EXPERT_ID  # falls back as before
-    assert pen.choose_dataset(pen.EXPERT_ID, only_expert, quick=False)[3] == "given with --dataset"
+    _tiny(only_expert, EXPERT_ID, episodes=2, steps=10)
+    assert pen.choose_dataset(None, only_expert, quick=False)[1] == EXPERT_ID  # falls back as before
+    assert pen.choose_dataset(EXPERT_ID, only_expert, quick=False)[3] == "given with --dataset"
     empty = tmp_path / "empty"
     empty.mkdir()
     # without building the stand-ins (choose_dataset builds them by default: tests/test_pen_standins.py)
     assert pen.choose_dataset(None, empty, quick=False, build=False) is None  # then exit 2 with NO_DATA_MESSAGE
-    for name in (pen.HUMAN_ID, pen.MIXED_ID, pen.EXPERT_ID, "--minari-path", "MINARI_DATASETS_PATH", "--quick"):
+    for name in (HUMAN_ID, MIXED_ID, EXPERT_ID, "--minari-path", "MINARI_DATASETS_PATH", "--quick"):
         assert name in pen.NO_DATA_MESSAGE, name
     assert "shared" not in pen.NO_DATA_MESSAGE  # users have no ../shared folder
     noise = pen.choose_dataset(None, empty, quick=True, build=False)  # --quick: tiny noise data, 25-step episodes
@@ -219,16 +242,16 @@ def test_value_references_by_hand():
 
 def test_top_episodes_and_weight_split():
     ds = _two_episode_dataset()
-    ep_top, top, threshold = pen.top_episodes(ds, top_fraction=0.5)
+    ep_top, top, threshold = best_episodes.top_episodes(ds, top_fraction=0.5)
     assert ep_top.tolist() == [False, True] and top.tolist() == [False] * 3 + [True] * 3 and threshold == 30.0
     w = np.array([1.0, 1.0, 2.0, 100.0, 50.0, 46.0])
-    s = pen.weight_split(w, top, max_weight=100.0)
+    s = best_episodes.weight_split(w, top, max_weight=100.0)
     assert math.isclose(s["top_weight_share"], 196.0 / 200.0) and s["top_fraction_of_data"] == 0.5
     assert math.isclose(s["clipped_fraction"], 1 / 6) and s["top_weight_median"] == 50.0
-    facts = pen.dataset_facts(ds, top_fraction=0.5)
+    facts = best_episodes.dataset_facts(ds, top_fraction=0.5)
     assert facts["top_normalized_mean"] == 30.0 and facts["rest_normalized_mean"] == 6.0
     with pytest.raises(ValueError, match="top_fraction"):
-        pen.top_episodes(ds, top_fraction=1.0)
+        best_episodes.top_episodes(ds, top_fraction=1.0)
 
 
 def test_advantage_weights_on_data_match_the_agent_loss(tiny_minari):
@@ -236,10 +259,10 @@ def test_advantage_weights_on_data_match_the_agent_loss(tiny_minari):
     from offline_rl.algos.iql_continuous import make_agent
     from offline_rl.data import DatasetSpec
 
-    ds = OfflineDataset.from_minari(pen.MIXED_ID, minari_path=tiny_minari)
+    ds = OfflineDataset.from_minari(MIXED_ID, minari_path=tiny_minari)
     torch.manual_seed(0)
     agent = make_agent(DatasetSpec.from_dataset(ds), beta=3.0)
-    aw = pen.advantage_weights_on_data(agent, ds, chunk=37)  # chunks must not change anything
+    aw = best_episodes.advantage_weights_on_data(agent, ds, chunk=37)  # chunks must not change anything
     full = agent.losses(ds.batch(torch.arange(len(ds))))
     assert aw["weight"].shape == (len(ds),)
     assert math.isclose(float(aw["weight"].mean()), float(full["weight_mean"]), rel_tol=1e-5)
@@ -260,39 +283,33 @@ def test_weights_at_betas_grade_then_switch():
     assert by[3.0]["top_weight_share"] > 0.25 and by[0.001]["top_weight_share"] < by[3.0]["top_weight_share"]
 
 
-def test_record_rows_are_checked_and_selected(tmp_path):
+def test_record_rows_are_selected_by_setting_and_seed():
     rows = [{"algo": "iql", "preset": "tutorial", "overrides": {}, "seed": s, "final_normalized_score": float(s),
              "final_return_mean": 1.0, "best_eval_normalized": None, "train_seconds": 1.0, "steps": 10}
             for s in (2, 0, 1)]
-    path = pen.write_record(tmp_path / "r.json", pen.MIXED_ID, {"steps": 10}, rows, "cmd")
-    rec = pen.read_record(path)
-    assert rec["command"] == "cmd" and "versions" in rec
-    assert [r["seed"] for r in pen.select(rec["runs"], "iql", steps=10)] == [0, 1, 2]
-    assert pen.select(rec["runs"], "iql", {"beta": 1.0}) == [] and pen.select(rec["runs"], "iql", steps=5) == []
-    with pytest.raises(ValueError, match="lacks"):
-        pen.write_record(tmp_path / "bad.json", pen.MIXED_ID, {}, [{"algo": "bc"}], "cmd")
-    with pytest.raises(FileNotFoundError, match="bench_iql_pen.py --mixed"):
-        pen.read_record(tmp_path / "missing.json")
+    assert [r["seed"] for r in recorded_runs.select(rows, "iql", steps=10)] == [0, 1, 2]
+    assert recorded_runs.select(rows, "iql", {"beta": 1.0}) == []
+    assert recorded_runs.select(rows, "iql", steps=5) == []
 
 
 def test_train_run_is_the_cli_and_reuses_finished_runs(tmp_path, tiny_minari):
-    kw = dict(dataset=pen.MIXED_ID, minari_path=str(tiny_minari), steps=20, eval_every=0, eval_episodes=2,
+    kw = dict(dataset=MIXED_ID, minari_path=str(tiny_minari), steps=20, eval_every=0, eval_episodes=2,
               final_episodes=2, preset="tutorial")
     out = tmp_path / "iql"
-    row = pen.train_run("iql", out=str(out), seed=0, **kw)
+    row = recorded_runs.train_run("iql", out=str(out), seed=0, **kw)
     assert row["steps"] == 20 and row["dir"] == str(out) and row["final_normalized_score"] is not None
     summary = json.loads((out / "summary.json").read_text())
     assert summary["run_args"]["preset"] == "tutorial" and summary["config"]["beta"] == 3.0
     mtime = (out / "summary.json").stat().st_mtime_ns
-    assert pen.train_run("iql", out=str(out), seed=0, **kw) == row  # reused, not retrained
+    assert recorded_runs.train_run("iql", out=str(out), seed=0, **kw) == row  # reused, not retrained
     assert (out / "summary.json").stat().st_mtime_ns == mtime
-    again = pen.train_run("iql", out=str(out), seed=0, overrides={"beta": 1.0}, **kw)  # another setting: retrained
+    again = recorded_runs.train_run("iql", out=str(out), seed=0, overrides={"beta": 1.0}, **kw)  # retrained
     assert json.loads((out / "summary.json").read_text())["config"]["beta"] == 1.0
     assert again["overrides"] == {"beta": 1.0}
 
 
 def test_the_pen_dt_budget_is_the_records_held_out_choice():
-    """pen.DT_STEPS (the DT budget lesson 5 trains with --with-dt) is the one bench_pen_datasets chose from the
+    """DT_STEPS (the DT budget lesson 5 trains with --with-dt) is the one bench_pen_datasets chose from the
     held-out losses, and that choice is the rule applied to the record's held-out runs."""
     record = ROOT / "bench" / "results" / "pen_datasets.json"
     if not record.exists():
@@ -301,7 +318,7 @@ def test_the_pen_dt_budget_is_the_records_held_out_choice():
     sys.path.insert(0, str(ROOT / "bench"))
     from bench_pen_datasets import dt_budget
 
-    assert rec["dt_protocol"]["steps"] == pen.DT_STEPS == dt_budget(rec["dt_holdout_runs"])
+    assert rec["dt_protocol"]["steps"] == DT_STEPS == dt_budget(rec["dt_holdout_runs"])
     for row in rec["dt_holdout_runs"]:
         curve = row["heldout_curve"]
         low = min(curve["heldout_loss_action"])

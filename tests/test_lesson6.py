@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from offline_rl import pen_protocol
 from offline_rl.course import which_method as wm
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -223,10 +224,8 @@ def test_a_budget_on_the_curve_is_the_run_trained_for_that_budget(method):
 
 
 def test_every_method_acts_by_argmax_and_filtered_bc_is_the_pens_filter():
-    from offline_rl.course import pen
-
     assert wm.DT_SETTINGS["sample_actions"] is False and wm.DT_QUICK_SETTINGS["sample_actions"] is False
-    assert wm.TOP_FRACTION == pen.TOP_FRACTION
+    assert wm.TOP_FRACTION == pen_protocol.TOP_FRACTION
     assert wm.METHODS["filtered_bc"][0] == "bc" and wm.METHOD_SETTINGS["filtered_bc"]["top_fraction"] == 0.25
     r = wm.run_job(method="filtered_bc", dataset="few_expert", seed=0, budgets=(2,), eval_episodes=1, quick=True,
                    batch_size=16)

@@ -21,6 +21,7 @@ from offline_rl import pen_standins
 from offline_rl.cli import main
 from offline_rl.course import pen
 from offline_rl.data import OfflineDataset
+from offline_rl.pen_protocol import EXPERT_ID, MIXED_ID, SWITCH_ID
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared" / "data"
@@ -130,13 +131,13 @@ def test_switch_controller_alternates_in_segments_of_5_to_20_steps():
 def small_sets(tmp_path_factory):
     """A 4-episode mixed-v0 (1 expert episode) and a 2-episode switch-v0, built with seed 0."""
     root = tmp_path_factory.mktemp("pen_standins")
-    pen_standins.build_standin(pen.MIXED_ID, root, seed=0, recipe=small(pen.MIXED_ID, 4, 1))
-    pen_standins.build_standin(pen.SWITCH_ID, root, seed=0, recipe=small(pen.SWITCH_ID, 2))
+    pen_standins.build_standin(MIXED_ID, root, seed=0, recipe=small(MIXED_ID, 4, 1))
+    pen_standins.build_standin(SWITCH_ID, root, seed=0, recipe=small(SWITCH_ID, 2))
     return root
 
 
 def test_small_sets_have_the_layout_metadata_and_episode_length(small_sets):
-    for dataset_id, episodes in ((pen.MIXED_ID, 4), (pen.SWITCH_ID, 2)):
+    for dataset_id, episodes in ((MIXED_ID, 4), (SWITCH_ID, 2)):
         mds = load(small_sets, dataset_id)
         assert (mds.total_episodes, mds.total_steps) == (episodes, episodes * 100)
         for ep in mds.iterate_episodes():
@@ -155,14 +156,14 @@ def test_small_sets_have_the_layout_metadata_and_episode_length(small_sets):
         env.close()
         assert np.isfinite(minari.get_normalized_score(mds, np.array([1000.0]))).all()
         assert sorted(int(ep.id) for ep in mds.iterate_episodes()) == list(range(episodes))
-    ds = OfflineDataset.from_minari(pen.MIXED_ID, minari_path=small_sets, download=False)
+    ds = OfflineDataset.from_minari(MIXED_ID, minari_path=small_sets, download=False)
     assert ds.n_episodes == 4 and len(ds) == 400
 
 
 def test_small_sets_store_their_reset_seeds(small_sets):
     import h5py
 
-    for dataset_id, episodes in ((pen.MIXED_ID, 4), (pen.SWITCH_ID, 2)):
+    for dataset_id, episodes in ((MIXED_ID, 4), (SWITCH_ID, 2)):
         base = pen_standins.STANDIN_SETS[dataset_id].reset_seed_base
         with h5py.File(small_sets / dataset_id / "data" / "main_data.hdf5") as f:
             seeds = sorted(int(f[k].attrs["seed"]) for k in f)
@@ -170,7 +171,7 @@ def test_small_sets_store_their_reset_seeds(small_sets):
 
 
 def test_a_set_is_the_same_for_a_seed_and_differs_across_seeds():
-    recipe = small(pen.SWITCH_ID, 2)
+    recipe = small(SWITCH_ID, 2)
     a, seeds_a = pen_standins.build_episodes(recipe, seed=3)
     b, seeds_b = pen_standins.build_episodes(recipe, seed=3)
     c, seeds_c = pen_standins.build_episodes(recipe, seed=4)
@@ -183,13 +184,13 @@ def test_a_set_is_the_same_for_a_seed_and_differs_across_seeds():
 
 # ---------------------------------------------------------------------- the command
 def test_build_pen_command_builds_says_where_and_refuses_to_overwrite(tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(pen_standins.STANDIN_SETS, pen.EXPERT_ID, small(pen.EXPERT_ID, 2))
+    monkeypatch.setitem(pen_standins.STANDIN_SETS, EXPERT_ID, small(EXPERT_ID, 2))
     out = tmp_path / "minari"
-    assert main(["dataset", "build-pen", "--out", str(out), "--sets", pen.EXPERT_ID, "--seed", "1"]) == 0
+    assert main(["dataset", "build-pen", "--out", str(out), "--sets", EXPERT_ID, "--seed", "1"]) == 0
     said = capsys.readouterr().out
-    assert f"--minari-path {out}" in said and f"MINARI_DATASETS_PATH={out}" in said and pen.EXPERT_ID in said
-    assert load(out, pen.EXPERT_ID).total_episodes == 2
-    for argv, words in ((["--sets", pen.EXPERT_ID], "exists"), (["--sets", "dapg/pen/nope-v0"], "not a pen stand-in"),
+    assert f"--minari-path {out}" in said and f"MINARI_DATASETS_PATH={out}" in said and EXPERT_ID in said
+    assert load(out, EXPERT_ID).total_episodes == 2
+    for argv, words in ((["--sets", EXPERT_ID], "exists"), (["--sets", "dapg/pen/nope-v0"], "not a pen stand-in"),
                         (["--seed", "-1"], "")):
         with pytest.raises(SystemExit) as e:
             main(["dataset", "build-pen", "--out", str(out), *argv])
@@ -201,21 +202,21 @@ def test_build_pen_command_builds_says_where_and_refuses_to_overwrite(tmp_path, 
 def test_lesson_builds_the_stand_in_it_needs_into_the_cache(tmp_path, monkeypatch, capsys):
     """No Minari folder holds a pen set (no ../shared, MINARI_DATASETS_PATH empty): the lesson's data function
     builds mixed-v0 and the expert set into the cache once, says so in one line each, and reuses them."""
-    monkeypatch.setitem(pen_standins.STANDIN_SETS, pen.MIXED_ID, small(pen.MIXED_ID, 3, 1))
-    monkeypatch.setitem(pen_standins.STANDIN_SETS, pen.EXPERT_ID, small(pen.EXPERT_ID, 1))
+    monkeypatch.setitem(pen_standins.STANDIN_SETS, MIXED_ID, small(MIXED_ID, 3, 1))
+    monkeypatch.setitem(pen_standins.STANDIN_SETS, EXPERT_ID, small(EXPERT_ID, 1))
     empty, cache = tmp_path / "empty", tmp_path / "cache"
     empty.mkdir()
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(empty))
     ds, dataset_id, folder, why = pen.choose_dataset(None, None, quick=True, cache_dir=cache)
-    assert (dataset_id, folder, ds.n_episodes) == (pen.MIXED_ID, str(cache), 3) and "built" in why
+    assert (dataset_id, folder, ds.n_episodes) == (MIXED_ID, str(cache), 3) and "built" in why
     assert str(cache) not in why  # `why` goes into the lesson's record: no machine path
     said = [line for line in capsys.readouterr().out.splitlines() if "building" in line]
     assert len(said) == 2 and all("built in" in line for line in said)
     assert not list(cache.glob(".building-*"))  # the staging folders are gone
     again = pen.choose_dataset(None, None, quick=True, cache_dir=cache)
-    assert again[1] == pen.MIXED_ID and "building" not in capsys.readouterr().out
-    given = pen.choose_dataset(pen.EXPERT_ID, None, quick=False, cache_dir=cache)  # built above: read from the cache
-    assert given[1] == pen.EXPERT_ID and given[0].n_episodes == 1
+    assert again[1] == MIXED_ID and "building" not in capsys.readouterr().out
+    given = pen.choose_dataset(EXPERT_ID, None, quick=False, cache_dir=cache)  # built above: read from the cache
+    assert given[1] == EXPERT_ID and given[0].n_episodes == 1
     assert pen.choose_dataset(None, empty, quick=False, build=False) is None  # as before, without building
 
 
@@ -223,11 +224,11 @@ def test_lesson_builds_the_stand_in_it_needs_into_the_cache(tmp_path, monkeypatc
 @needs_shared
 def test_rebuilt_expert_set_matches_the_shared_copy(tmp_path):
     """The 25-episode expert set (seconds): the same episodes and steps, the same return distribution."""
-    pen_standins.build_standin(pen.EXPERT_ID, tmp_path, seed=0)
-    rebuilt, shared = load(tmp_path, pen.EXPERT_ID), load(SHARED_MINARI, pen.EXPERT_ID)
+    pen_standins.build_standin(EXPERT_ID, tmp_path, seed=0)
+    rebuilt, shared = load(tmp_path, EXPERT_ID), load(SHARED_MINARI, EXPERT_ID)
     assert (rebuilt.total_episodes, rebuilt.total_steps) == (shared.total_episodes, shared.total_steps)
-    assert_returns_match(episode_returns(tmp_path, pen.EXPERT_ID), episode_returns(SHARED_MINARI, pen.EXPERT_ID),
-                         pen.EXPERT_ID)
+    assert_returns_match(episode_returns(tmp_path, EXPERT_ID), episode_returns(SHARED_MINARI, EXPERT_ID),
+                         EXPERT_ID)
 
 
 @pytest.fixture(scope="module")

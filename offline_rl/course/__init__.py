@@ -9,9 +9,13 @@ makes, written to `OUT/summary.json`.
 from __future__ import annotations
 
 import argparse
-import math
+import html
+import inspect
+import json
 import os
+import shlex
 import sys
+import textwrap
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +23,17 @@ from typing import TYPE_CHECKING, Any
 
 from offline_rl.arguments import DefaultsHelpFormatter
 from offline_rl.course.lesson_options import add_common_options
-from offline_rl.utils import configure_threads, get_device, in_notebook, seed_everything, versions, write_record
+from offline_rl.utils import (
+    StrictParser,
+    configure_threads,
+    did_you_mean,
+    get_device,
+    in_notebook,
+    prepare_out_dir,
+    seed_everything,
+    versions,
+    write_record,
+)
 
 if TYPE_CHECKING:  # claims imports NumPy, which `offline-rl --help` does not need
     from offline_rl.course.claims import Verdict
@@ -45,8 +59,6 @@ class Lesson:
         path = REPO_ROOT / "bench" / "results" / self.record
         if not self.record or not path.is_file():
             return None
-        import json
-
         summary = json.loads(path.read_text())
         return {str(k): (summary.get("verdicts") or {}).get(k) or ("holds" if v else "fails")
                 for k, v in (summary.get("claims") or {}).items()}
@@ -153,8 +165,6 @@ def _describe_folder(out: Path) -> str:
         what = "a training run (run.json)"
     elif "summary.json" in files:
         try:
-            import json
-
             lesson = json.loads((out / "summary.json").read_text()).get("lesson")
             what = f"lesson {lesson}'s results" if lesson is not None else "a summary.json of something else"
         except (ValueError, OSError, AttributeError):
@@ -169,8 +179,6 @@ def _holds_lesson(out: Path, number: int | str) -> bool:
     if marker.is_file() and marker.read_text().strip() == str(number):
         return True
     try:
-        import json
-
         return str(json.loads((out / "summary.json").read_text()).get("lesson")) == str(number)
     except (ValueError, OSError, AttributeError):
         return False
@@ -193,8 +201,6 @@ def _full_run_in(out: Path) -> str | None:
     """'the full run of <date>' when `out` holds a lesson's full-run summary.json (quick: false), else None."""
     summary = out / "summary.json"
     try:
-        import json
-
         if json.loads(summary.read_text()).get("quick") is False:
             return f"the full run of {time.strftime('%Y-%m-%d %H:%M', time.localtime(summary.stat().st_mtime))}"
     except (ValueError, OSError, AttributeError):
@@ -211,8 +217,6 @@ def claim_lesson_folder(out: Path, number: int | str, overwrite: bool = False, q
     results, your files, a full run when `quick`) is refused unless `overwrite`, which deletes it first and
     says what it deleted. Raises FileExistsError with the rule and the way out.
     """
-    from offline_rl.utils import prepare_out_dir
-
     out = Path(out)
     if out.is_dir() and any(out.iterdir()):
         own = _holds_lesson(out, number)
@@ -253,10 +257,6 @@ def lesson_args(number: int | str, argv: list[str] | None = None, quick: bool = 
     `claim_lesson_folder`'s no-overwrite rule (`--overwrite`). The options are declared in
     `course.lesson_options`, which `offline-rl lesson N --help` prints.
     """
-    import shlex
-
-    from offline_rl.utils import StrictParser, did_you_mean
-
     p = StrictParser(prog=f"lesson {number}", description=f"lesson {number}",
                      parents=[options] if options is not None else [], formatter_class=DefaultsHelpFormatter)
     add_common_options(p, f"lesson_{lesson_slug(number)}")  # --quick --seed --device --out --overwrite
@@ -299,9 +299,6 @@ def show_source(*objects: Any) -> str:
     Lessons call it to show the code they run (`show_source(CQLAgent.loss, cql_penalty)`): what is printed
     is what is executed, read from the package's files at the moment the lesson runs.
     """
-    import inspect
-    import textwrap
-
     parts = []
     for obj in objects:
         target = inspect.unwrap(obj)
@@ -375,23 +372,15 @@ class LessonReport:
         or a `claims.Verdict` (holds, fails, or not resolved with the smallest gap its test could detect). A claim
         that does not hold is printed as such. Returns nothing (a notebook cell ending with a claim echoes no stray
         `True`): read `claims[name]` and `verdicts[name]`."""
-        from offline_rl.course import claims
+        from offline_rl.course import claims  # here: claims imports NumPy, which `offline-rl --help` does not load
 
         verdict = claims.Verdict.of(holds)
         self.claims[name] = bool(verdict)
         self.verdicts[name] = verdict.outcome
         if verdict.detectable_gap is not None:
             self.detectable_gaps[name] = verdict.detectable_gap
-            detail += (f"; not resolved: the test could detect only a gap above {verdict.detectable_gap:.3g}"
-                       if math.isfinite(verdict.detectable_gap) else "; not resolved: this run cannot test it")
-        self.claim_details[name] = detail
-        beside = ""
-        if self.recorded is not None:
-            full = self.recorded.get(name)
-            beside = (" (not in the full-run record)" if full is None else
-                      f" (full run: {full}{'' if full == verdict.outcome else ' - DIFFERS'})")
-        label = {"holds": "holds", "fails": "DOES NOT HOLD", "not resolved": "NOT RESOLVED"}[verdict.outcome]
-        print(f"  [{label}] {name}: {detail}{beside}")
+        self.claim_details[name], line = claims.claim_line(name, verdict, detail, self.recorded)
+        print(line)
 
     def demonstration(self, name: str, shown: bool, detail: str, why: str) -> None:
         """Record a result that holds by construction (`why` says what makes it so): it illustrates, it does not
@@ -420,9 +409,7 @@ class LessonReport:
         if not in_notebook():
             print((f"{title}\n" if title else "") + plain)
             return
-        import html
-
-        from IPython.display import display
+        from IPython.display import display  # an optional extra: only in a notebook
 
         markdown = (f"**{title}**\n\n" if title else "") + markdown_table(headers, rows)
         head = "".join(f"<th>{html.escape(str(h))}</th>" for h in headers)

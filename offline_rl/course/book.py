@@ -34,6 +34,9 @@ from typing import Any, Callable
 
 from offline_rl import course
 from offline_rl.course.cells import HARNESS_TAG, read_cells
+from offline_rl.course.notebook import run_lesson_notebook
+from offline_rl.parallel import run_parallel
+from offline_rl.utils import prepare_out_dir
 
 BOOK_MARKER = ".offline-rl-book"
 ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
@@ -473,8 +476,6 @@ def _claim_book_folder(out: Path, overwrite: bool) -> None:
         if not overwrite:
             raise FileExistsError(f"{out} holds something other than an earlier book; pass --overwrite to delete it "
                                   "first, or choose another --out")
-        from offline_rl.utils import prepare_out_dir
-
         prepare_out_dir(out, overwrite=True)
     out.mkdir(parents=True, exist_ok=True)
     (out / BOOK_MARKER).write_text("offline-rl book\n")
@@ -500,7 +501,7 @@ def _read_run(page: LessonPage, run_dir: Path) -> None:
             page.summary = None
     nb_path = run_dir / "lesson.ipynb"
     if nb_path.exists():
-        import nbformat
+        import nbformat  # the book extra (pip install -e ".[book]"), like markdown-it-py and pygments
 
         page.notebook = nbformat.read(str(nb_path), as_version=4)
     if page.summary and page.seconds is None:
@@ -525,15 +526,11 @@ def build_book(out: str | Path = "results/book", quick: bool = False, from_dir: 
     pages = [LessonPage(x.number, x.title, x.file) for x in wanted]
     runs_root = (out / "runs").resolve() if from_dir is None else Path(from_dir).resolve()
     if from_dir is None:
-        from offline_rl.parallel import run_parallel
-
         jobs = [{"number": p.number, "out": str(runs_root / f"lesson_{course.lesson_slug(p.number)}"), "quick": quick,
                  "seed": seed, "timeout": timeout} for p in pages]
         log(f"running {len(jobs)} lessons as notebooks{' (--quick)' if quick else ''}, {workers} at a time, into "
             f"{out / 'runs'}")
         t0 = time.perf_counter()
-        from offline_rl.course.notebook import run_lesson_notebook
-
         results = run_parallel(run_lesson_notebook, jobs, workers=workers)
         for page, res in zip(pages, results):
             page.seconds, page.error = res["seconds"], res["error"]

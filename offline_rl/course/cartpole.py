@@ -9,21 +9,26 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import importlib.util
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from offline_rl import algos
+from offline_rl import runs
+from offline_rl.algos import make_config, naive_dqn
+from offline_rl.algos.iql_losses import expectile_loss
 from offline_rl.algos.naive_dqn import NaiveDQN, NaiveDQNConfig, q_metrics
 from offline_rl.collect import collect
 from offline_rl.course.claims import mean_pm_std  # noqa: F401 - lessons print cartpole.mean_pm_std(...)
-from offline_rl.data import DatasetSpec, EpochSampler, OfflineDataset
+from offline_rl.data import DatasetSpec, OfflineDataset
 from offline_rl.evaluation import evaluate
-from offline_rl.training import eval_seed, train
-from offline_rl.utils import configure_threads, seed_everything
+from offline_rl.training import eval_seed, smooth, train
+from offline_rl.utils import configure_threads
 
 ENV_ID = "CartPole-v1"
 GAMMA = 0.99
@@ -174,17 +179,16 @@ def run(algo: str, ds: OfflineDataset, steps: int, seed: int = 0, batch_size: in
         eval_episodes: int = 10, device: str | torch.device = "cpu", keep_agent: bool = False,
         extra_policies: Sequence[str] = (), **overrides) -> CartPoleRun:
     """Train `algo` ("naive-dqn", "cql", "iql", "bc"; %BC is "bc" with `top_fraction` < 1, trained on the best
-    episodes of `ds`) on `ds` through the shared loop; evaluate the final policy.
+    episodes of `ds`, normalized by their statistics under `normalize_obs`) on `ds` through the shared loop;
+    evaluate the final policy.
 
     `extra_policies` names other extractions to evaluate too (IQL: "greedy"), on the same episodes.
     """
     configure_threads()  # one torch thread unless $OFFLINE_RL_THREADS says otherwise
-    seed_everything(seed)
+    # built as `offline-rl train` builds them: seed_everything(seed), the agent, then its sampler (epochs over the
+    # agent's own data; under %BC, its best episodes)
+    agent, sampler = runs.build(algo, ds, seed, overrides={"batch_size": batch_size, **overrides}, device=device)
     spec = DatasetSpec.from_dataset(ds)
-    module = algos.get_algo(algo)
-    agent = module.make_agent(spec, device=device, batch_size=batch_size, **overrides)
-    # the sampler `offline-rl train` uses: epochs over the agent's own data (under %BC, its best episodes)
-    sampler = algos.sampler_for(module, ds.to(agent.device), agent, seed)
     res = train(agent, sampler, steps, eval_env=spec.make_env, final_episodes=eval_episodes, seed=seed,
                 log_every=log_every, progress=False)
     extra = {}
@@ -282,10 +286,6 @@ def call_file_function(path: str, function: str, **kwargs) -> Any:
     (exercise 2's `train_and_evaluate`), which worker processes cannot import by module name. The file's
     `if __name__ == "__main__":` part does not run.
     """
-    import hashlib
-    import importlib.util
-    from pathlib import Path
-
     path = str(Path(path).resolve())
     name = "_offline_rl_file_" + hashlib.sha1(path.encode()).hexdigest()[:12]
     spec = importlib.util.spec_from_file_location(name, path)
@@ -305,8 +305,6 @@ def curves(results: Sequence[CartPoleRun], name: str) -> np.ndarray:
 def fit_expectile(q_samples: torch.Tensor, tau: float, steps: int = 500, lr: float = 0.1) -> torch.Tensor:
     """The tau-expectile of each row of `q_samples` (S, K), found the way IQL finds V: by gradient descent
     on the expectile loss (offline_rl.algos.iql.expectile_loss), one scalar v per row."""
-    from offline_rl.algos.iql_losses import expectile_loss
-
     v = q_samples.mean(1).clone().requires_grad_(True)
     opt = torch.optim.Adam([v], lr=lr)
     for _ in range(steps):
@@ -341,15 +339,28 @@ class LossFnAgent(NaiveDQN):
         return loss, {"loss": loss.detach(), **q_metrics(q_all, q_data)}
 
 
+@dataclass(frozen=True)
+class LossFnAlgo:
+    """Exercise 1's algorithm for `runs.build`: a LossFnAgent with the learner's `loss_fn`, configured as
+    `naive-dqn` is (its presets and fields) and, having no `make_sampler`, trained on epochs of transitions."""
+
+    loss_fn: Callable
+
+    def make_agent(self, spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,
+                   dataset: OfflineDataset | None = None, **overrides) -> LossFnAgent:
+        """The algorithm protocol's `make_agent` (`dataset` is not needed: the statistics are the spec's)."""
+        config = make_config(NaiveDQNConfig, preset, naive_dqn.PRESETS, overrides, "naive-dqn")
+        return LossFnAgent(spec, self.loss_fn, config, device)
+
+
 def run_loss_fn(loss_fn: Callable, ds: OfflineDataset, steps: int, seed: int = 0, eval_episodes: int = 10,
                 log_every: int = 50, **config) -> CartPoleRun:
     """Train a LossFnAgent with `loss_fn` on `ds` through the shared loop; evaluate its greedy policy."""
     configure_threads()
-    seed_everything(seed)
+    agent, sampler = runs.build(LossFnAlgo(loss_fn), ds, seed, overrides=config)  # NaiveDQN's epochs of transitions
     spec = DatasetSpec.from_dataset(ds)
-    agent = LossFnAgent(spec, loss_fn, NaiveDQNConfig(**config))
-    res = train(agent, EpochSampler(ds, agent.config.batch_size, seed=seed), steps, eval_env=spec.make_env,
-                final_episodes=eval_episodes, seed=seed, log_every=log_every, progress=False)
+    res = train(agent, sampler, steps, eval_env=spec.make_env, final_episodes=eval_episodes, seed=seed,
+                log_every=log_every, progress=False)
     final = res["final"]
     return CartPoleRun(algo="custom", seed=seed, steps=res["log"]["steps"], metrics=res["log"]["metrics"],
                      final_return=final["return_mean"], final_returns=final["returns"],
@@ -362,7 +373,9 @@ def plot_q_curves(ax, runs: dict[str, Sequence[CartPoleRun]], metric: str = "q_m
     """One thin line per seed (a colour per agent) on a log axis: Q spans 1 to 10^7 here, and a
     mean +- std band over seeds that differ by decades would hide more than it shows. `colors`: a colour
     per agent name (`plotting.label_colors`), the same the figure's other panels use."""
-    from offline_rl import plotting  # here, not at the top: importing cartpole stays free of matplotlib
+    # Here, not at the top: run_parallel's fresh worker processes import this module for `run_job`, and
+    # matplotlib would add 0.35-0.5 s to each (54 workers in lesson 6); only the lesson's own process plots.
+    from offline_rl import plotting
 
     for color, (name, rs) in zip(plotting.label_colors(list(runs), colors), runs.items()):
         for j, r in enumerate(rs):
@@ -386,9 +399,6 @@ def dt_dial(models: dict[int, Any], datasets: dict[int, OfflineDataset], best: d
     """Lesson 4's return dial: each seed's DT asked for f x its data's best return, for every (name, f) of
     `targets`, on the same `episodes` evaluation episodes per seed (seed 50,000 + seed). Returns (per target
     each seed's mean achieved return, per target each seed's episode returns)."""
-    from offline_rl.data import DatasetSpec
-    from offline_rl.evaluation import evaluate
-
     means: dict[str, list[float]] = {name: [] for name in targets}
     returns: dict[str, list[list[float]]] = {name: [] for name in targets}
     for seed in seeds:
@@ -445,8 +455,7 @@ def plot_dt_losses(logs: dict[int, dict], floor: dict[int, float], chosen: dict[
     the held-out episodes (dashed, dropout off), the step where that was lowest (a triangle: the model kept),
     log 2, the floor of the held-out episodes (`mixed_quality_loss_floor`, mean over seeds), and the loss on
     fresh episodes of the kept model and of the last one (`loss_fresh["kept"]`, `["last"]`: circles, crosses)."""
-    from offline_rl import plotting
-    from offline_rl.training import smooth
+    from offline_rl import plotting  # here: see plot_q_curves
 
     fig, ax = plotting.new_figure(width=7.0)
     seeds = list(logs)

@@ -484,9 +484,9 @@ def pen_claims(pen: Mapping[str, Any]) -> list[tuple[str, Verdict, str]]:
 # 20 final episodes). BC and %BC on the same log and budget are the baselines every "beats" is against.
 EX2_RECORD = wm.REPO_ROOT / "bench" / "results" / "select_ex2.json"
 EX2_SWEEP_RECORD = wm.REPO_ROOT / "bench" / "results" / "ex2_sweep.json"  # the solution's record of the same runs
-# BC and %BC as exercise 2's control trains BC (`ex2.bc_returns`: raw observations), %BC on the best quarter.
-EX2_BASELINES: dict[str, dict[str, Any]] = {"bc": {"normalize_obs": False},
-                                            "filtered_bc": {"normalize_obs": False, "top_fraction": wm.TOP_FRACTION}}
+# BC and %BC as exercise 2's control trains them (`exercise_runs.imitation`: lesson 6's settings, raw observations,
+# %BC on the best quarter).
+EX2_BASELINES: dict[str, dict[str, Any]] = {m: dict(wm.METHOD_SETTINGS[m]) for m in ("bc", "filtered_bc")}
 EX2_DEFAULT_ALPHA = CQLConfig().cql_alpha  # the package's default penalty weight: the choice with no estimator
 EX2_QUICK = {"alphas": (ex2.ALPHAS[0], EX2_DEFAULT_ALPHA), "seeds": 1,
              "budget": {"steps": 40, "batch_size": 64, "eval_episodes": 2}}  # the pipeline, not a verdict

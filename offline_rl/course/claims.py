@@ -276,3 +276,22 @@ def at_least_verdict(verdicts: Sequence[Verdict], k: int) -> Verdict:
     if held + len(open_gaps) < k:
         return Verdict(FAILS)
     return Verdict(NOT_RESOLVED, detectable_gap=open_gaps[k - held - 1])
+
+
+VERDICT_LABELS = {HOLDS: "holds", FAILS: "DOES NOT HOLD", NOT_RESOLVED: "NOT RESOLVED"}  # as a claim's line shows them
+
+
+def claim_line(name: str, verdict: Verdict, detail: str,
+               recorded: dict[str, str] | None = None) -> tuple[str, str]:
+    """(the claim's detail, the line printed for it): the detail with, for a not-resolved verdict, the smallest gap
+    its test could detect; the line `  [label] name: detail`, with the recorded full run's verdict beside it when
+    `recorded` (name -> verdict, a quick run's) is given. One format for the lessons and the exercises."""
+    if verdict.detectable_gap is not None:
+        detail += (f"; not resolved: the test could detect only a gap above {verdict.detectable_gap:.3g}"
+                   if math.isfinite(verdict.detectable_gap) else "; not resolved: this run cannot test it")
+    beside = ""
+    if recorded is not None:
+        full = recorded.get(name)
+        beside = (" (not in the full-run record)" if full is None else
+                  f" (full run: {full}{'' if full == verdict.outcome else ' - DIFFERS'})")
+    return detail, f"  [{VERDICT_LABELS[verdict.outcome]}] {name}: {detail}{beside}"

@@ -20,6 +20,7 @@ from offline_rl.algos.dagger import dagger
 from offline_rl.course import LessonReport, claims, recap
 from offline_rl.data import OfflineDataset
 from offline_rl.gridworld import SlipperyCorridor
+from offline_rl.utils import configure_threads
 
 POLICIES = ("expert", "BC", "DAgger")
 # The gaps that matter in the corridor's claims, in their own units:
@@ -85,8 +86,6 @@ def corridor_length(seed: int, length: int, width: int, slip: float, labels_per_
 def corridor_seed(seed: int, lengths: Sequence[int], **design: Any) -> dict[str, Any]:
     """`corridor_length` for every L in `lengths` (one worker process per seed in the lesson): the results
     as {"seed", "lengths", "labels": [per L], key: {policy: [per L]}}."""
-    from offline_rl.utils import configure_threads
-
     configure_threads()
     per_length = [corridor_length(seed, length, **design) for length in lengths]
     out: dict[str, Any] = {"seed": seed, "lengths": list(lengths), "labels": [r["labels"] for r in per_length]}
@@ -203,7 +202,7 @@ def plot_corridor(results: Sequence[dict[str, Any]], path: str | Path) -> Path:
     """Left: failure rate (1 - success) against corridor length (mean and seed spread) for the expert, BC and
     DAgger, from 0 up (a success axis from 0 to 1 would hide failures of a few percent); right:
     the learners' per-step disagreement with the expert, on the expert's states and on their own."""
-    from offline_rl import plotting
+    from offline_rl import plotting  # here: see cartpole.plot_q_curves (workers import this module)
 
     lengths = np.array(results[0]["lengths"])
     success, on_expert, on_own = gather(results, "success"), gather(results, "error_on_expert_states"), \

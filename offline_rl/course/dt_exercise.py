@@ -16,11 +16,13 @@ lies below CartPole's cap of 500 and "the achieved return stops at the data's be
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
+from offline_rl import runs
 from offline_rl.algos import decision_transformer as dt
 from offline_rl.algos import make_config
 from offline_rl.course import cartpole
@@ -107,20 +109,37 @@ class LearnerAgent(dt.DecisionTransformerAgent):
         return loss, {"loss_action": loss.detach()}
 
 
+@dataclass(frozen=True)
+class LearnerDT:
+    """Exercise 3's algorithm for `runs.build`: the package's Decision Transformer (its config, presets and fields)
+    as a LearnerAgent with the learner's parts 2 and 4, trained on a LearnerSampler with part 1. `parts`: any object
+    with the four functions."""
+
+    parts: Any
+
+    def make_agent(self, spec: DatasetSpec, device: str | torch.device = "cpu", preset: str | None = None,
+                   dataset: OfflineDataset | None = None, **overrides) -> LearnerAgent:
+        """`dt.make_agent`'s agent, as a LearnerAgent: the learner's `action_loss`, and `causal_mask` in the model
+        (in training and in acting)."""
+        agent = LearnerAgent.from_spec(spec, make_config(dt.DTConfig, preset, dt.PRESETS, overrides, "dt"), device)
+        agent.learner_action_loss = self.parts.action_loss
+        agent.model.causal_mask = learner_causal_mask(self.parts.causal_mask)
+        return agent
+
+    def make_sampler(self, dataset: OfflineDataset, agent: LearnerAgent, seed: int = 0) -> LearnerSampler:
+        """`dt.make_sampler`'s windows, with the returns-to-go of the learner's `window_returns_to_go`."""
+        c = agent.config
+        return LearnerSampler(dataset.to(agent.device), c.context, c.batch_size, c.rtg_scale, c.max_timestep,
+                              self.parts.window_returns_to_go, seed=seed)
+
+
 def train_with_parts(parts: Any, dataset: OfflineDataset, steps: int, seed: int = 0, device: str = "cpu",
                      preset: str | None = "tiny", **overrides) -> LearnerAgent:
     """A Decision Transformer trained for `steps` updates with the learner's parts 1, 2 and 4 (4 stays its mask
-    when acting)."""
-    spec = DatasetSpec.from_dataset(dataset)
-    if not spec.discrete:
+    when acting), built by `runs.build` (seed, agent, sampler) and trained by the shared loop."""
+    if not dataset.discrete:
         raise ValueError("exercise 3 uses discrete actions (CartPole)")
-    torch.manual_seed(seed)
-    agent = LearnerAgent.from_spec(spec, make_config(dt.DTConfig, preset, dt.PRESETS, overrides, "dt"), device)
-    agent.learner_action_loss = parts.action_loss
-    agent.model.causal_mask = learner_causal_mask(parts.causal_mask)
-    c = agent.config
-    sampler = LearnerSampler(dataset.to(agent.device), c.context, c.batch_size, c.rtg_scale, c.max_timestep,
-                             parts.window_returns_to_go, seed=seed)
+    agent, sampler = runs.build(LearnerDT(parts), dataset, seed, preset, overrides, device=device)
     train(agent, sampler, steps, seed=seed, progress=False)
     return agent
 

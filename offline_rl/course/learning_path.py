@@ -34,8 +34,9 @@ SHOWS = {
     "2": "CQL: the logsumexp penalty keeps Q at the data's returns and what that costs against BC; misleading data, "
          "where imitation is wrong",
     "ex1": "write the TD target, the conservative penalty and the Q loss; train naive and conservative Q on the "
-           "narrow data",
-    "ex2": "sweep `cql_alpha` and test the U-shape against the seed spread",
+           "narrow data, against BC and %BC",
+    "ex2": "sweep `cql_alpha` and test the U-shape against the seed spread; the best and the offline-chosen alpha "
+           "against BC and %BC",
     "3": ("IQL: V as an expectile of in-data Q, advantage-weighted extraction against the greedy argmax on broad "
           "and narrow data, against BC, %BC, CQL and naive DQN"),
     "3b": "stitching: a chain whose best path no logged episode walked; IQL's expectile against its exact backup, "
@@ -133,6 +134,14 @@ def full_time(record: dict, key: str) -> str:
     return f"{duration(run['wall_s'])}, {run['conditions']}"
 
 
+def _steps_named(keys: list[str]) -> str:
+    """Record keys as words: ["1", "0b", "ex2"] -> "lessons 1, 0b; exercise 2"."""
+    lessons, exercises = [k for k in keys if not k.startswith("ex")], [k[2:] for k in keys if k.startswith("ex")]
+    words = [f"{name}{'s' if len(nums) > 1 else ''} {', '.join(nums)}"
+             for name, nums in (("lesson", lessons), ("exercise", exercises)) if nums]
+    return "; ".join(words)
+
+
 def machines(record: dict) -> str:
     """One sentence: where and when the quick and the full times were measured, with the load."""
     quick = record.get("quick", {})
@@ -148,8 +157,7 @@ def machines(record: dict) -> str:
         groups: dict[tuple[str, str], list[str]] = {}  # (date, CPU) -> the lessons measured so
         for key, r in full.items():
             groups.setdefault((r.get("date") or "undated", r["cpu"]), []).append(key)
-        where = "; ".join(f"{date} on {cpu} (lesson{'s' if len(keys) > 1 else ''} {', '.join(keys)})"
-                          for (date, cpu), keys in sorted(groups.items()))
+        where = "; ".join(f"{date} on {cpu} ({_steps_named(keys)})" for (date, cpu), keys in sorted(groups.items()))
         parts.append(f"full: from the `/usr/bin/time -v` records in bench/results, 2 cores, one torch thread per "
                      f"process: {where}; \"idle\" or \"loaded\" as each record says (a loaded run shared the "
                      "cores with other jobs: its CPU seconds are the figure to compare)")

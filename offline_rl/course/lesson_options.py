@@ -44,11 +44,10 @@ def pen_options(dataset: str | None = None, minari_path: str | None = None) -> a
                        help="training iterations (default 50,000; quick 300)")
     extra.add_argument("--seeds", type=int_at_least(0), nargs="+", default=None,
                        help="seeds trained here (default: --seed)")
-    extra.add_argument("--from", dest="record", default="auto", metavar="FILE",
-                       help="bench record to read the seeds, DT and sweep not run here from ('none': read nothing)")
     extra.add_argument("--datasets-from", dest="datasets_record", default="auto", metavar="FILE",
-                       help="the three-dataset record (auto: bench/results/pen_datasets.json, not read when quick; "
-                            "'none': read nothing)")
+                       help="the pen record: the three-dataset table, and the seeds, budgets and runs on this data "
+                            "not trained here (auto: bench/results/pen_datasets.json, not read when quick; 'none': "
+                            "read nothing)")
     extra.add_argument("--sweep-from", dest="sweep_record", default="auto", metavar="FILE",
                        help="the beta x tau sweep record (auto: bench/results/pen_sweep.json, not read when quick; "
                             "'none': read nothing)")

@@ -14,6 +14,7 @@ Needs the notebook extra: `pip install -e ".[notebook]"` (jupytext, ipykernel, n
 
 from __future__ import annotations
 
+import importlib
 import os
 import re
 import time
@@ -28,8 +29,6 @@ KERNELSPEC = {"name": "python3", "display_name": "Python 3 (ipykernel)", "langua
 
 
 def _require(module: str, what: str):
-    import importlib
-
     try:
         return importlib.import_module(module)
     except ImportError:

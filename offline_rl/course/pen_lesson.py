@@ -4,8 +4,9 @@ lesson's runs and the bench record, the figures' drawing, and the claims with th
 The lesson's cells call these with what it measured, so its page reads as prose plus the calls that make
 its numbers; the figures are drawn here and shown by the lesson (`report.figure(path, look_at)`). Every
 `report_*` function records its claims and numbers on the lesson's `LessonReport` (names as in
-`summary.json`). The experiment code the bench shares (runs, the record, the advantage weights) is in
-`offline_rl.course.pen`.
+`summary.json`). What the pen benchmarks share with it is in the library: the protocol
+(`offline_rl.pen_protocol`), the runs and the record (`offline_rl.recorded_runs`), the best quarter's advantage
+weights (`offline_rl.best_episodes`); the lesson's own readings of the data are `offline_rl.course.pen`.
 """
 
 from __future__ import annotations
@@ -20,10 +21,24 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from offline_rl import plotting
+from offline_rl import best_episodes, plotting, recorded_runs
 from offline_rl.course import REPO_ROOT, LessonReport, claims, pen, record_path
 from offline_rl.data import DatasetNotFoundError, EpochSampler, OfflineDataset
 from offline_rl.evaluation import evaluate
+from offline_rl.pen_protocol import (
+    DT_PRESET,
+    DT_STEPS,
+    EXPERT_ID,
+    HUMAN_ID,
+    MIXED_ID,
+    PROTOCOL,
+    SCORE_EFFECT,
+    SWEEP_PROTOCOL,
+    SWITCH_ID,
+    TOP_FRACTION,
+    TUTORIAL_SCORE,
+    WEIGHT_BETAS,
+)
 from offline_rl.training import eval_seed
 from offline_rl.utils import versions
 
@@ -47,15 +62,15 @@ def protocols(quick: bool, steps: int | None) -> tuple[dict[str, int], dict[str,
         protocol = {"steps": steps or 300, "eval_every": max((steps or 300) // 3, 1), "eval_episodes": 2,
                     "final_episodes": 4}
     else:
-        protocol = dict(pen.PROTOCOL, steps=steps) if steps else dict(pen.SWEEP_PROTOCOL)
-    dt_steps = 60 if quick else pen.DT_STEPS
+        protocol = dict(PROTOCOL, steps=steps) if steps else dict(SWEEP_PROTOCOL)
+    dt_steps = 60 if quick else DT_STEPS
     return protocol, dict(protocol, steps=dt_steps, eval_every=0)
 
 
 # ---------------------------------------------------------------------- sections 1 and 2: the data, the buffer
 def print_data(dataset_id: str, source: str, facts: dict[str, Any], env: Any) -> None:
     """Print the data's size, the environment it recorded (spaces, episode length) and its episode returns,
-    normalized: their mean, the best quarter's and the rest's (`facts`: `pen.dataset_facts` of the data)."""
+    normalized: their mean, the best quarter's and the rest's (`facts`: `best_episodes.dataset_facts` of the data)."""
     print(f"dataset {dataset_id} ({source}): {facts['episodes']} episodes, {facts['steps']} transitions")
     print(f"environment {env.spec.id}: observations {env.observation_space.shape}, actions {env.action_space}, "
           f"episodes of {env.spec.max_episode_steps} steps")
@@ -78,10 +93,11 @@ def report_data(report: LessonReport, dataset_id: str, source: str, env: Any, sp
                  f"recover_environment() gives {env.spec.max_episode_steps}-step episodes, as recorded with the data")
 
 
-def report_sampler(report: LessonReport, ds: OfflineDataset, batch_size: int, seed: int) -> EpochSampler:
-    """Claim one epoch of a fresh `EpochSampler` draws every transition once, and the data is float32.
-    Returns that sampler, one epoch in (the lesson draws its next batch from it)."""
-    sampler = EpochSampler(ds, batch_size, seed=seed)
+def report_sampler(report: LessonReport, ds: OfflineDataset, sampler: EpochSampler) -> EpochSampler:
+    """Claim one epoch of the lesson's sampler (`runs.build`'s, an `EpochSampler` of `ds`) draws every transition
+    once, and the data is float32. The sampler is first rewound to the start of its epoch (the lesson drew a batch
+    from it), as it was built; returns it one epoch in (the lesson draws its next batch from it)."""
+    sampler.load_state_dict({**sampler.state_dict(), "pos": 0, "epoch": 0})
     n_batches = len(ds) // sampler.batch_size
     seen = torch.cat([sampler.sample_indices() for _ in range(n_batches)])
     report.claim("batches are drawn without replacement", len(torch.unique(seen)) == len(seen),
@@ -106,19 +122,20 @@ def print_losses(m: dict[str, torch.Tensor]) -> None:
 # ---------------------------------------------------------------------- section 4: the runs
 def train_jobs(seeds: Sequence[int], runs_dir: Path, common: dict[str, Any], iql_preset: str,
                iql_over: dict[str, Any], with_dt: bool, dt_protocol: dict[str, int]) -> list[dict[str, Any]]:
-    """The `pen.train_run` jobs: IQL and BC of each seed (and the DT, `with_dt`); prints each one's command."""
+    """The `recorded_runs.train_run` jobs: IQL and BC of each seed (and the DT, `with_dt`); prints each one's
+    command."""
     jobs = []
     for s in seeds:
         jobs.append(dict(algo="iql", preset=iql_preset, seed=s, out=str(runs_dir / f"iql_{iql_preset}_s{s}"),
                          overrides=iql_over, **common))
         jobs.append(dict(algo="bc", preset="tutorial", seed=s, out=str(runs_dir / f"bc_tutorial_s{s}"), **common))
     if with_dt:
-        jobs += [dict(algo="dt", preset=pen.DT_PRESET, seed=s, out=str(runs_dir / f"dt_{pen.DT_PRESET}_s{s}"),
+        jobs += [dict(algo="dt", preset=DT_PRESET, seed=s, out=str(runs_dir / f"dt_{DT_PRESET}_s{s}"),
                       **dict(common, **dt_protocol)) for s in seeds]
     for j in jobs:
-        print("$ offline-rl " + " ".join(pen.train_argv(j["algo"], j["dataset"], j["out"], j["seed"], j["preset"],
-                                                         j["minari_path"], j["steps"], j["eval_every"],
-                                                         j["eval_episodes"], j["final_episodes"], j.get("overrides"))))
+        print("$ offline-rl " + " ".join(recorded_runs.train_argv(
+            j["algo"], j["dataset"], j["out"], j["seed"], j["preset"], j["minari_path"], j["steps"], j["eval_every"],
+            j["eval_episodes"], j["final_episodes"], j.get("overrides"))))
     return jobs
 
 
@@ -185,7 +202,8 @@ def plot_curves(path: Path, refs: dict[str, float], iql_summary: dict, bc_summar
     else:  # no evaluation during training: the final episodes, one by one (the pen succeeds or drops)
         finals = {f"IQL seed {iql_summary['seed']}": iql_summary}
         finals.update({f"BC seed {s['seed']}": s for s in bc_summaries[:1]})
-        final_scores = {name: pen.normalized(np.asarray(s["final_returns"]), spec) for name, s in finals.items()}
+        final_scores = {name: best_episodes.normalized(np.asarray(s["final_returns"]), spec)
+                        for name, s in finals.items()}
         every = np.concatenate(list(final_scores.values()))
         edges = np.linspace(every.min(), every.max() + 1e-9, 21)
         for j, (name, v) in enumerate(final_scores.items()):
@@ -228,64 +246,82 @@ def report_curves(report: LessonReport, log: dict[str, Any], refs: dict[str, flo
 
 
 # ---------------------------------------------------------------------- section 5: the scores over seeds
-def read_bench_record(report: LessonReport, option: str, quick: bool, noise: bool, dataset_id: str,
-                      facts: dict[str, Any]) -> tuple[dict | None, Path | None]:
-    """The bench record to read (`--from` `option`: a file, "auto" for bench/results/pen_mixed.json when it
-    exists and the run is not quick, "none"), used only when it was made on the same data (id, size, mean
-    return). Returns (the record or None, its path or None)."""
-    record = None
-    path = None if noise else record_path(option, REPO_ROOT / "bench" / "results" / "pen_mixed.json", quick)
-    if path is not None:
-        rec = pen.read_record(path)
-        rf = rec.get("dataset_facts", {})
-        same_data = (rec["dataset"] == dataset_id and rf.get("episodes") == facts["episodes"]
-                     and rf.get("steps") == facts["steps"]
+def made_by(rec: dict, row: dict) -> dict:
+    """Which command of the pen record made `row`: the addition of its `extended_by` that lists the row
+    (`bench_pen_datasets.py --extend`), else the record's own command; {"command", "versions"}."""
+    label = f"{row.get('dataset')} {row.get('method')} {row['steps']} steps seed {row['seed']}"
+    for addition in reversed(rec.get("extended_by") or []):
+        if label in addition.get("rows", []):
+            return addition
+    return {"command": rec.get("command"), "versions": rec.get("versions") or {}}
+
+
+def read_bench_record(report: LessonReport, rec: dict | None, dataset_id: str, facts: dict[str, Any]) -> dict | None:
+    """The pen record's runs on this run's data (`rec`: the three-dataset record `read_datasets_record` read, its
+    file as "file"; or None), used only when the record's facts of `dataset_id` are this data's (size, mean return):
+    {"dataset", "protocol", "dt_protocol", "top_fraction", "runs", "source"}, where "source" is the record itself (for
+    `made_by`). None when there is no record, or it holds other data."""
+    record, path = None, (rec or {}).get("file")
+    if rec is not None:
+        rf = (rec.get("data") or {}).get(dataset_id, {})
+        same_data = (rf.get("episodes") == facts["episodes"] and rf.get("steps") == facts["steps"]
                      and math.isclose(rf.get("return_mean", math.nan), facts["return_mean"], rel_tol=1e-6,
                                       abs_tol=1e-6))
         if same_data:
-            record = rec
-            print(f"reading the bench record {path} ({rec['dataset']}, command: {rec['command']})")
+            record = {"dataset": dataset_id, "protocol": rec["protocol"], "dt_protocol": rec.get("dt_protocol"),
+                      "top_fraction": rec.get("top_fraction", TOP_FRACTION),
+                      "runs": [r for r in rec.get("runs", []) if r.get("dataset") == dataset_id], "source": rec}
+            print(f"reading the runs on {dataset_id} from {path}: {len(record['runs'])} rows")
         else:
-            print(f"not reading {path}: it was made on {rec['dataset']} ({rf}), not on this data ({facts})")
-    report.add("record", str(path) if record else None)
-    return record, path
+            print(f"not reading runs from {path}: its {dataset_id} ({rf or 'none'}) is not this data ({facts})")
+    report.add("record", path if record else None)
+    return record
 
 
 def score_table(report: LessonReport, rows_here: Sequence[dict], record: dict | None, record_path: Path | None,
                 protocol: dict[str, int], dt_protocol: dict[str, int], iql_preset: str,
                 iql_over: dict[str, Any]) -> tuple[dict[str, dict], dict[str, int]]:
-    """The table over seeds of BC, IQL and the DT at the record's protocol (this run's without a record):
-    this lesson's runs join it only when they ran that protocol, the record gives the other seeds; printed
-    with where each seed came from. Returns (the table by algorithm, its protocol)."""
+    """The table over seeds of BC, %BC, IQL and the DT at the record's protocol (this run's without a record),
+    and the DT at every other budget the record holds (key "dt_N" for N steps): this lesson's runs join it only
+    when they ran that protocol, the record gives the other seeds; printed with where each seed came from.
+    Returns (the table by key, its protocol)."""
     table_protocol = dict(record["protocol"]) if record is not None else dict(protocol)
     joins = all(table_protocol.get(k) == v for k, v in protocol.items())  # do this lesson's runs join the table?
     table_dt_protocol = dict((record or {}).get("dt_protocol") or dt_protocol)
     table_dt_steps = table_dt_protocol["steps"]
     report.add("table_protocol", table_protocol)
 
-    def merged(algo: str, overrides: dict | None = None) -> tuple[list[dict], list[int]]:
-        """The table's seeds of `algo`: this lesson's runs when they ran its protocol, plus the record's other
-        seeds; and which seeds were read from the record."""
-        steps = table_dt_steps if algo == "dt" else table_protocol["steps"]
-        join = all(table_dt_protocol.get(k) == v for k, v in dt_protocol.items()) if algo == "dt" else joins
-        return pen.merge_seeds(rows_here, (record or {}).get("runs", []), algo, overrides, steps, join)
+    def merged(algo: str, overrides: dict | None = None, steps: int | None = None) -> tuple[list[dict], list[int]]:
+        """The table's seeds of `algo` (at `steps`, default the table's): this lesson's runs when they ran its
+        protocol, plus the record's other seeds; and which seeds were read from the record."""
+        steps = steps or (table_dt_steps if algo == "dt" else table_protocol["steps"])
+        join = (steps == dt_protocol["steps"] and all(table_dt_protocol.get(k) == v for k, v in dt_protocol.items())
+                if algo == "dt" else joins)
+        return recorded_runs.merge_seeds(rows_here, (record or {}).get("runs", []), algo, overrides, steps, join)
 
     table = {}
-    methods = (("bc", {}, "BC tutorial"), ("iql", iql_over, f"IQL {iql_preset}"), ("dt", {}, f"DT {pen.DT_PRESET}"))
+    top_fraction = (record or {}).get("top_fraction", TOP_FRACTION)  # %BC's share of the episodes
+    dt_budgets = sorted({r["steps"] for r in recorded_runs.select_all((record or {}).get("runs", []), "dt")}
+                        - {table_dt_steps})  # the DT's other budgets in the record
+    methods = [("bc", "bc", {}, None, "BC tutorial"),
+               ("pct_bc", "bc", {"top_fraction": top_fraction}, None, "%BC tutorial"),
+               ("iql", "iql", iql_over, None, f"IQL {iql_preset}"),
+               ("dt", "dt", {}, None, f"DT {DT_PRESET} {table_dt_steps}"),  # "DT small 700": the DT names its steps
+               *[(f"dt_{n}", "dt", {}, n, f"DT {DT_PRESET} {n}") for n in dt_budgets]]
     not_in = "" if joins else f"; this lesson's own runs ({protocol['steps']} iterations) are not in it"
-    print(f"the table: {table_protocol['steps']} iterations (DT {table_dt_steps}), final "
-          f"{table_protocol['final_episodes']} episodes{not_in}")
-    for algo, over, name in methods:
-        rows, read = merged(algo, over)
+    print(f"the table: {table_protocol['steps']} iterations (DT {', '.join(map(str, [table_dt_steps, *dt_budgets]))}"
+          f"), final {table_protocol['final_episodes']} episodes{not_in}")
+    for key, algo, over, steps, name in methods:
+        rows, read = merged(algo, over, steps)
         if not rows:
             continue
         scores = [r["final_normalized_score"] for r in rows]
-        mu, sd = pen.mean_std(scores)
+        mu, sd = claims.mean_std(scores)
         best = [r["best_eval_normalized"] for r in rows if r["best_eval_normalized"] is not None]
-        table[algo] = {"name": name, "seeds": [r["seed"] for r in rows], "read_from_record": read, "scores": scores,
-                       "mean": mu, "std": sd, "best_eval_mean": pen.mean_std(best)[0] if best else None,
-                       "steps": rows[0]["steps"]}
-        trained = sorted(set(table[algo]["seeds"]) - set(read))
+        table[key] = {"name": name, "seeds": [r["seed"] for r in rows], "read_from_record": read, "scores": scores,
+                      "mean": mu, "std": sd, "best_eval_mean": claims.mean_std(best)[0] if best else None,
+                      "steps": rows[0]["steps"]}
+        trained = sorted(set(table[key]["seeds"]) - set(read))
         src = ", ".join(([f"seeds {trained} trained here"] if trained else [])
                         + ([f"seeds {read} read from {record_path}"] if read else []))
         print(f"{name:<14} final normalized {mu:6.1f} +- {sd:4.1f} over {len(rows)} seeds "
@@ -297,7 +333,7 @@ def score_table(report: LessonReport, rows_here: Sequence[dict], record: dict | 
 def record_twin(r: dict, record: dict | None) -> dict | None:
     """The record's run with this run's algorithm, seed, budget and config (the sweep names beta and tau)."""
     cfg = json.loads((Path(r["dir"]) / "summary.json").read_text())["config"]
-    for x in pen.select_all((record or {}).get("runs", []), r["algo"], steps=r["steps"]):
+    for x in recorded_runs.select_all((record or {}).get("runs", []), r["algo"], steps=r["steps"]):
         if x["seed"] == r["seed"] and all(cfg.get(k) == v for k, v in (x.get("overrides") or {}).items()) \
                 and all((x.get("overrides") or {}).get(k, cfg.get(k)) == v for k, v in (r["overrides"] or {}).items()):
             return x
@@ -305,9 +341,11 @@ def record_twin(r: dict, record: dict | None) -> dict | None:
 
 
 def compare_with_record(report: LessonReport, rows_here: Sequence[dict], record: dict | None) -> None:
-    """This lesson's own runs beside the record's runs of the same budget and config. The same command on the
-    same CPU build gives the same numbers (the evaluations during training use their own seeds, and the
-    sampler its own generator); a difference means another version of the code, or another device, made it."""
+    """This lesson's own runs beside the record's runs of the same budget and config (`record`:
+    `read_bench_record`'s), and the versions that differ from those the record's run was made with (`made_by`).
+    The same command with the same versions on the same CPU gives the same numbers (the evaluations during
+    training use their own seeds, and the sampler its own generator); a difference means another version of the
+    code, or another device or CPU kind, made it."""
     if record is None:
         return
     for r in rows_here:
@@ -316,18 +354,19 @@ def compare_with_record(report: LessonReport, rows_here: Sequence[dict], record:
             continue
         same = math.isclose(twin["final_return_mean"], r["final_return_mean"], rel_tol=1e-6, abs_tol=1e-6)
         report.add(f"reproduces_record_{r['algo']}_s{r['seed']}", same)
+        source = made_by(record.get("source") or record, twin)
         print(f"{r['algo']} seed {r['seed']} at {r['steps']} iterations: normalized {r['final_normalized_score']:.1f} "
               f"here, {twin['final_normalized_score']:.1f} in the record (final return {r['final_return_mean']:.3f} vs "
-              f"{twin['final_return_mean']:.3f}): "
+              f"{twin['final_return_mean']:.3f}; the record's run: `{source['command']}`): "
               + ("the same run" if same else "NOT the same: another code version, device or CPU kind made the record "
                  "(AVX2 and AVX-512 kernels round differently, and the pen's contacts turn round-off into other "
                  "episodes; the difference is then one more seed's worth of noise, not an error)"))
-    here, there = versions(), record.get("versions") or {}
-    moved = {k: (there.get(k), v) for k, v in here.items() if k != "platform" and there.get(k) != v}
-    if moved:
-        report.add("versions_unlike_the_record", moved)
-        print("what differs from the record's run (record -> here): "
-              + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in moved.items()))
+        here, there = versions(), source.get("versions") or {}
+        moved = {k: (there.get(k), v) for k, v in here.items() if k != "platform" and there.get(k) != v}
+        report.add(f"versions_unlike_the_record_{r['algo']}_s{r['seed']}", moved)
+        if moved:
+            print("  what differs from the record's run (record -> here): "
+                  + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in moved.items()))
 
 
 def data_levels(facts: dict[str, Any]) -> dict[str, float]:
@@ -348,11 +387,11 @@ def report_scores(report: LessonReport, table: dict[str, dict], lo: dict[str, fl
     # the expert. The expert's level: its own episodes in expert-25ep-v0 when that set is in the same Minari
     # folder (the same expert recipe made mixed-v0's good episodes), else the best quarter of this data.
     expert_level, expert_src = lo["top"], "the best quarter of this data"
-    if dataset_id == pen.MIXED_ID:
+    if dataset_id == MIXED_ID:
         try:
-            ex = OfflineDataset.from_minari(pen.EXPERT_ID, minari_path=minari_path, download=False)
-            expert_level = pen.dataset_facts(ex)["normalized_mean"]
-            expert_src = f"the expert's own episodes ({pen.EXPERT_ID})"
+            ex = OfflineDataset.from_minari(EXPERT_ID, minari_path=minari_path, download=False)
+            expert_level = best_episodes.dataset_facts(ex)["normalized_mean"]
+            expert_src = f"the expert's own episodes ({EXPERT_ID})"
         except DatasetNotFoundError:
             pass
     recovered = {k: (v["mean"] - lo["rest"]) / (expert_level - lo["rest"]) for k, v in table.items()}
@@ -371,15 +410,18 @@ METHOD_ORDER = ("BC", "%BC", "IQL", "DT")
 # The lesson's rule, as claims fixed before the numbers: per dataset, the method it predicts no other beats,
 # and the pairs it predicts (A, B, A beats B?). expert: imitation is optimal; mixed-v0: filtering whole episodes
 # by return finds the good ones; switch-v0: only per-step credit assignment (a value function) can tell the
-# good steps of an episode from its bad ones. The DT, asked for the best return, is a filter too.
+# good steps of an episode from its bad ones. The DT, asked for the best return, is a filter too: on mixed-v0 its
+# comparators are named here, %BC (the other filter: not beaten by 10 points) and IQL (the value-based method the
+# filters should beat), at each of its budgets in the record (`other_budgets`: the pairs whose A is the DT).
 PREDICTIONS = {
-    pen.EXPERT_ID: {"unbeaten": "BC", "pairs": [("IQL", "BC", False), ("DT", "%BC", False)]},
-    pen.MIXED_ID: {"unbeaten": "%BC", "pairs": [("%BC", "BC", True), ("IQL", "%BC", False), ("DT", "%BC", False)]},
-    pen.SWITCH_ID: {"unbeaten": "IQL", "pairs": [("IQL", "%BC", True), ("DT", "%BC", False)]},
+    EXPERT_ID: {"unbeaten": "BC", "pairs": [("IQL", "BC", False), ("DT", "%BC", False)]},
+    MIXED_ID: {"unbeaten": "%BC", "pairs": [("%BC", "BC", True), ("IQL", "%BC", False), ("DT", "%BC", False),
+                                            ("DT", "IQL", True)]},
+    SWITCH_ID: {"unbeaten": "IQL", "pairs": [("IQL", "%BC", True), ("DT", "%BC", False)]},
 }
 
 
-EFFECT = pen.SCORE_EFFECT  # the smallest gap in normalized score a claim counts (10 points)
+EFFECT = SCORE_EFFECT  # the smallest gap in normalized score a claim counts (10 points)
 
 
 def beats(a: dict, b: dict) -> bool:
@@ -399,7 +441,8 @@ def _scores_text(ms: dict[str, dict], names: Sequence[str]) -> str:
 
 def read_datasets_record(report: LessonReport, option: str, quick: bool) -> dict | None:
     """The three-dataset record (`--datasets-from`; bench/results/pen_datasets.json, written by
-    bench/bench_pen_datasets.py), printed as a table; None when there is none to read (said, with how to make it)."""
+    bench/bench_pen_datasets.py), with the file it was read from as "file" (`print_datasets_table` prints it); None
+    when there is none to read (said, with how to make it)."""
     path = record_path(option, DATASETS_RECORD, quick)
     if path is None:
         print("(quick run: the three-dataset record is not read)" if quick and option == "auto" else
@@ -409,7 +452,23 @@ def read_datasets_record(report: LessonReport, option: str, quick: bool) -> dict
         return None
     rec = json.loads(path.read_text())
     p, dp = rec["protocol"], rec.get("dt_protocol") or {}
-    print(f"read from {path} (`{rec['command']}`): final normalized score, {p['final_episodes']} episodes after "
+    others = (rec.get("other_budgets") or {}).get("summary") or {}
+    print(f"the pen record: {path} (`{rec['command']}`"
+          + "".join(f"; then `{a['command']}`" for a in rec.get("extended_by") or []) + ")")
+    report.add("datasets_record", {"file": str(path), "command": rec["command"], "summary": rec["summary"],
+                                   "protocol": p, "dt_protocol": dp, "data": rec.get("data"),
+                                   "other_budgets": others,
+                                   "extended_by": [a["command"] for a in rec.get("extended_by") or []]})
+    return dict(rec, file=str(path))
+
+
+def print_datasets_table(rec: dict | None) -> None:
+    """The three-dataset record's table (`read_datasets_record`'s record): each method's mean +- std over seeds per
+    dataset, the data's levels, and the methods the record holds at other budgets."""
+    if rec is None:
+        return
+    p, dp = rec["protocol"], rec.get("dt_protocol") or {}
+    print(f"read from {rec['file']}: final normalized score, {p['final_episodes']} episodes after "
           f"{p['steps']} iterations (the DT: {dp.get('steps')} steps, the budget of its lowest held-out loss), mean "
           f"+- std over seeds {rec['seeds']}; %BC clones the best {rec['top_fraction']:g} of the episodes")
     for d, ms in rec["summary"].items():
@@ -418,9 +477,8 @@ def read_datasets_record(report: LessonReport, option: str, quick: bool) -> dict
                                      if m in ms)
               + (f" data mean {levels['normalized_mean']:.1f}, best quarter {levels['top_normalized_mean']:.1f}"
                  if levels else ""))
-    report.add("datasets_record", {"file": str(path), "command": rec["command"], "summary": rec["summary"],
-                                   "protocol": p, "dt_protocol": dp, "data": rec.get("data")})
-    return rec
+    for d, ms in ((rec.get("other_budgets") or {}).get("summary") or {}).items():
+        print(f"  {d:<26}" + "".join(f" {m} {c['mean']:5.1f} +- {c['std']:4.1f} (n={c['n']}) |" for m, c in ms.items()))
 
 
 def report_datasets(report: LessonReport, rec: dict | None) -> None:
@@ -448,7 +506,30 @@ def report_datasets(report: LessonReport, rec: dict | None) -> None:
                 what = (f"beats {b} beyond the seed spread" if expected
                         else f"does not beat {b} by {EFFECT:g} points or more")
                 report.claim(f"{name}: {a} {what}", beats_verdict(ms[a], ms[b], null=not expected),
-                             _scores_text(ms, [a, b]))
+                             _scores_text(ms, [a, b]) + _budget_text(rec, a))
+        report_other_budgets(report, name, ms, (rec.get("other_budgets") or {}).get("summary", {}).get(d, {}),
+                             pred["pairs"])
+
+
+def _budget_text(rec: dict, method: str) -> str:
+    """"; the DT after N steps" for the DT (its budget is not the others'), else ""."""
+    return f"; the DT after {(rec.get('dt_protocol') or {}).get('steps')} steps" if method == "DT" else ""
+
+
+def report_other_budgets(report: LessonReport, name: str, ms: dict[str, dict], others: dict[str, dict],
+                         pairs: Sequence[tuple[str, str, bool]]) -> None:
+    """The claims of `pairs` (A, B, A beats B?) for A at another budget (`others`: the record's `other_budgets`
+    summary of one dataset, labels "A at N steps"; seeds of 2 or more only) against B at the record's own."""
+    for label, cell in others.items():
+        method = label.split(" at ")[0]
+        if cell["n"] < 2:  # one seed has no spread
+            continue
+        for a, b, expected in pairs:
+            if a == method and b in ms:
+                what = (f"beats {b} beyond the seed spread" if expected
+                        else f"does not beat {b} by {EFFECT:g} points or more")
+                report.claim(f"{name}: {label} {what}", beats_verdict(cell, ms[b], null=not expected),
+                             _scores_text({label: cell, **ms}, [label, b]))
 
 
 def plot_datasets(path: Path, rec: dict) -> Path:
@@ -457,19 +538,24 @@ def plot_datasets(path: Path, rec: dict) -> Path:
     datasets = list(rec["summary"])
     fig, axes = plotting.new_figure(ncols=len(datasets), width=4.0)
     axes = np.atleast_1d(axes)
+    others = (rec.get("other_budgets") or {}).get("summary") or {}
     for ax, d in zip(axes, datasets):
         ms, levels = rec["summary"][d], rec.get("data", {}).get(d, {})
-        plotting.bars(ax, {m: ms[m]["values"] for m in METHOD_ORDER if m in ms}, ylabel="final normalized score",
+        values = {m: ms[m]["values"] for m in METHOD_ORDER if m in ms}
+        values.update({label.replace(" at ", " ").replace(" steps", ""): c["values"]  # "DT 3000"
+                       for label, c in others.get(d, {}).items() if c["n"] >= 2})
+        plotting.bars(ax, values, ylabel="final normalized score",
                       title=d.split("/")[-1],
                       hlines={"data's mean episode": levels["normalized_mean"],
                               "its best quarter": levels["top_normalized_mean"]} if levels else None)
     dp = rec.get("dt_protocol") or {}
     fig.suptitle(f"The pen, three datasets: BC, %BC, IQL after {rec['protocol']['steps']} iterations, the DT after "
-                 f"{dp.get('steps')} steps; {len(rec['seeds'])} seeds (dots), bars at the mean +- std; one y range "
-                 "for every panel", fontsize=9)
+                 f"{dp.get('steps')} steps (\"DT N\": after N); {len(rec['seeds'])} seeds (dots), bars at the mean "
+                 "+- std; one y range for every panel", fontsize=9)
     levels = [v for d in datasets for k, v in rec.get("data", {}).get(d, {}).items()
               if k in ("normalized_mean", "top_normalized_mean")]
-    top = max([max(max(v["values"]) for v in ms.values()) for ms in rec["summary"].values()] + levels)
+    top = max([max(max(v["values"]) for v in ms.values()) for ms in [*rec["summary"].values(), *others.values()]]
+              + levels)
     for ax in axes:
         ax.set_ylim(min(0.0, ax.get_ylim()[0]), top * 1.35)  # headroom for the legend above the lines
         if ax.get_legend() is not None:  # each panel's own levels, inside it: the panels sit side by side
@@ -482,11 +568,11 @@ def plot_datasets(path: Path, rec: dict) -> Path:
 class Weights:
     """IQL's advantage weights on every transition of the data, and what they do with the best quarter."""
 
-    aw: dict[str, np.ndarray]  # `pen.advantage_weights_on_data`: "advantage" and "weight" per transition
+    aw: dict[str, np.ndarray]  # `best_episodes.advantage_weights_on_data`: "advantage" and "weight" per transition
     ep_top: np.ndarray  # bool per episode: in the best quarter by return
     top: np.ndarray  # bool per transition: from a best-quarter episode
-    split: dict[str, float]  # `pen.weight_split` of the run's weights
-    by_beta: dict[float, dict[str, float]]  # `pen.weights_at_betas` at each of `pen.WEIGHT_BETAS`, one critic
+    split: dict[str, float]  # `best_episodes.weight_split` of the run's weights
+    by_beta: dict[float, dict[str, float]]  # `pen.weights_at_betas` at each of `WEIGHT_BETAS`, one critic
     here: dict[str, float]  # the same at the run's beta
     max_w: float  # the clip of the weights
     beta_run: float  # the run's beta
@@ -496,12 +582,12 @@ class Weights:
 def weights_on_data(report: LessonReport, ds: OfflineDataset, aw: dict[str, np.ndarray], config: Any,
                     q_end: float) -> Weights:
     """Split the weights `aw` of an IQL agent (its `config`: beta, tau, the clip) by the best quarter of the
-    episodes and the rest, at the run's beta and at each of `pen.WEIGHT_BETAS` (beta only enters the actor's
+    episodes and the rest, at the run's beta and at each of `WEIGHT_BETAS` (beta only enters the actor's
     loss, so one critic shows every beta); records and prints them (`record_weights`)."""
-    ep_top, top, _threshold = pen.top_episodes(ds)
+    ep_top, top, _threshold = best_episodes.top_episodes(ds)
     max_w, beta_run = config.max_weight, config.beta
-    split = pen.weight_split(aw["weight"], top, max_w)
-    by_beta = pen.weights_at_betas(aw["advantage"], top, pen.WEIGHT_BETAS, max_w)
+    split = best_episodes.weight_split(aw["weight"], top, max_w)
+    by_beta = pen.weights_at_betas(aw["advantage"], top, WEIGHT_BETAS, max_w)
     here = pen.weights_at_betas(aw["advantage"], top, (beta_run,), max_w)[beta_run]
     record_weights(report, aw, split, here, by_beta, q_end, max_w)
     return Weights(aw=aw, ep_top=ep_top, top=top, split=split, by_beta=by_beta, here=here, max_w=max_w,
@@ -533,7 +619,7 @@ def plot_weights(path: Path, ds: OfflineDataset, wts: Weights) -> Path:
     ep_top, top, aw, split, by_beta = wts.ep_top, wts.top, wts.aw, wts.split, wts.by_beta
     max_w, beta_run, expectile = wts.max_w, wts.beta_run, wts.expectile
     fig, axes = plotting.new_figure(ncols=3, width=4.6)
-    ret_norm = pen.normalized(ds.episode_returns().double().cpu().numpy(), ds)
+    ret_norm = best_episodes.normalized(ds.episode_returns().double().cpu().numpy(), ds)
     bins = np.linspace(ret_norm.min(), ret_norm.max(), 21)
     axes[0].hist(ret_norm[ep_top], bins=bins, color="C1", alpha=0.7, label="best quarter")
     axes[0].hist(ret_norm[~ep_top], bins=bins, color="C0", alpha=0.7, label="the rest")
@@ -701,9 +787,9 @@ def print_final_score(iql_summary: dict, spec: Any, quick_note: str | None) -> N
     warn = f" -- {quick_note}: these numbers mean nothing" if quick_note else ""
     print(f"IQL seed {iql_summary['seed']}: final return {final_ret:.1f} +- {iql_summary['final_return_std']:.1f} "
           f"over {iql_summary['final_episodes']} episodes of {spec.max_episode_steps} steps; normalized "
-          f"{final_norm:.1f} (the tutorial: {pen.TUTORIAL_SCORE} raw over 200-step episodes of pen-human){warn}")
+          f"{final_norm:.1f} (the tutorial: {TUTORIAL_SCORE} raw over 200-step episodes of pen-human){warn}")
     print(f"(the tutorial's 1872.69 put naively through the 100-step normalization would read "
-          f"{float(pen.normalized(pen.TUTORIAL_SCORE, spec)):.1f}: a 200-step return, not comparable)")
+          f"{float(best_episodes.normalized(TUTORIAL_SCORE, spec)):.1f}: a 200-step return, not comparable)")
 
 
 def report_final(report: LessonReport, iql_summary: dict, policy: Any, spec: Any, protocol: dict[str, int],
@@ -722,7 +808,7 @@ def report_final(report: LessonReport, iql_summary: dict, policy: Any, spec: Any
     report.claim("the final evaluation replays exactly with its seed",
                  np.allclose(again.returns, iql_summary["final_returns"]),
                  f"{again.mean:.2f} vs {final_ret:.2f}")
-    if dataset_id in (pen.HUMAN_ID, pen.EXPERT_ID) and table.get("iql", {}).get("steps", 0) >= 50_000:
+    if dataset_id in (HUMAN_ID, EXPERT_ID) and table.get("iql", {}).get("steps", 0) >= 50_000:
         report.claim("IQL reaches a normalized score of at least 70 (the tutorial's protocol, mean over seeds)",
                      table["iql"]["mean"] >= 70, f"{table['iql']['mean']:.1f} over {len(table['iql']['scores'])} "
                      f"seed(s) on {dataset_id}")

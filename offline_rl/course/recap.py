@@ -25,15 +25,17 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from offline_rl.algos.bc import BCConfig, BehavioralCloning
+from offline_rl import runs
+from offline_rl.algos.bc import BehavioralCloning
 from offline_rl.algos.irl import MaxEntIRL, MaxEntIRLConfig, soft_value_iteration, state_visitation
-from offline_rl.algos.reinforce import ReinforceResult, cached_expert
+from offline_rl.algos.reinforce import ReinforceResult, cached_expert, train_expert
 from offline_rl.collect import collect
 from offline_rl.course.claims import spearman  # noqa: F401 - part of the grid helpers lesson 0 calls
-from offline_rl.data import EpochSampler, OfflineDataset
+from offline_rl.data import OfflineDataset
 from offline_rl.evaluation import evaluate
-from offline_rl.gridworld import GridWorld
+from offline_rl.gridworld import ACTION_NAMES, GridWorld
 from offline_rl.training import train
+from offline_rl.utils import configure_threads
 
 DEFAULT_CACHE = Path("results") / "cache"  # trained CartPole experts (a cache only: a fresh run trains them);
 # lesson 0 passes its output folder's cache/ instead, so that `--out X` writes nothing outside X
@@ -218,8 +220,6 @@ def cartpole_expert(seed: int = 0, cache_dir: str | Path | None = DEFAULT_CACHE,
                     retrain: bool = False) -> tuple[ReinforceResult, bool]:
     """The REINFORCE CartPole expert for `seed` (cached in `cache_dir`; None: always train)."""
     if cache_dir is None:
-        from offline_rl.algos.reinforce import train_expert
-
         return train_expert(seed=seed), True
     return cached_expert(Path(cache_dir) / f"cartpole_expert_seed{seed}.pt", seed=seed, retrain=retrain)
 
@@ -247,15 +247,13 @@ def episodes_dataset(episodes: Sequence[dict[str, np.ndarray]]) -> OfflineDatase
 
 def clone(dataset: OfflineDataset, steps: int = 2000, seed: int = 0, hidden: tuple[int, ...] = (64, 64),
           lr: float = 1e-3, batch_size: int = 256, device: str | torch.device = "cpu",
-          normalize_obs: bool = True) -> tuple[BehavioralCloning, dict]:
-    """Behavioral cloning (cross-entropy on the expert's actions) with the shared training loop."""
-    torch.manual_seed(seed)
-    dataset = dataset.to(device)
-    agent = BehavioralCloning(dataset.obs_dim, n_actions=dataset.n_actions,
-                              config=BCConfig(hidden=hidden, lr=lr, batch_size=batch_size,
-                                              normalize_obs=normalize_obs), device=device)
-    res = train(agent, EpochSampler(dataset, batch_size, seed=seed), steps, seed=seed, log_every=max(steps // 10, 1),
-                progress=False)
+          normalize_obs: bool = False) -> tuple[BehavioralCloning, dict]:
+    """Behavioral cloning (cross-entropy on the expert's actions), built by `runs.build("bc", ...)` and trained by
+    the shared loop. The clones see the raw observations (CartPole's are of order 1; the corridor's one-hots must
+    stay 0 where never seen); `normalize_obs` scales them by the data's statistics instead."""
+    agent, sampler = runs.build("bc", dataset, seed, overrides={"hidden": hidden, "lr": lr, "batch_size": batch_size,
+                                                                "normalize_obs": normalize_obs}, device=device)
+    res = train(agent, sampler, steps, seed=seed, log_every=max(steps // 10, 1), progress=False)
     return agent, res
 
 
@@ -277,8 +275,6 @@ def bc_cliff_seed(seed: int, demo_episodes: Sequence[int], jolts: Sequence[float
     evaluated on the same seeded starts. Returns plain numbers:
     {"lengths": {"state"|"observation": {policy: [length per jolt]}}, facts about the data and clones}.
     """
-    from offline_rl.utils import configure_threads
-
     configure_threads()
     expert, trained_now = cartpole_expert(seed, cache_dir)
     expert_policy = expert.policy()
@@ -305,8 +301,7 @@ def bc_cliff_seed(seed: int, demo_episodes: Sequence[int], jolts: Sequence[float
 # ====================================================================== plots
 def plot_tiny_irl(w: np.ndarray, true_reward: np.ndarray, policy: np.ndarray, seed: int, path: str | Path) -> Path:
     """The true reward and one seed's recovered reward with its greedy policy as arrows."""
-    from offline_rl import plotting
-    from offline_rl.gridworld import ACTION_NAMES
+    from offline_rl import plotting  # here: as in cartpole.plot_q_curves, workers that run jobs do not plot
 
     fig, axes = plotting.new_figure(ncols=2, width=4.6, height=4.0)
     plotting.heatmap(axes[0], np.asarray(true_reward).reshape(5, 5), title="true reward (+1 landing in (4,4))")

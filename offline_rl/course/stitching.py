@@ -26,13 +26,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from offline_rl import algos
+from offline_rl import runs
 from offline_rl.collect import collect
 from offline_rl.data import DatasetSpec, OfflineDataset
 from offline_rl.evaluation import evaluate
 from offline_rl.gridworld import ChainEnv  # noqa: F401 - registers offline_rl/Chain-v0
 from offline_rl.training import train
-from offline_rl.utils import configure_threads, seed_everything
+from offline_rl.utils import configure_threads
 
 ENV_ID = "offline_rl/Chain-v0"
 LENGTH = 10  # the start and 9 corridor states: 9 moves on from the start to the goal
@@ -167,13 +167,12 @@ def run_job(method: str, seed: int, steps: int, dt_steps: int, eval_episodes: in
     if method not in METHODS:
         raise ValueError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
     configure_threads()
-    seed_everything(seed)
     ds = dataset(seed, device=device)
     spec = DatasetSpec.from_dataset(ds)
     algo, settings, _ = METHODS[method]
-    module = algos.get_algo(algo)
-    agent = module.make_agent(spec, device=device, dataset=ds, **settings)
-    sampler = algos.sampler_for(module, ds.to(agent.device), agent, seed)
+    settings = dict(settings)
+    # seeded, then the agent, then its sampler
+    agent, sampler = runs.build(algo, ds, seed, settings.pop("preset", None), settings, device=device)
     n_steps = dt_steps if method == "dt" else steps
     t0 = time.perf_counter()
     train(agent, sampler, n_steps, seed=seed, log_every=max(n_steps // 10, 1), progress=False)

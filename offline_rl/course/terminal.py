@@ -10,6 +10,7 @@ with the file's name and its own line numbers.
 """
 
 from __future__ import annotations
+import __future__
 
 import re
 import sys
@@ -304,8 +305,6 @@ def code_cell_lines(text: str, cells: list[Cell]) -> list[int]:
 
 def _future_flags(code: types.CodeType) -> int:
     """The `from __future__` flags a compiled cell switched on, to carry into the cells after it."""
-    import __future__
-
     return sum(getattr(__future__, f).compiler_flag for f in __future__.all_feature_names
                if code.co_flags & getattr(__future__, f).compiler_flag)
 

@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from offline_rl import algos
+from offline_rl import runs
 from offline_rl.checkpoints import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from offline_rl.collect import collect
 from offline_rl.course import REPO_ROOT, cartpole, markdown_table
@@ -36,7 +36,7 @@ from offline_rl.course.claims import mean_pm_std
 from offline_rl.data import DatasetSpec, OfflineDataset
 from offline_rl.evaluation import evaluate
 from offline_rl.training import train
-from offline_rl.utils import configure_threads, read_json, seed_everything, write_json
+from offline_rl.utils import configure_threads, read_json, write_json
 
 # Method key -> (the `offline-rl train` algorithm, its label). Keys are claim-name friendly.
 METHODS: dict[str, tuple[str, str]] = {
@@ -58,7 +58,7 @@ DATASETS: dict[str, str] = {
 }
 FEW_EXPERT_EPISODES, FEW_EXPERT_POOR_EPISODES = 4, 200
 # Filtered BC (%BC, the Decision Transformer paper's control): BC on the episodes whose return is in the best
-# quarter, the same fraction as the pen record's %BC (`pen.TOP_FRACTION`), on every dataset.
+# quarter, the same fraction as the pen record's %BC (`pen_protocol.TOP_FRACTION`), on every dataset.
 TOP_FRACTION = 0.25
 # Per-method settings: each algorithm's own defaults, plus, for the DT, the CartPole-sized model of lesson 4 with
 # a context of 10 steps (CartPole's state is Markov; 10 halves the cost of 20). One action rule for every method:
@@ -193,19 +193,24 @@ def load_policy_into(path: str | Path, agent: Any, device: str = "cpu") -> Any:
     return agent
 
 
-def build_agent(method: str, dataset: str, seed: int, quick: bool = False, device: str = "cpu",
-                batch_size: int | None = None, settings: dict[str, Any] | None = None) -> Any:
-    """The untrained agent of `run_job(method, dataset, seed, ...)`: its algorithm's `make_agent` with its defaults
-    and this lesson's settings (`METHOD_SETTINGS`, the DT's model), built after `seed_everything(seed)`."""
-    seed_everything(seed)
-    ds = make_dataset(dataset, seed, device=device)
-    spec = DatasetSpec.from_dataset(ds)
-    module = algos.get_algo(METHODS[method][0])
+def build_run(method: str, dataset: str, seed: int, quick: bool = False, device: str = "cpu",
+              batch_size: int | None = None, settings: dict[str, Any] | None = None) -> tuple[Any, Any]:
+    """The untrained agent of `run_job(method, dataset, seed, ...)` and its sampler, built by `runs.build` (seeded,
+    then its algorithm's `make_agent` with its defaults and this lesson's settings, `METHOD_SETTINGS` or the DT's
+    model, then its sampler) on `make_dataset(dataset, seed)`."""
     if method == "dt":
         fields = dict(DT_QUICK_SETTINGS if quick else DT_SETTINGS)
     else:
         fields = {**METHOD_SETTINGS.get(method, {}), **({} if batch_size is None else {"batch_size": int(batch_size)})}
-    return module.make_agent(spec, device=device, dataset=ds, **{**fields, **(settings or {})})
+    fields = {**fields, **(settings or {})}
+    return runs.build(METHODS[method][0], make_dataset(dataset, seed, device=device), seed,
+                      fields.pop("preset", None), fields, device=device)
+
+
+def build_agent(method: str, dataset: str, seed: int, quick: bool = False, device: str = "cpu",
+                batch_size: int | None = None, settings: dict[str, Any] | None = None) -> Any:
+    """The untrained agent of `run_job(method, dataset, seed, ...)` (`build_run`'s, without its sampler)."""
+    return build_run(method, dataset, seed, quick=quick, device=device, batch_size=batch_size, settings=settings)[0]
 
 
 def run_job(method: str, dataset: str, seed: int, budgets: Sequence[int], eval_episodes: int,
@@ -247,10 +252,10 @@ def run_job(method: str, dataset: str, seed: int, budgets: Sequence[int], eval_e
         if saved.get("job") == job:
             return {**saved["result"], "reused": True}
     configure_threads()
-    agent = build_agent(method, dataset, seed, quick=quick, device=device, batch_size=batch_size, settings=settings)
+    agent, sampler = build_run(method, dataset, seed, quick=quick, device=device, batch_size=batch_size,
+                               settings=settings)
     ds = make_dataset(dataset, seed, device=device)
     spec = DatasetSpec.from_dataset(ds)
-    sampler = algos.sampler_for(algos.get_algo(METHODS[method][0]), ds.to(agent.device), agent, seed)
     eval_at = {"steps": [], "final_return": [], "returns": [], "eval_seconds": []}
 
     def evaluate_at_budget(step: int, _means: dict[str, float]) -> None:
@@ -489,7 +494,7 @@ def plot_comparison(results: Mapping[str, Mapping[str, Sequence[float]]], facts:
     """Left: CartPole return per dataset and method at the largest budget (a point per seed, a bar at the mean);
     right: the pen's three datasets, when `pen` has them (without them there is no pen panel: `pen_lines` says
     so in text, not as an empty axis). One colour per method in both panels."""
-    from offline_rl import plotting
+    from offline_rl import plotting  # here: see cartpole.plot_q_curves (workers import this module)
 
     has_pen = pen is not None and bool(pen["rows"])
     fig, axes = plotting.new_figure(ncols=2 if has_pen else 1, width=5.6, height=4.4)

@@ -42,11 +42,12 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from offline_rl.algos import bc
+from offline_rl import runs
 from offline_rl.collect import HEURISTICS, OPPOSITE_ACTIONS
-from offline_rl.data import DatasetSpec, OfflineDataset
+from offline_rl.data import OfflineDataset
 from offline_rl.ope.fqe import check_log, policy_outputs
 from offline_rl.training import train
+from offline_rl.utils import rng_state, set_rng_state
 
 
 @dataclass
@@ -219,11 +220,10 @@ def fitted_behaviour_probs(dataset: OfflineDataset, steps: int = 2000, seed: int
     """
     if not dataset.discrete:
         raise ValueError("fitted_behaviour_probs: discrete actions only (see per_decision_wis)")
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        agent = bc.make_agent(DatasetSpec.from_dataset(dataset), device=dataset.device, dataset=dataset,
-                              **bc_overrides)
-    train(agent, bc.make_sampler(dataset, agent, seed), steps, seed=seed, progress=progress)
+    caller_rng = rng_state()  # built (seeded) as `offline-rl train bc` builds it; the caller's RNGs stay as they were
+    agent, sampler = runs.build("bc", dataset, seed, overrides=bc_overrides)
+    set_rng_state(caller_rng)
+    train(agent, sampler, steps, seed=seed, progress=progress)
     agent.actor.eval()
     with torch.no_grad():
         log_mu = agent.actor.log_prob(agent.normalizer(dataset.observations), dataset.actions)

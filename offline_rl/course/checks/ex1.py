@@ -37,7 +37,7 @@ STEPS, BATCH, EPISODES, SEED = 600, 128, 4, 0  # the --quick budget of the exerc
 RANDOM_B, RANDOM_A = 32, 3  # the random batches: 32 states, 3 actions (not 2, so that B, A and 2 all differ)
 RANDOM_BATCH = (f"a random batch (B={RANDOM_B} states, A={RANDOM_A} actions, q_all and q_next 5 x standard normal, "
                 "rewards uniform in [0, 1), 30% terminal; torch generator seed 0)")
-RECORD = REPO_ROOT / "bench" / "results" / "ex1_full_summary.json"  # the solution's full run
+RECORD = experiment.RECORD  # the solution's full run, bench/results/ex1_full_summary.json
 FILE = "ex1_naive_vs_conservative.py"
 
 # The hand batch of td_target (gamma 0.9): element 1 is terminal and has a reward of its own.
@@ -262,8 +262,9 @@ def _record_line() -> str | None:
     rec = read_json(RECORD)
     parts = [f"{name} {mean_pm_std(v)}" for name, v in rec["returns"].items()]
     peaks = {k: f"{min(v):.3g}-{max(v):.3g}" for k, v in rec["peak_q_max"].items()}
+    verdicts = "".join(f"; {name}: {v}" for name, v in (rec.get("verdicts") or {}).items())
     return (f"{len(rec['seeds'])} seeds, {rec['steps']} steps: returns {', '.join(parts)}; peak q_max "
-            f"{', '.join(f'{k} {v}' for k, v in peaks.items())} ({RECORD.relative_to(REPO_ROOT)}; "
+            f"{', '.join(f'{k} {v}' for k, v in peaks.items())}{verdicts} ({RECORD.relative_to(REPO_ROOT)}; "
             "`offline-rl exercise 1` runs yours)")
 
 

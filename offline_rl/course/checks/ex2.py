@@ -22,7 +22,7 @@ from types import ModuleType
 
 import numpy as np
 
-from offline_rl.course import REPO_ROOT, CheckResult, call_learner, cartpole
+from offline_rl.course import CheckResult, call_learner, cartpole
 from offline_rl.course.exercise_runs import ex2 as experiment
 from offline_rl.utils import read_json
 
@@ -30,7 +30,7 @@ SMALL_ALPHAS = [0.0, 100.0]
 SMALL_BUDGET = dict(steps=200, batch_size=64, eval_episodes=2)  # a few seconds per run on one core
 SMALL_SEED = 1  # not 0: a seed left out (the default 0) must show
 LEARNER_SWEEP = Path("results") / "exercise_02" / "sweep.json"  # relative to where the check runs
-RECORD = REPO_ROOT / "bench" / "results" / "ex2_sweep.json"  # the solution's full sweep, for the record
+RECORD = experiment.RECORD  # the solution's full sweep, bench/results/ex2_sweep.json
 
 
 def _call(items: list, name: str, fn, *args, **kwargs):

@@ -35,8 +35,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from offline_rl.course import CheckResult
+from offline_rl.course import CheckResult, dt_exercise
 from offline_rl.course.claims import spearman
+from offline_rl.data import DatasetSpec
+from offline_rl.utils import configure_threads, seed_everything
 
 CHECK_SEED = 2  # its data's best episode, 289, is well below the cap (seed 0's: 437, one lucky episode)
 CHECK_STEPS = 400
@@ -309,10 +311,6 @@ def check_parts(learner) -> list[tuple[str, bool, str]]:
 
 
 def check(learner, solution=None) -> CheckResult:
-    from offline_rl.course import dt_exercise
-    from offline_rl.data import DatasetSpec
-    from offline_rl.utils import configure_threads, seed_everything
-
     items = check_parts(learner)
     done = sum(ok for _, ok, _ in items)
     if done < len(items):

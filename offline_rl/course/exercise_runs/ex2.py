@@ -1,7 +1,9 @@
 """Exercise 2's experiment: the learner's CQL run (`train_and_evaluate`) for every cql_alpha in ALPHAS and every
-seed, in worker processes; BC on the same data and budget as the control; the learner's `u_shape` verdict; the
-table, the figure (`alpha_sweep.png`) and the numbers (`sweep.json`, which `offline-rl check 2` compares with the
-solution's record, bench/results/ex2_sweep.json).
+seed, in worker processes; BC and filtered BC (%BC, the best quarter of the episodes) on the same data, seeds and
+budget as the controls (`imitation`); the learner's `u_shape` verdict; the claims that the best alpha (read from
+the online returns) and the offline choice beat BC and %BC, with three verdicts; the table, the figure
+(`alpha_sweep.png`) and the numbers (`sweep.json`, which `offline-rl check 2` compares with the solution's record,
+bench/results/ex2_sweep.json).
 
 The design: the weak behaviour's CartPole log (DATA, 100 episodes per seed), CQL at target rate 0.1 (CQL), 5 seeds
 of 3000 steps (FULL); `--quick`: 3 seeds of 400 steps (QUICK).
@@ -15,8 +17,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from offline_rl import plotting
-from offline_rl.course import cartpole, claims
-from offline_rl.course.exercise_runs import exercise_args, file_function
+from offline_rl.course import REPO_ROOT, cartpole
+from offline_rl.course.exercise_runs import exercise_args, file_function, imitation
 from offline_rl.parallel import run_parallel
 from offline_rl.utils import write_json
 
@@ -30,6 +32,7 @@ CQL = {"target_tau": 0.1}  # CQL's defaults otherwise (Adam 3e-4)
 FULL = dict(steps=3000, batch_size=256, eval_episodes=20)
 QUICK = dict(steps=400, batch_size=128, eval_episodes=4)
 DEFAULT_OUT = Path("results") / "exercise_02"
+RECORD = REPO_ROOT / "bench" / "results" / "ex2_sweep.json"  # the solution's full sweep
 
 # train_and_evaluate(alpha, seed, steps, batch_size, eval_episodes) -> {"return", "q_max"} (the learner's)
 TrainAndEvaluate = Callable[..., dict]
@@ -37,12 +40,11 @@ TrainAndEvaluate = Callable[..., dict]
 UShape = Callable[[Sequence[float], np.ndarray], dict]
 
 
-def bc_returns(seeds, steps: int, batch_size: int, eval_episodes: int) -> list[float]:
-    """The control: behavioral cloning on the same data and budget (raw observations, as lesson 6's BC), the
-    final greedy return per seed. A conservatism that only copies the data's majority action gets this."""
-    jobs = [dict(algo="bc", seed=s, steps=steps, data=DATA, batch_size=batch_size, eval_episodes=eval_episodes,
-                 normalize_obs=False) for s in seeds]
-    return [r.final_return for r in run_parallel(cartpole.run_job, jobs, desc="BC")]
+def bc_returns(seeds, steps: int, batch_size: int, eval_episodes: int) -> dict[str, list[float]]:
+    """The controls: BC and %BC on the same data and budget (raw observations, as lesson 6's), the final greedy
+    return per seed: {"BC": [...], "%BC": [...]}. A conservatism that only copies the data's majority action gets
+    BC's; %BC clones the best quarter of the episodes."""
+    return imitation.imitation_returns(seeds, steps, DATA, batch_size, eval_episodes)
 
 
 def sweep(train_and_evaluate: TrainAndEvaluate, alphas, seeds, workers: int | None = None,
@@ -55,7 +57,7 @@ def sweep(train_and_evaluate: TrainAndEvaluate, alphas, seeds, workers: int | No
     return {k: np.array([[cell[k] for cell in row] for row in grid], dtype=np.float64) for k in ("return", "q_max")}
 
 
-def plot_sweep(alphas, res: dict[str, np.ndarray], behaviour, path, bc=None) -> Path:
+def plot_sweep(alphas, res: dict[str, np.ndarray], behaviour, path, bc=None, filtered_bc=None) -> Path:
     """Final return and peak q_max against alpha: the seed mean as a line, every seed as a dot. Q on a log axis
     with the ceiling 1/(1 - gamma) = 100: a linear axis would magnify differences of a few tenths."""
     fig, ax = plotting.new_figure(ncols=2)
@@ -71,6 +73,8 @@ def plot_sweep(alphas, res: dict[str, np.ndarray], behaviour, path, bc=None) -> 
     ax[0].axhline(np.mean(behaviour), ls="--", color="gray", label="behaviour (mean)")
     if bc is not None:
         ax[0].axhline(np.mean(bc), ls=":", color="C3", label="BC, same data (mean)")
+    if filtered_bc is not None:
+        ax[0].axhline(np.mean(filtered_bc), ls="-.", color="C5", label="%BC, same data (mean)")
     ax[1].axhline(cartpole.Q_POSSIBLE_MAX, ls="--", color="k", label="1/(1-gamma) = 100")
     ax[1].set_yscale("log")
     ax[0].set_ylim(0, 520)
@@ -99,8 +103,25 @@ def offline_pick(alphas: Sequence[float], returns: np.ndarray, q_max: np.ndarray
             "online_best_alpha": float(alphas[int(returns.mean(0).argmax())])}
 
 
+def claims_of(best_alpha: float, best: Sequence[float], pick: dict, imitators: dict[str, list[float]],
+              quick: bool) -> imitation.ExerciseClaims:
+    """The claims against imitation, paired by seed (every run of seed k on seed k's log, evaluated on the same
+    episodes): the best alpha (read from the online returns, so its lead carries the winner's curse) and the offline
+    choice (`offline_pick`) each beat BC and %BC."""
+    out = imitation.ExerciseClaims(RECORD, quick)
+    print("claims (paired by seed; a quick run shows the solution's full-run verdict beside each):")
+    for label, name in (("BC", "bc"), ("%BC", "filtered_bc")):
+        out.beats(f"best_alpha_beats_{name}", best, imitators[label],
+                  f"return of the best alpha by online return ({best_alpha:g}) vs {label} on the same data and budget")
+    for label, name in (("BC", "bc"), ("%BC", "filtered_bc")):
+        out.beats(f"offline_pick_beats_{name}", pick["returns"], imitators[label],
+                  f"return of the offline choice (alpha {pick['alpha']:g}) vs {label} on the same data and budget")
+    return out
+
+
 def main(train_and_evaluate: TrainAndEvaluate, u_shape: UShape, argv: Sequence[str] | None = None) -> None:
-    """The sweep with the learner's train_and_evaluate, BC, the learner's u_shape verdict, sweep.json, the figure."""
+    """The sweep with the learner's train_and_evaluate, BC and %BC, the learner's u_shape verdict, the claims against
+    imitation, sweep.json, the figure."""
     a = exercise_args(2, "Exercise 2: the cql_alpha sweep and its U-shape", DEFAULT_OUT, argv)
     budget = QUICK if a.quick else FULL
     seeds = [a.seed + i for i in range(3 if a.quick else SEEDS)]
@@ -114,17 +135,16 @@ def main(train_and_evaluate: TrainAndEvaluate, u_shape: UShape, argv: Sequence[s
         print(f"alpha {alpha:5.1f}: return {cartpole.mean_pm_std(res['return'][:, j])}, peak q_max "
               f"{cartpole.mean_pm_std(res['q_max'][:, j])}")
     print(f"behaviour   : return {cartpole.mean_pm_std(behaviour)}")
-    bc = bc_returns(seeds, **budget)
+    imitators = bc_returns(seeds, **budget)
+    bc, filtered_bc = imitators["BC"], imitators["%BC"]
+    kept = imitation.filtered_bc_kept(seeds, DATA)
     print(f"BC          : return {cartpole.mean_pm_std(bc)}")
+    print(f"%BC         : return {cartpole.mean_pm_std(filtered_bc)} ({imitation.kept_text(kept)})")
     shape = u_shape(ALPHAS, res["return"])
     print(f"best alpha {shape['best_alpha']} (return {shape['best_return']:.1f}); below it at alpha {ALPHAS[0]} "
           f"by {shape['left_gap']:.1f} +- {shape['left_spread']:.1f} and at alpha {ALPHAS[-1]} by "
           f"{shape['right_gap']:.1f} +- {shape['right_spread']:.1f} (mean +- std over seeds of the per-seed gaps): "
           + ("a U-shape" if shape["is_u"] else "no U-shape beyond the seed spread"))
-    best = res["return"][:, ALPHAS.index(shape["best_alpha"])]
-    shape["best_beats_bc"] = claims.beats(best, bc, claims.seeds_needed(len(seeds)))
-    print(f"the best alpha against BC on the same data: {cartpole.mean_pm_std(best)} vs {cartpole.mean_pm_std(bc)}: "
-          + ("beats it" if shape["best_beats_bc"] else "does not beat it beyond the seed spread"))
     # The best alpha above is read from online returns (a simulator luxury, and its comparison with BC carries the
     # winner's curse). The choice the log alone allows, with those returns as its check:
     pick = offline_pick(ALPHAS, res["return"], res["q_max"])
@@ -132,11 +152,15 @@ def main(train_and_evaluate: TrainAndEvaluate, u_shape: UShape, argv: Sequence[s
           f"{cartpole.mean_pm_std(pick['returns'])}; online check: {pick['regret_mean']:.1f} below each seed's best "
           f"alpha on average (per seed {np.round(pick['regret_per_seed'], 1).tolist()}); the best alpha by online "
           f"return was {pick['online_best_alpha']:g}")
+    best = res["return"][:, ALPHAS.index(shape["best_alpha"])]
+    verdicts = claims_of(shape["best_alpha"], best, pick, imitators, a.quick)
+    print(verdicts.summary_line())
 
     out = Path(a.out)
     write_json(out / "sweep.json", {"alphas": ALPHAS, "seeds": seeds, **budget, **res, "data": DATA, "cql": CQL,
-                                    "behaviour_return": behaviour, "bc_return": bc, "u_shape": shape,
-                                    "offline_pick": pick, "quick": a.quick})
-    path = plot_sweep(ALPHAS, res, behaviour, out / "alpha_sweep.png", bc)  # the numbers are saved first
+                                    "behaviour_return": behaviour, "bc_return": bc, "filtered_bc_return": filtered_bc,
+                                    "top_fraction": imitation.TOP_FRACTION, "filtered_bc_kept": kept,
+                                    "u_shape": shape, "offline_pick": pick, **verdicts.fields(), "quick": a.quick})
+    path = plot_sweep(ALPHAS, res, behaviour, out / "alpha_sweep.png", bc, filtered_bc)  # the numbers first
     print(f"figure: {path}; numbers: {out / 'sweep.json'}")
 
