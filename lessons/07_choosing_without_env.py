@@ -10,8 +10,9 @@
 # **The candidates** are lesson 6's CartPole policies: BC, %BC, naive DQN, CQL and IQL on its three datasets
 # (default, weak, few_expert), 3 seeds each, at every budget of their curves (250 to 4000 steps): 5 methods x
 # 5 budgets = 25 candidates per log, 225 in all. Lesson 6 keeps their networks (`OUT/runs/`); this lesson reads
-# them, and trains the same runs when they are not there. The Decision Transformer is not a candidate: every
-# estimator here evaluates a policy $\pi(a \mid s)$ of the observation, and the DT acts on the episode so far.
+# them, and trains the same runs when they are not there. The Decision Transformer is not among them: it acts on
+# the episode so far, not on the observation, and is scored along the log's own histories in a section of its own
+# (the last one before the take-away), so that these 225 candidates' numbers are what they were without it.
 #
 # **The truth**: each candidate's return in lesson 6's online evaluation (20 episodes). The estimators never see
 # it; it is read only to score them. It has noise of its own (20 episodes of returns between 9 and 500).
@@ -229,15 +230,72 @@ else:
     report.table(*ch.ex2_rows(ex2_summary), title="exercise 2: choosing cql_alpha per seed, scored against its truth")
     for name, verdict, detail in ch.ex2_claims(ex2_summary):
         report.claim(name, verdict, detail + "; read from exercise 2's selection record")
+
+# %% [markdown]
+# ## The Decision Transformer, asked along the log's own histories
+# The DT's action depends on its history $h_t$: the returns-to-go $R_t = R - \sum_{k<t} r_k$ counted down from the
+# target $R$ it is evaluated with (the best return in its log, as in lesson 6), and its last 10 steps. It has no
+# $\pi(a \mid s)$, but along a logged episode its history is defined by the log itself: had it taken the logged
+# actions, it would have seen exactly the logged states and rewards. So the estimators ask it along the log
+# (`offline_rl.ope.policy.DTLogPolicy`: its greedy action given the logged context window ending at every row,
+# all windows built as tensors, the training windows with these returns-to-go):
+# - **per-decision WIS** needs $\pi(a_t \mid h_t)$ only along the logged trajectories, where $h_t$ is the log's:
+#   its weights $\rho_t = \prod_{k \le t} \pi(a_k \mid h_k) / \mu(a_k \mid s_k)$ are exact for the DT;
+# - **FQE** regresses a Markov $Q^\pi(s, a)$, with the target's next action $\pi(\cdot \mid h')$ taken given the
+#   log's history up to $s'$. The DT's own episodes make other histories (other returns-to-go, other last steps),
+#   so this is an approximation. How far off it is can be measured: on CartPole every step pays 1, so a policy's
+#   true discounted value, what FQE estimates, is $(1 - \gamma^R) / (1 - \gamma)$ averaged over its online
+#   episodes' returns $R$, for the DT and for the 25 candidates of the observation alike.
+#
+# The DT's policies are its run's 4 budgets (125 to 1000 steps) on each of the 9 logs: 36 policies. The claims,
+# stated before the numbers (the 9 logs are the unit, mean ± std over them):
+# - `dt_fqe_ranks_its_budgets`: FQE ranks the DT's budgets of a log with a Spearman of at least 0.6 (the goal);
+# - `dt_fqe_further_off_than_on_the_others`: FQE's absolute error against the discounted truth is larger on the
+#   DT's policies than on the log's 25 policies of the observation (by 5, in a value between 1 and 100, or it fails);
+# - `dt_joining_raises_fqe_regret`: with the DT's policies among each log's candidates, FQE's regret@1 (in % of the
+#   best true return, now over 29 candidates) is higher than without them (by 5 points, or it fails);
+# - `dt_wis_argmax_keeps_almost_no_episode`: as for the others, WIS with the DT's greedy rule keeps a weight on
+#   under 5% of the episodes.
+
+# %%
+show_source(ch.score_dt_log)
+dt_jobs = ch.candidate_jobs(BUDGET, SEEDS, cache_dir, args.quick, args.device, methods=(ch.DT_METHOD,))
+dt_runs = run_parallel(wm.run_job, dt_jobs, workers=opts.workers or (1 if args.quick else None), desc="DT runs")
+dt_reused = sum(bool(r.get("reused")) for r in dt_runs)
+dt_candidates = ch.candidates_of(dt_runs, cache_dir)
+print(f"{dt_reused} of {len(dt_runs)} DT runs read back from {cache_dir}, {len(dt_runs) - dt_reused} trained here: "
+      f"{len(dt_candidates)} DT policies")
+dt_log_jobs = [dict(dataset=d, seed=s,
+                    candidates=[dataclasses.asdict(c) for c in dt_candidates if c.dataset == d and c.seed == s],
+                    fqe=FQE, behaviour_steps=ch.BEHAVIOUR_STEPS["quick" if args.quick else "full"],
+                    quick=args.quick, device=args.device)
+               for d in wm.DATASETS for s in SEEDS]
+dt_logs = run_parallel(ch.score_dt_log, dt_log_jobs, workers=opts.workers or (1 if args.quick else None),
+                       desc="DT policies scored")
+dt = ch.dt_summarize(dt_logs, logs, ch.discounted_truths([*runs, *dt_runs]))
+report.table(*ch.dt_rows_table(dt), title="the DT's policies, per log: FQE and WIS along the log's histories, and "
+             "FQE's pick without and with them among the candidates")
+print(f"FQE's estimates of the DT within the value bounds: {sum(m['fqe_possible_dt'] for m in dt['per_log'])} of "
+      f"{sum(m['n_dt'] for m in dt['per_log'])}; logs where a DT policy is the best candidate: "
+      f"{sum(m['dt_is_best'] for m in dt['per_log'])} of {len(dt['per_log'])}")
+
+# %% tags=["harness"]
+report.add("dt_runs_read_back", dt_reused)
+report.add("dt_summary", dt)
+report.add("dt_logs", dt_logs)
+for name, verdict, detail in ch.dt_claims(dt):
+    report.claim(name, verdict, detail)
 report.save()
 
 # %% [markdown]
 # ## What to take away
 # What the recorded full run says (`bench/results/lesson7_full_summary.json`, 2026-12-25, 3 seeds x 3 CartPole
 # datasets, 25 candidates per log; the pen from `bench/results/select_pen.json`, one seed, 12 candidates per
-# dataset; exercise 2's alphas from `bench/results/select_ex2.json`, 5 seeds, 7 alphas per log). It ran in 5 min
-# 33 s on 2 otherwise idle cores right after lesson 6, reading back lesson 6's 45 runs (FQE 39-83 s per log for its
-# 25 candidates); its lesson-6 numbers are the lesson 6 record's, to the last digit.
+# dataset; exercise 2's alphas from `bench/results/select_ex2.json`, 5 seeds, 7 alphas per log). It ran in 7 min
+# 10 s on 2 otherwise idle cores after lesson 6, reading back lesson 6's 45 runs and its 9 DT runs from a full run of
+# lesson 6 (FQE 39-55 s per log for its 25 candidates, 16-23 s per log for the DT's section); its lesson-6 numbers
+# are the lesson 6 record's, to the last digit, and every number before the DT's section is the one recorded before
+# that section was added.
 # - **The agent's own Q ranks backwards.** Over the value-based candidates, its Spearman with the true return is
 #   -0.17 ± 0.23 over the 9 logs, and FQE's 0.75 ± 0.14 (`fqe_ranks_better_than_own_q` holds). Lessons 1-2's
 #   warning in numbers: the policies that claim the most are the ones whose Q ran away.
@@ -278,6 +336,21 @@ report.save()
 #   log: the smallest alpha whose peak `q_max` stays within 100 picks alpha 3 in every seed, 9 ± 11% below the
 #   best; the default alpha (1) was 35 ± 8% below, the doubly robust estimate 35 ± 8%, WIS with an argmax target
 #   82 ± 4%, a random alpha 51 ± 6%.
+# - **The Decision Transformer, asked along the log's histories** (its 4 budgets on each of the 9 logs, 36
+#   policies; 33 of its 36 FQE estimates within the value bounds). WIS with its greedy rule keeps a weight on no
+#   episode (`dt_wis_argmax_keeps_almost_no_episode` holds: 0.0%), as with every other argmax policy. FQE ranks its
+#   4 budgets at 0.24 ± 0.62 per log (`dt_fqe_ranks_its_budgets` not resolved), where the DT's true returns at its
+#   budgets are close together (on the default mix 214, 182, 181 and 185 in seed 0). FQE's approximation for it
+#   (the next action from the log's history, not the DT's own) is not resolved as costing more:
+#   its absolute error against the discounted truth is 12.9 ± 7.8 on the DT's policies against 11.9 ± 3.5 on the
+#   log's 25 others (`dt_fqe_further_off_than_on_the_others` not resolved: only a gap above 7 could show). The
+#   error is of another kind, though: on the 25 others FQE is below the truth in every log (by 9.5 ± 2.9 on
+#   average), on the DT's it is above in 5 of 9 logs (every weak log and two default ones, by up to 24.5) and
+#   below on few_expert.
+#   Among each log's candidates the DT adds no best policy (0 of 9 logs), but its overestimates make FQE pick it
+#   in 2 logs (DT at 250 steps on the default mix's seed 2, at 500 on the weak mix's seed 2), each time a worse pick
+#   than without it (63% and 73% below the best, against 40% and 41%): regret@1 31.9 ± 25.9% with the DT against
+#   25.9 ± 18.9% without (`dt_joining_raises_fqe_regret` not resolved: only a gap above 11.5 could show).
 #
 # So, read from these records: **on CartPole FQE does better than what a learner would try first (the agent's
 # own Q and the held-out TD error did worse than a random pick), but no offline criterion finds the best

@@ -45,6 +45,9 @@ ALLOWED: dict[tuple[str, str], str] = {
     ("offline_rl/algos/decision_transformer.py", "make_sampler"): "an algorithm's own make_sampler (windows)",
     ("offline_rl/algos/decision_transformer.py", "dataset_loss"): "every window of a dataset once, for its loss "
                                                                   "(an evaluation; nothing trains on it)",
+    ("offline_rl/algos/decision_transformer.py", "greedy_actions_on_log"): "every window of a log once, for the DT's "
+                                                                           "actions along it (off-policy evaluation; "
+                                                                           "nothing trains on it)",
     ("offline_rl/course/dt_exercise.py", "LearnerDT.make_sampler"): "exercise 3's algorithm's own make_sampler "
                                                                     "(the learner's returns-to-go), for runs.build",
     ("offline_rl/algos/config_fields.py", "metric_names"): "builds each agent on tiny data to read the names its "

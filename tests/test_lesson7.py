@@ -69,6 +69,39 @@ def test_summarize_and_table_over_seeds():
     assert len(rows) == len(ch.PICKERS) and rows[1][1] == "FQE" and rows[1][5] == "2/2"
 
 
+def test_discounted_value_of_cartpole_returns():
+    # every step pays 1: an episode of return R is worth sum_{t < R} gamma^t
+    assert ch.discounted_value([1.0, 2.0], gamma=0.5) == pytest.approx((1.0 + 1.5) / 2)
+    assert ch.discounted_value([500.0]) == pytest.approx(sum(0.99 ** t for t in range(500)))
+
+
+def test_dt_metrics_rank_error_and_joined_pick():
+    rows = hand_log()
+    dt_rows = [row("dt", 125, 600.0, False, fqe=70.0, agreement=0.5, wis_greedy=3.0),
+               row("dt", 250, 400.0, True, fqe=65.0, agreement=0.5, wis_greedy=1.0, wis_greedy_alive=1)]
+    truths = {ch.truth_key(r["method"], "default", 0, r["step"]): r["fqe"] - 2.0 for r in rows}  # off by 2
+    truths.update({ch.truth_key("dt", "default", 0, 125): 80.0, ch.truth_key("dt", "default", 0, 250): 60.0})
+    m = ch.dt_log_metrics(dt_rows, rows, truths)
+    assert m["spearman_fqe"] == pytest.approx(1.0) and m["spearman_wis_greedy"] == pytest.approx(1.0)
+    assert m["fqe_error_dt"] == pytest.approx((10.0 + 5.0) / 2) and m["fqe_error_others"] == pytest.approx(2.0)
+    assert m["fqe_bias_dt"] == pytest.approx((-10.0 + 5.0) / 2) and m["fqe_bias_others"] == pytest.approx(2.0)
+    # without the DT FQE picks IQL@1000 (the best of the 4); with it, DT@125 (70), now the best of the 6
+    assert (m["pick_without"], m["regret_pct_without"]) == ("iql@1000", 0.0)
+    assert (m["pick_with"], m["regret_pct_with"], m["best_with"], m["dt_is_best"]) == ("dt@125", 0.0, 600.0, True)
+    assert m["wis_greedy_alive_share"] == pytest.approx(0.05) and m["n_others"] == 4
+    logs = [{"dataset": "default", "seed": s, "rows": rows} for s in (0, 1)]
+    dt_logs = [{"dataset": "default", "seed": s, "rows": dt_rows} for s in (0, 1)]
+    dt = ch.dt_summarize(dt_logs, logs, truths)
+    assert dt["fqe_error_dt"] == [pytest.approx(7.5)] * 2 and len(dt["per_log"]) == 2
+    verdicts = {name: v.outcome for name, v, _ in ch.dt_claims(dt)}
+    assert verdicts["dt_fqe_ranks_its_budgets"] == "holds"  # 1.0 in both logs
+    assert verdicts["dt_fqe_further_off_than_on_the_others"] == "holds"  # 7.5 against 2 in both
+    assert verdicts["dt_joining_raises_fqe_regret"] == "fails"  # 0 against 0: it cannot be 5 points higher
+    assert verdicts["dt_wis_argmax_keeps_almost_no_episode"] == "not resolved"  # 5% exactly, no spread
+    headers, table = ch.dt_rows_table(dt)
+    assert len(table) == 2 and len(table[0]) == len(headers)
+
+
 def test_td_trend_says_when_the_loss_still_rises():
     assert ch.td_trend([(i, 1.0) for i in range(8)]) == pytest.approx(1.0)
     assert ch.td_trend([(i, float(i)) for i in range(1, 9)]) > 1.0
@@ -114,8 +147,13 @@ def test_lesson7_quick_end_to_end(tmp_path):
     assert len(rows) == 3 * len(ch.CANDIDATE_METHODS) * len(wm.QUICK.steps)
     assert all(np.isfinite(r["fqe"]) and np.isfinite(r["wis_soft"]) for r in rows)
     assert all((r["own_q"] is None) == (r["method"] not in wm.VALUE_BASED) for r in rows)  # NaN is null in JSON
+    dt_rows = [r for x in s["numbers"]["dt_logs"] for r in x["rows"]]  # the DT's budgets, along the log
+    assert len(dt_rows) == 3 * len(wm.QUICK.dt_steps) and all(r["method"] == "dt" for r in dt_rows)
+    assert all(np.isfinite(r["fqe"]) and 0.0 <= r["agreement"] <= 1.0 for r in dt_rows)
     for name in ("fqe_ranks_better_than_own_q", "wis_argmax_target_keeps_almost_no_episode",
-                 *(f"fqe_meets_the_goal_on_{d}" for d in wm.DATASETS)):
+                 *(f"fqe_meets_the_goal_on_{d}" for d in wm.DATASETS), "dt_fqe_ranks_its_budgets",
+                 "dt_fqe_further_off_than_on_the_others", "dt_joining_raises_fqe_regret",
+                 "dt_wis_argmax_keeps_almost_no_episode"):
         assert s["verdicts"][name] in ("holds", "fails", "not resolved")
     # a second run reads the candidate runs back
     p2 = subprocess.run([sys.executable, "lessons/07_choosing_without_env.py", "--quick", "--out", str(out),

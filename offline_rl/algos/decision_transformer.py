@@ -253,7 +253,9 @@ class TrajectorySampler:
     """
 
     def __init__(self, dataset: OfflineDataset, context: int, batch_size: int, rtg_scale: float,
-                 max_timestep: int, seed: int = 0):
+                 max_timestep: int, seed: int = 0, returns_to_go: torch.Tensor | None = None):
+        """`returns_to_go` (N,), unscaled: the R_t each row's token holds instead of the data's suffix sums (the
+        returns-to-go a policy conditioned on a target would have had along the log: `conditioned_returns_to_go`)."""
         if len(dataset) == 0:
             raise ValueError("TrajectorySampler: the dataset has no transitions")
         self.dataset, self.context, self.batch_size = dataset, int(context), int(batch_size)
@@ -263,7 +265,7 @@ class TrajectorySampler:
         # Scaled once, up front: returns-to-go are suffix sums to the end of each row's *episode*
         # (OfflineDataset.returns_to_go), R_t = r_t + r_{t+1} + ... + r_T, whatever window is cut later.
         self.states = dataset.observations
-        self.rtg = dataset.returns_to_go / self.rtg_scale
+        self.rtg = (dataset.returns_to_go if returns_to_go is None else returns_to_go) / self.rtg_scale
         self.timesteps = dataset.timesteps.clamp(max=self.max_timestep - 1)
         self.start_of = dataset.episode_starts[dataset.episode_ids]  # (N,) first index of each row's episode
         self.offsets = torch.arange(-context + 1, 1, device=dev)  # (K,): -K+1 .. 0
@@ -528,6 +530,70 @@ class DTPolicy:
         self.target = self.rtg_update(self.target, r, d, self.target_return)
         self.t = torch.where(d, torch.zeros_like(self.t), self.t + 1)
         self.mask = self.mask & ~d[:, None]  # a finished episode's history is forgotten
+
+
+# ---------------------------------------------------------------------- acting along a log
+def conditioned_returns_to_go(dataset: OfflineDataset, target_return: float) -> torch.Tensor:
+    """(N,) R_t = target - sum_{k < t} r_k along each logged episode: the returns-to-go `DTPolicy` would hold at
+    every row, had it taken the logged actions and received the logged rewards (R_0 = target, R_{t+1} = R_t - r_t).
+    Summed in float64 (the policy subtracts step by step in float32: equal for whole-number rewards, to
+    round-off otherwise)."""
+    rewards = dataset.rewards.double()
+    through = torch.cumsum(rewards, 0)  # sum_{k <= t} over the whole log
+    start = dataset.episode_starts[dataset.episode_ids]
+    before = through - rewards - (through[start] - rewards[start])  # sum_{k < t} within the row's episode
+    return (float(target_return) - before).float()
+
+
+@torch.no_grad()
+def greedy_actions_on_log(agent: DecisionTransformerAgent, dataset: OfflineDataset,
+                          target_return: float | None = None, batch_size: int = 1024
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(at_rows, at_next): the action the DT's greedy rule takes (the argmax of its logits, or its continuous
+    action) given the log's own context window, at every row's state s_t and at every row's next state s'_t.
+
+    The windows are the training windows (`TrajectorySampler.window`, every row ending one) with the
+    returns-to-go of `policy(target_return)` along the log (`conditioned_returns_to_go`; default target:
+    config.target_return, the one the DT is evaluated with). The window at s'_t is the one at s_t moved on by one
+    step: its oldest step dropped, (R_t - r_t, s'_t, timestep t + 1) appended. The action token of the last step
+    is the logged one, which the prediction at its state never sees (causal attention), as the policy's
+    placeholder is not. In fp32 with dropout off, as `DTPolicy.act` acts: a rollout that replays the logged
+    actions takes these actions at every step (tests/test_decision_transformer.py). Batches of `batch_size`
+    windows; (N,) long actions (discrete) or (N, act_dim).
+    """
+    c = agent.config
+    target = c.target_return if target_return is None else target_return
+    if target is None:
+        raise ValueError("greedy_actions_on_log: no target return; pass target_return=... (the DT's policy needs one)")
+    if len(dataset) == 0:
+        raise ValueError("greedy_actions_on_log: the log has no transitions")
+    data = dataset.to(agent.device)
+    rtg = conditioned_returns_to_go(data, target)
+    sampler = TrajectorySampler(data, c.context, batch_size, c.rtg_scale, c.max_timestep, returns_to_go=rtg)
+    next_rtg = (rtg - data.rewards.float()) / sampler.rtg_scale  # R_{t+1} = R_t - r_t, scaled as the window's
+    next_t = (data.timesteps + 1).clamp(max=sampler.max_timestep - 1)
+    was_training = agent.model.training
+    agent.model.eval()
+
+    def act(batch: TrajectoryBatch) -> torch.Tensor:
+        pred = agent.model(batch.returns_to_go, agent.normalizer(batch.states), batch.actions, batch.timesteps,
+                           batch.mask)[:, -1]
+        return pred.argmax(-1) if agent.discrete else pred
+
+    step = DTPolicy._push  # drop the oldest step, append the new one
+    at_rows, at_next = [], []
+    try:
+        for end in torch.arange(len(data), device=data.device).split(batch_size):  # batches of windows, not rows
+            now = sampler.window(end)
+            at_rows.append(act(now))
+            placeholder = torch.zeros_like(now.actions[:, -1])
+            at_next.append(act(TrajectoryBatch(
+                returns_to_go=step(now.returns_to_go, next_rtg[end]),
+                states=step(now.states, data.next_observations[end]), actions=step(now.actions, placeholder),
+                timesteps=step(now.timesteps, next_t[end]), mask=step(now.mask, torch.ones_like(now.mask[:, -1])))))
+    finally:
+        agent.model.train(was_training)
+    return torch.cat(at_rows), torch.cat(at_next)
 
 
 # ---------------------------------------------------------------------- construction

@@ -15,6 +15,10 @@ evaluations; the estimators never see them.
   of its pick, and whether the pick beats BC and %BC; `budget_choices`: each run's budget picked by FQE against
   its largest budget;
 - `summary_rows`, `plot_estimates`, `plot_spearman`: the lesson's table and figures;
+- the DT's policies, in a section of their own: `score_dt_log` (FQE and WIS asked along the log's histories,
+  `offline_rl.ope.DTLogPolicy`), `discounted_value` / `discounted_truths` (the truth FQE estimates, from the online
+  returns), `dt_log_metrics` / `dt_summarize` / `dt_claims` / `dt_rows_table` (the rank correlation over its budgets,
+  FQE's error against the discounted truth beside the other candidates', FQE's pick with and without them);
 - `read_pen_record`: the pen candidates scored the same way (bench/bench_select_pen.py's record);
 - exercise 2's alpha sweep as candidates (bench/bench_select_ex2.py's jobs and record): `ex2_train_job` (one run
   of the solution's design, its networks kept), `score_ex2_log` (every estimate of one seed's alphas, the behaviour
@@ -54,6 +58,7 @@ from offline_rl.course.claims import (
 from offline_rl.course.exercise_runs import ex2
 from offline_rl.data import DatasetSpec
 from offline_rl.ope import (
+           DTLogPolicy,
            FQEConfig,
            action_log_likelihood,
            collector_behaviour_probs,
@@ -67,9 +72,11 @@ from offline_rl.ope import (
 )
 from offline_rl.utils import configure_threads, read_json, write_json
 
-# The Decision Transformer is no candidate: the estimators evaluate a policy pi(a | s) of the observation, and
-# the DT acts on the episode so far (its returns-to-go and context).
+# The candidates of the lesson's main table. The Decision Transformer acts on the episode so far (its returns-to-go
+# and context), not on the observation: it is scored along the log's own histories in a section of its own
+# (`score_dt_log`, `dt_summarize`), so that these candidates' numbers stay what they were.
 CANDIDATE_METHODS = ("bc", "filtered_bc", "naive_dqn", "cql", "iql")
+DT_METHOD = "dt"
 # Held-out episodes for the held-out TD error: a second log of the same behaviour, collected with another seed
 # (the runs trained on every episode of their log, as lesson 6 trains them).
 HELDOUT_SEED = 100_000
@@ -114,12 +121,13 @@ class Candidate:
 
 # ---------------------------------------------------------------------- the candidates
 def candidate_jobs(budget: wm.Budget, seeds: Sequence[int], cache_dir: str | Path, quick: bool,
-                   device: str = "cpu") -> list[dict[str, Any]]:
-    """The `which_method.run_job` jobs of every candidate run, exactly as lesson 6 writes them (so a cache of
-    lesson 6 is read back), keeping the networks at every budget."""
+                   device: str = "cpu", methods: Sequence[str] = CANDIDATE_METHODS) -> list[dict[str, Any]]:
+    """The `which_method.run_job` jobs of every candidate run of `methods` (default: the main table's; the DT's
+    with `(DT_METHOD,)`), exactly as lesson 6 writes them (so a cache of lesson 6 is read back), keeping the
+    networks at every budget."""
     return [dict(method=m, dataset=d, seed=s, budgets=budget.of(m), eval_episodes=budget.eval_episodes, quick=quick,
                  device=device, batch_size=budget.batch_size, cache_dir=str(cache_dir), keep_policies=True)
-            for m in CANDIDATE_METHODS for d in wm.DATASETS for s in seeds]
+            for m in methods for d in wm.DATASETS for s in seeds]
 
 
 def candidates_of(runs: Sequence[Mapping[str, Any]], cache_dir: str | Path) -> list[Candidate]:
@@ -388,6 +396,151 @@ def plot_spearman(summary: Mapping[str, Any], path: Path) -> Path:
     plotting.legend(ax, ncol=4)
     ax.set_title("how well each offline signal ranks the candidates")
     return plotting.save(fig, path)
+
+
+# ---------------------------------------------------------------------- the Decision Transformer's policies
+# The DT acts on its history, so the estimators ask it along the log (`offline_rl.ope.policy.DTLogPolicy`): its
+# greedy rule given each row's logged context, its returns-to-go counted down from the target it is evaluated
+# with. WIS is exact for it; FQE's next action comes from the log's history at s', where the DT's own episodes
+# would make other histories: an approximation, measured here against the discounted truth.
+DT_ERROR_EFFECT = 5.0  # discounted value (CartPole's V lies in [1, 100)): a gap in FQE's error that matters
+DT_REGRET_EFFECT = 5.0  # % of the best return: a change of FQE's regret@1 that matters
+
+
+def discounted_value(returns: Sequence[float], gamma: float = GAMMA) -> float:
+    """The true discounted value of a CartPole policy from its online returns: every step pays 1, so an episode
+    of return R lasted R steps and was worth sum_{t < R} gamma^t = (1 - gamma^R) / (1 - gamma); the mean over the
+    episodes. What FQE estimates (the lesson's truth, the undiscounted return, ranks the same way per episode)."""
+    r = np.asarray(returns, dtype=np.float64)
+    return float(((1.0 - gamma ** r) / (1.0 - gamma)).mean())
+
+
+def discounted_truths(runs: Sequence[Mapping[str, Any]], gamma: float = GAMMA) -> dict[str, float]:
+    """`discounted_value` of every (run, budget) of `runs` (which_method.run_job's results), keyed by
+    `truth_key`."""
+    return {truth_key(r["method"], r["dataset"], r["seed"], step): discounted_value(returns, gamma)
+            for r in runs for step, returns in zip(r["curve"]["steps"], r["curve"]["returns"])}
+
+
+def truth_key(method: str, dataset: str, seed: int, step: int) -> str:
+    return f"{method}/{dataset}/seed{int(seed)}/step{int(step)}"
+
+
+def score_dt_log(dataset: str, seed: int, candidates: Sequence[Mapping[str, Any]], fqe: Mapping[str, Any],
+                 behaviour_steps: int, quick: bool = False, device: str = "cpu") -> dict[str, Any]:
+    """FQE and per-decision WIS (argmax target, behaviour fitted by BC) of the DT's candidates (`Candidate` as a
+    dict, one per budget of its run) on the log (dataset, seed), each asked along the log's histories, with the
+    same settings as `score_log` (the same FQE config and seed, the same fitted behaviour), and the agreement of
+    its greedy action with the log's. Reads only the log, never a true return. A plain, picklable result."""
+    configure_threads()
+    t0 = time.perf_counter()
+    log = wm.make_dataset(dataset, seed, device=device)
+    agents = [wm.load_policy(c["path"], DT_METHOD, dataset, seed, quick=quick, device=device) for c in candidates]
+    policies = [DTLogPolicy(a, name=f"DT at {c['step']}") for a, c in zip(agents, candidates)]
+    config = FQEConfig(gamma=GAMMA, seed=seed, device=device, **fqe)
+    estimates = fit_fqe_stacked(policies, log, config, progress=False)
+    bounds = log.value_bounds(GAMMA)
+    t_fqe = time.perf_counter()
+    mu, _ = fitted_behaviour_probs(log, steps=behaviour_steps, seed=seed)
+    rows = []
+    for c, agent, pi, est in zip(candidates, agents, policies, estimates):
+        wis = per_decision_wis(pi, mu, log, GAMMA)
+        possible = bool(math.isfinite(est.value) and bounds["lower"] <= est.value <= bounds["upper"])
+        rows.append({**c, "fqe": est.value, "fqe_ci": [est.ci_low, est.ci_high], "fqe_possible": possible,
+                     "fqe_td_trend": td_trend(est.td_loss_curve), "wis_greedy": wis.value,
+                     "wis_greedy_alive": wis.alive_episodes, "n_episodes": log.n_episodes,
+                     "target_return": float(agent.config.target_return),
+                     "agreement": action_log_likelihood(pi, log)["agreement"]})
+    t_end = time.perf_counter()
+    return {"dataset": dataset, "seed": int(seed), "rows": rows, "value_bounds": bounds,
+            "seconds": {"fqe": t_fqe - t0, "wis_and_agreement": t_end - t_fqe, "total": t_end - t0}}
+
+
+def fqe_errors(rows: Sequence[Mapping[str, Any]], truths: Mapping[str, float]) -> np.ndarray:
+    """FQE's estimate - the discounted truth, of each candidate whose estimate lies within the value bounds."""
+    return np.array([r["fqe"] - truths[truth_key(r["method"], r["dataset"], r["seed"], r["step"])]
+                     for r in rows if r["fqe_possible"]], dtype=np.float64)
+
+
+def dt_log_metrics(dt_rows: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[str, Any]],
+                   truths: Mapping[str, float]) -> dict[str, Any]:
+    """One log: the rank correlation of FQE and of WIS (argmax target) with the true returns over the DT's
+    budgets; FQE's mean absolute error against the discounted truth on the DT's candidates and on the log's other
+    candidates (`rows`); FQE's pick and regret@1 without the DT's candidates and with them (`log_metrics` of
+    both lists); the share of episodes WIS keeps a weight on."""
+    truth = np.array([r["true_return"] for r in dt_rows], dtype=np.float64)
+    rho = {}
+    for est in ("fqe", "wis_greedy"):
+        scores = oriented_scores(dt_rows, est)
+        ok = np.isfinite(scores)
+        rho[est] = spearman(scores[ok], truth[ok]) if ok.sum() >= 2 else math.nan
+    dt_err, other_err = fqe_errors(dt_rows, truths), fqe_errors(rows, truths)
+    without, joined = log_metrics(rows, "fqe"), log_metrics([*rows, *dt_rows], "fqe")
+    mean = lambda x: float(x.mean()) if x.size else math.nan  # noqa: E731 - NaN when no estimate was within bounds
+    return {"spearman_fqe": rho["fqe"], "spearman_wis_greedy": rho["wis_greedy"],
+            "fqe_error_dt": mean(np.abs(dt_err)), "fqe_error_others": mean(np.abs(other_err)),
+            "fqe_bias_dt": mean(dt_err), "fqe_bias_others": mean(other_err),
+            "fqe_possible_dt": int(sum(r["fqe_possible"] for r in dt_rows)), "n_dt": len(dt_rows),
+            "n_others": len(rows),
+            "pick_without": without["pick"], "regret_pct_without": without["regret_pct"],
+            "pick_with": joined["pick"], "regret_pct_with": joined["regret_pct"],
+            "regret_with": joined["regret"], "best_with": joined["best_return"],
+            "dt_is_best": bool(truth.max() > max(r["true_return"] for r in rows)),
+            "wis_greedy_alive_share": float(np.mean([r["wis_greedy_alive"] / r["n_episodes"] for r in dt_rows]))}
+
+
+def dt_summarize(dt_logs: Sequence[Mapping[str, Any]], logs: Sequence[Mapping[str, Any]],
+                 truths: Mapping[str, float]) -> dict[str, Any]:
+    """`dt_log_metrics` of every log (matched to its `score_log` result by dataset and seed), in the order of
+    `dt_logs`, with the per-log lists the claims read."""
+    by_log = {(x["dataset"], x["seed"]): x["rows"] for x in logs}
+    per_log = [{"dataset": x["dataset"], "seed": x["seed"],
+                **dt_log_metrics(x["rows"], by_log[(x["dataset"], x["seed"])], truths)} for x in dt_logs]
+    keys = ("spearman_fqe", "spearman_wis_greedy", "fqe_error_dt", "fqe_error_others", "fqe_bias_dt",
+            "fqe_bias_others", "regret_pct_without",
+            "regret_pct_with", "wis_greedy_alive_share")
+    return {"per_log": per_log, **{k: [m[k] for m in per_log] for k in keys}}
+
+
+def dt_claims(dt: Mapping[str, Any]) -> list[tuple[str, Verdict, str]]:
+    """The DT section's claims from `dt_summarize`'s per-log lists (the 9 logs are the unit), each a three-valued
+    verdict with its stated effect."""
+    n = len(dt["per_log"])
+    rho, err_dt, err_others = dt["spearman_fqe"], dt["fqe_error_dt"], dt["fqe_error_others"]
+    without, joined, alive = dt["regret_pct_without"], dt["regret_pct_with"], dt["wis_greedy_alive_share"]
+    return [
+        ("dt_fqe_ranks_its_budgets", bound_verdict(rho, 0.6, below=False),
+         f"over each log's {dt['per_log'][0]['n_dt'] if n else 0} DT budgets, Spearman of FQE (along the log's "
+         f"histories) with the true return: {mean_pm_std(rho, 2)} over {n} logs; holds if the band is at or above "
+         "0.6 (the course's goal), fails if below it"),
+        ("dt_fqe_further_off_than_on_the_others", paired_or_open(err_dt, err_others, DT_ERROR_EFFECT),
+         f"FQE's mean absolute error against the discounted truth (the online returns' (1 - gamma^R) / (1 - gamma)): "
+         f"{mean_pm_std(err_dt)} on the DT's policies against {mean_pm_std(err_others)} on the log's "
+         f"{dt['per_log'][0]['n_others'] if n else 0} policies of the observation (paired over {n} logs; "
+         "estimates outside the value bounds left out); holds if larger in "
+         f"every log, fails if it cannot be {DT_ERROR_EFFECT:g} larger even at the edge of the spread"),
+        ("dt_joining_raises_fqe_regret", paired_or_open(joined, without, DT_REGRET_EFFECT),
+         f"FQE's regret@1 (% of the best true return) with the DT's policies among each log's candidates "
+         f"{mean_pm_std(joined)} against {mean_pm_std(without)} without them (paired over {n} logs); holds if higher "
+         f"in every log, fails if it cannot be {DT_REGRET_EFFECT:g} points higher even at the edge of the spread"),
+        ("dt_wis_argmax_keeps_almost_no_episode", bound_verdict(alive, 0.05, below=True),
+         f"the share of the log's episodes whose WIS weight stays above 0 under the DT's greedy rule: "
+         f"{mean_pm_std([100 * a for a in alive])}% (mean over its budgets, then ± std over {n} logs); holds if "
+         "under 5%"),
+    ]
+
+
+def dt_rows_table(dt: Mapping[str, Any]) -> tuple[list[str], list[list[Any]]]:
+    """The DT section's table, one row per log: the rank correlations over the DT's budgets, FQE's mean error
+    against the discounted truth (signed, and its mean absolute value) on the DT's policies and on the others, and
+    FQE's pick and regret@1 without and with the DT's policies."""
+    headers = ["dataset", "seed", "Spearman FQE (DT budgets)", "Spearman WIS argmax", "FQE - truth: DT",
+               "FQE - truth: others", "FQE pick without DT", "regret@1 %", "FQE pick with DT", "regret@1 %"]
+    rows = [[m["dataset"], m["seed"], fmt(m["spearman_fqe"]), fmt(m["spearman_wis_greedy"]),
+             f"{fmt(m['fqe_bias_dt'], 1)} (|.| {fmt(m['fqe_error_dt'], 1)})",
+             f"{fmt(m['fqe_bias_others'], 1)} (|.| {fmt(m['fqe_error_others'], 1)})", m["pick_without"],
+             fmt(m["regret_pct_without"], 0), m["pick_with"], fmt(m["regret_pct_with"], 0)] for m in dt["per_log"]]
+    return headers, rows
 
 
 # ---------------------------------------------------------------------- the pen record
@@ -757,9 +910,10 @@ def read_ex2_record(path: str | Path) -> dict[str, Any]:
     return rec
 
 
-__all__ = ["CANDIDATE_METHODS", "Candidate", "ESTIMATORS", "EX2_ESTIMATORS", "EX2_PICKERS", "PICKERS",
+__all__ = ["CANDIDATE_METHODS", "DT_METHOD", "Candidate", "ESTIMATORS", "EX2_ESTIMATORS", "EX2_PICKERS", "PICKERS",
            "ex2_claims", "ex2_load_cql", "ex2_log_metrics", "ex2_pick", "ex2_rows", "ex2_summarize", "ex2_train_job",
-           "pick_outcome", "read_ex2_record", "score_ex2_log", "budget_choices", "candidate_jobs",
-           "candidates_of", "fqe_of_log", "log_metrics", "oriented_scores", "pen_claims", "pen_lines", "plot_estimates",
-           "plot_spearman", "read_pen_record", "score_log", "summarize", "summary_rows", "td_trend",
-           "value_based_spearman"]
+           "pick_outcome", "read_ex2_record", "score_ex2_log", "budget_choices", "candidate_jobs", "candidates_of",
+           "discounted_truths", "discounted_value", "dt_claims", "dt_log_metrics", "dt_rows_table", "dt_summarize",
+           "fqe_errors", "fqe_of_log", "score_dt_log", "truth_key", "log_metrics", "oriented_scores",
+           "pen_claims", "pen_lines", "plot_estimates", "plot_spearman", "read_pen_record", "score_log", "summarize",
+           "summary_rows", "td_trend", "value_based_spearman"]

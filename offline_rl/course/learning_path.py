@@ -49,7 +49,7 @@ SHOWS = {
     "6": "which method when: BC, %BC, naive DQN, CQL, IQL and the DT on the same data, along a budget curve",
     "ex4": "write fitted Q evaluation's target: the value of a policy, estimated from a log another policy collected",
     "7": "choosing without the environment: FQE, importance sampling and the proxies a learner tries first, each "
-         "scored against the true returns of lesson 6's 225 policies",
+         "scored against the true returns of lesson 6's 225 policies; the DT's 36, along the log's own histories",
 }
 # What a step needs beyond `pip install -e .` (the notebook and book extras only for those ways of reading).
 NEEDS = {

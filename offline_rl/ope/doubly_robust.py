@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 
 from offline_rl.data import OfflineDataset
-from offline_rl.ope.fqe import FittedQ, check_log, policy_outputs
+from offline_rl.ope.fqe import FittedQ, answers_at_rows, check_log
 from offline_rl.ope.importance_sampling import check_behaviour_probs, episode_table, step_weights
 
 
@@ -40,7 +40,7 @@ def weighted_doubly_robust(target, behaviour_probs: torch.Tensor, dataset: Offli
     if not dataset.discrete:
         raise ValueError("weighted_doubly_robust: discrete actions only (its weights are importance sampling's)")
     mu = check_behaviour_probs(behaviour_probs, dataset, "weighted_doubly_robust")
-    pi = policy_outputs(target, dataset.observations, dataset, "weighted_doubly_robust")
+    pi = answers_at_rows(target, dataset, "weighted_doubly_robust")
     pi_logged = pi.gather(1, dataset.actions.view(-1, 1)).squeeze(1).double()
     rho = step_weights(pi_logged / mu, dataset)  # (E, T)
     total = rho.sum(0, keepdim=True)

@@ -7,6 +7,10 @@ from the evaluated policy pi, never from the log and never from a max. With its 
     continuous:  y = r + gamma * (1 - terminal) * Q'(s', pi(s'))
     L(Q) = E_(s,a,r,s')~D [ (Q(s, a) - y)^2 ],          Q' <- (1 - tau) Q' + tau Q after each step
 
+A policy of the episode so far (`on_log`, offline_rl.ope.policy: the Decision Transformer) answers pi(. | h'_t)
+with the log's history up to s'_t in the target, and at s0 with its first-row answer. Q^pi is then not Markov
+in truth, and the fit is the approximation that module describes.
+
 Its fixed point is Q^pi = r + gamma P^pi Q^pi on the (s, a) the log covers: the expected discounted return of
 taking a in s and following pi afterwards. The estimate of pi's value is the mean over the log's initial
 states (the first observation of every episode) of
@@ -45,7 +49,7 @@ import torch.nn as nn
 
 from offline_rl.data import EpochSampler, OfflineDataset
 from offline_rl.networks import ObsNormalizer, make_adam, mlp, polyak_update
-from offline_rl.ope.policy import check_continuous_actions, check_discrete_probs, check_policy_kind
+from offline_rl.ope.policy import LogAnswers, check_continuous_actions, check_discrete_probs, check_policy_kind
 from offline_rl.utils import get_device, progress_bar
 
 POLICY_CHUNK = 8192  # observations per call of the policy when its outputs are computed before the loop
@@ -207,6 +211,52 @@ def policy_outputs(policy: Any, observations: torch.Tensor, dataset: OfflineData
     return torch.cat(parts)
 
 
+def checked_answers(out: torch.Tensor, dataset: OfflineDataset, where: str) -> torch.Tensor:
+    """A policy's answers at every row of the log, checked as `policy_outputs` checks them."""
+    if dataset.discrete:
+        return check_discrete_probs(out, len(dataset), int(dataset.n_actions), where)
+    return check_continuous_actions(out, len(dataset), dataset.action_dim, where)
+
+
+def log_answers(policy: Any, dataset: OfflineDataset, where: str) -> LogAnswers | None:
+    """The checked answers of a history-dependent policy along the log (`on_log`, offline_rl.ope.policy), or None
+    for a policy without `on_log` (a policy of the observation, asked through `policy_outputs`)."""
+    if not hasattr(policy, "on_log"):
+        return None
+    check_policy_kind(policy, dataset.discrete)
+    with torch.no_grad():
+        answers = policy.on_log(dataset)
+    if not isinstance(answers, LogAnswers):
+        raise ValueError(f"{where}: the policy's on_log(dataset) returned {type(answers).__name__}; return a "
+                         "LogAnswers(at_rows, at_next), one answer per row of the log in each")
+    for name in ("at_rows", "at_next"):
+        out = getattr(answers, name)
+        rows = out.shape[0] if isinstance(out, torch.Tensor) else None
+        if rows != len(dataset):
+            raise ValueError(f"{where}: the policy's on_log(...).{name} has {rows} rows, the log {len(dataset)}; "
+                             "answer at every row of the log")
+    return LogAnswers(checked_answers(answers.at_rows, dataset, where).to(dataset.device),
+                      checked_answers(answers.at_next, dataset, where).to(dataset.device))
+
+
+def answers_at_rows(policy: Any, dataset: OfflineDataset, where: str) -> torch.Tensor:
+    """pi's answer at every row's state s_t (importance sampling's pi(a_t | .)): pi(. | s_t) of a policy of the
+    observation, pi(. | h_t) along the log's history of one with `on_log`."""
+    answers = log_answers(policy, dataset, where)
+    return policy_outputs(policy, dataset.observations, dataset, where) if answers is None else answers.at_rows
+
+
+def answers_for_fqe(policy: Any, dataset: OfflineDataset, where: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """(pi at every row's next state s', pi at every episode's initial state s_0): FQE's two questions. A policy
+    with `on_log` answers with the log's history up to s' (the approximation offline_rl.ope.policy describes)
+    and, at s_0, with its answer at the episode's first row."""
+    answers = log_answers(policy, dataset, where)
+    if answers is None:
+        return (policy_outputs(policy, dataset.next_observations, dataset, where),
+                policy_outputs(policy, dataset.observations[dataset.episode_starts], dataset, where))
+    return answers.at_next, answers.at_rows[dataset.episode_starts]
+
+
 def logged_next_actions(dataset: OfflineDataset) -> torch.Tensor:
     """The action the log took at s', for every transition (N,): the next row's action within the episode (at an
     episode's last step, where the log has none, its own action; the terminal mask or the time-out ends it)."""
@@ -238,9 +288,8 @@ def fit_fqe(policy: Any, dataset: OfflineDataset, config: FQEConfig | None = Non
     data = dataset.to(device)
     c = config
     # pi is fixed: its answer at every s' (and s0) is computed once, before the loop.
-    next_pi = policy_outputs(policy, data.next_observations, data, "fit_fqe")
+    next_pi, initial_pi = answers_for_fqe(policy, data, "fit_fqe")
     initial_obs = data.observations[data.episode_starts]
-    initial_pi = policy_outputs(policy, initial_obs, data, "fit_fqe")
     next_logged = logged_next_actions(data) if target_fn is not None else None
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         torch.manual_seed(c.seed)  # the networks' initialisation, without touching the caller's random state
@@ -329,5 +378,6 @@ def bootstrap_interval(values: np.ndarray, resamples: int, seed: int = 0, level:
     return float(low), float(high)
 
 
-__all__ = ["PEN_FQE", "FQEConfig", "FQEEstimate", "FittedQ", "bootstrap_interval", "check_log", "fit_fqe", "fqe_target",
+__all__ = ["PEN_FQE", "FQEConfig", "FQEEstimate", "FittedQ", "answers_at_rows", "answers_for_fqe",
+           "bootstrap_interval", "check_log", "checked_answers", "fit_fqe", "fqe_target", "log_answers",
            "logged_next_actions", "policy_outputs", "td_loss_trend"]

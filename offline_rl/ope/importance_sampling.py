@@ -27,6 +27,10 @@ An episode that has ended keeps its last weight and earns reward 0 afterwards. T
   effective sample size ESS_t = (sum_i rho_{i,t})^2 / sum_i rho_{i,t}^2 (n when all weights are equal, 1 when
   one episode carries them all) shows it falling step by step (`ess_by_step`).
 
+A policy of the episode so far (`on_log`, offline_rl.ope.policy: the Decision Transformer) gives pi(a_k | h_k)
+with the log's own history h_k, the one it would have had, had it taken the logged actions: the same weights,
+exact for it too.
+
 The behaviour policy is known for the collectors of `offline_rl.collect` (`collector_behaviour_probs`: the
 random fraction plus the heuristic), or fitted by behaviour cloning on the log (`fitted_behaviour_probs`).
 Importance sampling needs discrete actions here: a deterministic continuous policy puts density 0 on almost
@@ -45,7 +49,7 @@ import torch
 from offline_rl import runs
 from offline_rl.collect import HEURISTICS, OPPOSITE_ACTIONS
 from offline_rl.data import OfflineDataset
-from offline_rl.ope.fqe import check_log, policy_outputs
+from offline_rl.ope.fqe import answers_at_rows, check_log
 from offline_rl.training import train
 from offline_rl.utils import rng_state, set_rng_state
 
@@ -126,7 +130,7 @@ def per_decision_wis(target: Any, behaviour_probs: torch.Tensor, dataset: Offlin
     if not 0.0 <= gamma <= 1.0:
         raise ValueError(f"per_decision_wis: gamma must be in [0, 1], got {gamma}")
     mu = check_behaviour_probs(behaviour_probs, dataset, "per_decision_wis")
-    pi = policy_outputs(target, dataset.observations, dataset, "per_decision_wis")
+    pi = answers_at_rows(target, dataset, "per_decision_wis")
     pi_logged = pi.gather(1, dataset.actions.view(-1, 1)).squeeze(1).double()
     weights = step_weights(pi_logged / mu, dataset)  # (E, T)
     discounts = gamma ** dataset.timesteps.double()
@@ -233,7 +237,7 @@ def fitted_behaviour_probs(dataset: OfflineDataset, steps: int = 2000, seed: int
 def followed_argmax(target: Any, dataset: OfflineDataset) -> torch.Tensor:
     """(E,) bool: True for each episode whose every logged action is the target's most likely one. Under a
     deterministic (argmax) target these are the only episodes whose weight rho_{i, T_i} is not 0."""
-    pi = policy_outputs(target, dataset.observations, dataset, "followed_argmax")
+    pi = answers_at_rows(target, dataset, "followed_argmax")
     on_argmax = (pi.argmax(-1) == dataset.actions).double()
     return episode_table(on_argmax, dataset, fill=1.0).prod(1) > 0
 

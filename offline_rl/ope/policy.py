@@ -12,6 +12,22 @@ it gives pi(a | s) in {0, 1}, so every episode that leaves the argmax once gets 
 `offline_rl.ope.importance_sampling`). `policy_from_agent(agent, temperature=T)` softens it into
 pi(a | s) = softmax(score(s, .) / T)_a, from the same scores whose argmax the agent acts with (Q-values, or
 the actor's logits), which keeps the greedy action the most likely one; T -> 0 gives the argmax back.
+
+A policy of the episode so far, pi(a_t | h_t) with h_t = (s_0, a_0, r_0, ..., s_t) (the Decision Transformer: its
+returns-to-go and its last K steps), cannot answer for an observation alone. It can answer along the log, where
+h_t is the log's own history; such a policy has the optional method `on_log(dataset) -> LogAnswers`, and every
+estimator uses it instead of `probs` / `actions` when it is there (a policy without it is evaluated as before):
+- `at_rows[t]`: pi(. | h_t), its answer at every row's state s_t given the logged history up to s_t. Along a
+  logged episode that is exactly the history the policy would have had, had it taken the logged actions, so
+  per-decision importance sampling, rho_t = prod_{k <= t} pi(a_k | h_k) / mu(a_k | s_k), is exact for it (as
+  for a Markov policy: the ratios are only ever needed along the logged trajectories). The estimate at the
+  initial states reads `at_rows` at the episodes' first rows (h_0 = s_0).
+- `at_next[t]`: pi(. | h_t, a_t, r_t, s'_t), its answer at every row's next state given the log's history up to
+  s'_t. FQE regresses a Markov Q^pi(s, a); a history-dependent policy has none (its value at s depends on how s
+  was reached), and FQE's target y = r + gamma (1 - d) sum_a' pi(a' | h') Q'(s', a') uses the log's history at
+  s', where the policy's own trajectories would make other histories (other returns-to-go, other last steps).
+  That is an approximation: FQE then fits the value of "act as the policy would after the log's history", and
+  its estimate is only as good as that is for the policy's own episodes (lesson 7 measures how far off it is).
 """
 
 from __future__ import annotations
@@ -23,7 +39,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from offline_rl.algos.decision_transformer import DecisionTransformerAgent
+from offline_rl.algos.decision_transformer import DecisionTransformerAgent, greedy_actions_on_log
 from offline_rl.networks import CategoricalActor, DiscreteQ
 
 
@@ -33,6 +49,15 @@ class TargetPolicy(Protocol):
     `probs(obs) -> (B, n_actions)` (discrete actions) or `actions(obs) -> (B, act_dim)` (continuous)."""
 
     discrete: bool
+
+
+@dataclass
+class LogAnswers:
+    """A history-dependent policy's answers along a log (`on_log(dataset)`; the module docstring): discrete,
+    (N, A) probabilities; continuous, (N, act_dim) actions. Row t of both is the log's row t."""
+
+    at_rows: torch.Tensor  # pi(. | h_t): at s_t, given the log's history up to s_t
+    at_next: torch.Tensor  # pi(. | h'_t): at s'_t, given the log's history up to s'_t (a_t and r_t included)
 
 
 @dataclass
@@ -77,6 +102,36 @@ class SampledActions:
             if not self.policy.discrete:
                 return self.policy.actions(x).cpu().numpy()
             return torch.multinomial(self.policy.probs(x), 1, generator=self.generator).squeeze(1).cpu().numpy()
+
+
+class DTLogPolicy:
+    """The Decision Transformer as a target policy along a log (`on_log`, the module docstring): its greedy rule
+    (the argmax of its prediction, as lesson 6 evaluates it; a continuous DT's action) at every row's context
+    window, with the returns-to-go its `policy(target_return)` would have had, had it taken the logged actions
+    (`offline_rl.algos.decision_transformer.greedy_actions_on_log`). It has no answer for an observation alone."""
+
+    def __init__(self, agent: DecisionTransformerAgent, target_return: float | None = None, name: str = "DT"):
+        self.agent, self.target_return, self.name = agent, target_return, name
+        self.discrete = bool(agent.discrete)
+        self._last: tuple[Any, LogAnswers] | None = None  # (the log, its answers): several estimators ask one log
+
+    def on_log(self, dataset: Any) -> LogAnswers:
+        if self._last is not None and self._last[0] is dataset:
+            return self._last[1]
+        at_rows, at_next = greedy_actions_on_log(self.agent, dataset, self.target_return)
+        if not self.discrete:
+            answers = LogAnswers(at_rows.float(), at_next.float())
+        else:
+            n_actions = int(self.agent.n_actions)
+            answers = LogAnswers(greedy_probs(at_rows, n_actions), greedy_probs(at_next, n_actions))
+        self._last = (dataset, answers)
+        return answers
+
+    def _no_markov_answer(self, obs: torch.Tensor) -> torch.Tensor:
+        raise ValueError(f"{self.name} acts on the episode so far: it answers along a log only (on_log(dataset)), "
+                         "not for observations alone; pass the log to the estimator, or evaluate it online")
+
+    probs = actions = _no_markov_answer
 
 
 def tabular_policy(table: torch.Tensor, name: str = "tabular") -> DiscretePolicy:
@@ -135,12 +190,12 @@ def policy_from_agent(agent: Any, *, temperature: float | None = None) -> Discre
     - `temperature=T > 0` (discrete only): pi(a | s) = softmax(score(s, .) / T), the scores being those the
       agent takes the argmax of (the actor's logits for BC and IQL-AWR, Q(s, .) for DQN, CQL, IQL-greedy).
     The Decision Transformer is refused: its action depends on the episode so far (returns-to-go, the last
-    steps), and these estimators evaluate a policy of the current observation.
+    steps), not on the observation alone; `DTLogPolicy(agent)` evaluates it along the log's own histories.
     """
     if isinstance(agent, DecisionTransformerAgent):
         raise ValueError("the Decision Transformer acts on the episode so far (returns-to-go and its context), not on "
-                         "the observation alone; off-policy evaluation here needs a policy pi(a | s). Evaluate it "
-                         "online (`offline-rl evaluate`)")
+                         "the observation alone; evaluate it along the log's histories with "
+                         "offline_rl.ope.policy.DTLogPolicy(agent), or online (`offline-rl evaluate`)")
     if not hasattr(agent, "act"):
         raise ValueError(f"{type(agent).__name__} has no act(obs) method; policy_from_agent needs an agent of "
                          "offline_rl.algos")
@@ -208,6 +263,7 @@ def check_policy_kind(policy: Any, discrete: bool) -> None:
                          f"{'discrete' if discrete else 'continuous'} ones; evaluate a policy of this dataset")
 
 
-__all__ = ["ContinuousPolicy", "DiscretePolicy", "SampledActions", "TargetPolicy", "check_continuous_actions",
+__all__ = ["ContinuousPolicy", "DTLogPolicy", "DiscretePolicy", "LogAnswers", "SampledActions", "TargetPolicy",
+           "check_continuous_actions",
            "check_discrete_probs", "check_policy_kind", "greedy_probs", "policy_from_agent", "softened_probs",
            "tabular_policy"]

@@ -23,7 +23,7 @@ from typing import Any, Callable
 import torch
 
 from offline_rl.data import OfflineDataset
-from offline_rl.ope.fqe import check_log, policy_outputs
+from offline_rl.ope.fqe import answers_at_rows, check_log
 from offline_rl.ope.policy import policy_from_agent
 
 
@@ -85,7 +85,7 @@ def action_log_likelihood(policy: Any, dataset: OfflineDataset, min_prob: float 
     check_log(dataset, "action_log_likelihood")
     if not (hasattr(policy, "probs") or hasattr(policy, "actions")):  # an agent, not a TargetPolicy
         policy = policy_from_agent(policy)
-    out = policy_outputs(policy, dataset.observations, dataset, "action_log_likelihood")
+    out = answers_at_rows(policy, dataset, "action_log_likelihood")
     if dataset.discrete:
         logged = out.gather(1, dataset.actions.view(-1, 1)).squeeze(1).double()
         return {"log_likelihood": float(logged.clamp_min(min_prob).log().mean()),

@@ -11,7 +11,8 @@ Why estimate k equals `fit_fqe(policies[k], dataset, config)` to float round-off
 - every step uses fit_fqe's batch: the one `EpochSampler(data, batch_size, seed=config.seed)`, shared by the
   K copies (the same indices, so the same (s, a, r, s') rows);
 - copy k's target uses policy k's own pi_k(. | s') (or pi_k(s')), computed once before the loop as fit_fqe
-  does, by `fqe_target`:   y_k = r + gamma (1 - terminal) sum_a' pi_k(a' | s') Q'_k(s', a');
+  does, by `fqe_target`:   y_k = r + gamma (1 - terminal) sum_a' pi_k(a' | s') Q'_k(s', a') (a policy with
+  `on_log`, the DT, answers there along the log's history: `fqe.answers_for_fqe`);
 - the copies share no weight, so in the gradient of sum_k L_k slice k is exactly the gradient of L_k, and
   Adam and Polyak averaging act element by element: one over the stacked tensors is K of them.
 The batched matmul sums the same products in another order than nn.Linear's, so the results agree to
@@ -48,10 +49,10 @@ from offline_rl.ope.fqe import (
     FittedQ,
     FQEConfig,
     FQEEstimate,
+    answers_for_fqe,
     bootstrap_interval,
     check_log,
     fqe_target,
-    policy_outputs,
 )
 from offline_rl.ope.policy import TargetPolicy, check_policy_kind
 from offline_rl.stacked import clip_grad_norm_per_copy
@@ -142,19 +143,21 @@ def policy_label(k: int, policy: Any) -> str:
     return f"policy {k} ({getattr(policy, 'name', type(policy).__name__)})"
 
 
-def stacked_policy_outputs(policies: Sequence[Any], observations: torch.Tensor, data: OfflineDataset
-                           ) -> torch.Tensor:
-    """Every policy's checked answer at `observations` (N rows), stacked: (K, N, A) probabilities or
-    (K, N, act_dim) actions. A ValueError names the policy (index and name) whose answer is wrong."""
-    outputs = []
+def stacked_answers_for_fqe(policies: Sequence[Any], data: OfflineDataset) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every policy's checked answers for FQE (`fqe.answers_for_fqe`: at every row's next state, and at every
+    episode's initial state; along the log's histories for a policy with `on_log`), stacked: (K, N, ...) and
+    (K, E, ...). A ValueError names the policy (index and name) whose answer is wrong."""
+    next_parts, initial_parts = [], []
     for k, policy in enumerate(policies):
         where = f"{WHERE}: {policy_label(k, policy)}"
         try:
             check_policy_kind(policy, data.discrete)
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
-        outputs.append(policy_outputs(policy, observations, data, where))
-    return torch.stack(outputs)
+        at_next, at_initial = answers_for_fqe(policy, data, where)
+        next_parts.append(at_next)
+        initial_parts.append(at_initial)
+    return torch.stack(next_parts), torch.stack(initial_parts)
 
 
 def fit_fqe_stacked(policies: Sequence[TargetPolicy], dataset: OfflineDataset, config: FQEConfig | None = None,
@@ -176,9 +179,8 @@ def fit_fqe_stacked(policies: Sequence[TargetPolicy], dataset: OfflineDataset, c
     device = get_device(c.device)
     data = dataset.to(device)
     # Every pi_k is fixed: its answer at every s' (and s0) is computed once, before the loop.
-    next_pi = stacked_policy_outputs(policies, data.next_observations, data)  # (K, N, A) or (K, N, act_dim)
+    next_pi, initial_pi = stacked_answers_for_fqe(policies, data)  # (K, N, A) or (K, N, act_dim); (K, E, ...)
     initial_obs = data.observations[data.episode_starts]
-    initial_pi = stacked_policy_outputs(policies, initial_obs, data)
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         torch.manual_seed(c.seed)  # fit_fqe's initialisation (the same calls in the same order), copied K times
         mean, std = data.obs_stats()
@@ -268,4 +270,4 @@ def diverged_note(estimates: Sequence[FQEEstimate], policies: Sequence[Any]) -> 
     return ("FQE's TD loss became non-finite for " + "; ".join(parts)) if parts else ""
 
 
-__all__ = ["StackedFittedQ", "diverged_note", "fit_fqe_stacked", "stacked_policy_outputs"]
+__all__ = ["StackedFittedQ", "diverged_note", "fit_fqe_stacked", "stacked_answers_for_fqe"]
