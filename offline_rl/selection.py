@@ -16,7 +16,10 @@ Which episodes: where every run held out episodes (`train --holdout F`), the epi
 on (the intersection of their held-out sets), so the estimate does not read the episodes a policy was fitted to;
 otherwise all of the log. Every run must have been trained on the named dataset, with its observation and action
 spaces: a run of another dataset is refused (`SelectionError`), because its policy is not a candidate for this
-log's task. The Decision Transformer is refused too: it acts on the episode so far, not on the observation alone.
+log's task. A Decision Transformer acts on the episode so far, not on the observation alone: its policy is read
+along the log's own histories (`offline_rl.ope.DTLogPolicy`: its action at every logged state given the logged
+context, returns-to-go from its target return), which makes FQE an approximation for it (the DT's own trajectories
+make other histories; lesson 7 measures how far off it is), and the table says so.
 
 FQE's interval covers which start states the log holds, not the error of the fitted Q: two runs whose intervals
 overlap are not told apart by it, and the table says so. An estimate outside every value the rewards allow
@@ -39,7 +42,7 @@ import numpy as np
 import torch
 
 from offline_rl.data import OfflineDataset
-from offline_rl.ope import FQEConfig, fit_fqe, policy_from_agent
+from offline_rl.ope import DTLogPolicy, FQEConfig, fit_fqe, policy_from_agent
 from offline_rl.ope.fqe import PEN_FQE
 from offline_rl.runs import RunSetupError, load_run, read_run
 from offline_rl.utils import read_json, write_record
@@ -92,7 +95,7 @@ def _relative(run: str, folder: str | Path | None) -> str:
 def check_runs(run_dirs: Sequence[str | Path], dataset_id: str, dataset: OfflineDataset) -> list[dict[str, Any]]:
     """run.json of each run folder, after checking that it can be compared on `dataset` (its id
     `dataset_id`): trained on that dataset id, with its observation size and action space, finished (a
-    checkpoint), not a Decision Transformer. SelectionError naming the run and the fix otherwise."""
+    checkpoint). SelectionError naming the run and the fix otherwise."""
     if not run_dirs:
         raise SelectionError("select needs at least one run folder (the --out of `offline-rl train`)")
     seen, runs = set(), []
@@ -120,10 +123,6 @@ def check_runs(run_dirs: Sequence[str | Path], dataset_id: str, dataset: Offline
             theirs = f"{spec['n_actions']} discrete" if spec["discrete"] else f"{spec['action_dim']} continuous"
             raise SelectionError(f"{run_dir} acts with {theirs} actions, {dataset_id} here has {ours}: retrain it on "
                                  "this dataset")
-        if run["algo"] == "dt":
-            raise SelectionError(f"{run_dir} is a Decision Transformer, which acts on the episode so far (returns-to-go"
-                                 ", its context), not on the observation alone; FQE evaluates a policy pi(a | s). "
-                                 "Leave it out (evaluate it online with `offline-rl evaluate`)")
         if not (Path(run_dir) / "checkpoint.pt").is_file():
             raise SelectionError(f"{run_dir} holds no checkpoint.pt (it stopped before its first step): train it "
                                  f"first, `offline-rl train --resume {run_dir}`")
@@ -195,7 +194,7 @@ def select_runs(run_dirs: Sequence[str | Path], dataset_id: str, minari_path: st
                "preset": run["args"].get("preset"), "seed": run["args"]["seed"],
                "online_return": _online_return(run_dir)}
         try:
-            estimate = fit_fqe(policy_from_agent(agent), part, fqe, progress=progress)
+            estimate = fit_fqe(target_policy(agent, run["algo"]), part, fqe, progress=progress)
         except FloatingPointError as e:  # the TD loss left the floats: no estimate for this run, the others go on
             log(f"  {e}")
             rows.append({**row, "value": math.nan, "ci_low": math.nan, "ci_high": math.nan, "possible": False,
@@ -220,6 +219,11 @@ def select_runs(run_dirs: Sequence[str | Path], dataset_id: str, minari_path: st
                      f"{bounds['upper']:.4g}], every value the rewards allow: its fit has not settled (more "
                      "--fqe-steps) or extrapolates to actions the log never took, so it ranks below every "
                      "possible estimate")
+    along_log = [r["run"] for r in ranked if r["algo"] == "dt"]
+    if along_log:
+        notes.append(f"{', '.join(along_log)}: a Decision Transformer, evaluated along the log's own histories (its "
+                     "action at each logged state given the logged context): an approximation of its value, since "
+                     "its own trajectories make other histories (lesson 7 measures the error)")
     tied = [r["run"] for r in ranked if r["overlaps_best"]]
     if tied:
         notes.append(f"the interval of {', '.join(tied)} overlaps the pick's: FQE does not tell them apart from it")
@@ -227,6 +231,12 @@ def select_runs(run_dirs: Sequence[str | Path], dataset_id: str, minari_path: st
                      fqe={k: v for k, v in dataclasses.asdict(fqe).items() if k != "device"},
                      behaviour_value=float(mc.mean()), seconds=time.perf_counter() - t0, value_bounds=bounds,
                      notes=notes)
+
+
+def target_policy(agent: Any, algo: str) -> Any:
+    """The policy FQE evaluates for a run: the greedy policy of the observation (`policy_from_agent`), or, for a
+    Decision Transformer, its greedy rule along the log's histories (`DTLogPolicy`, at its configured target)."""
+    return DTLogPolicy(agent) if algo == "dt" else policy_from_agent(agent)
 
 
 def _online_return(run_dir: str | Path) -> float | None:

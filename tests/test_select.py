@@ -151,3 +151,21 @@ def test_an_estimate_no_return_allows_is_never_the_pick(trained, tmp_path, monke
     assert [r["possible"] for r in result.ranked] == [True, False, False]
     assert np.isnan(result.ranked[2]["value"]) and "nan" in result.ranked[2]["error"]
     assert any("outside [1, 10]" in note for note in result.notes)
+
+
+def test_a_decision_transformer_is_evaluated_along_the_log_and_says_so(trained, tmp_path):
+    """A DT run is a candidate: FQE of its greedy rule along the log's histories (`DTLogPolicy`), the same estimate
+    as fitting that policy directly, and a note that it is an approximation of the DT's value."""
+    common = {"steps": 30, "log_every": 10, "eval_every": 0, "final_episodes": 0, "minari_path": str(trained["minari"])}
+    dt_run = tmp_path / "dt"
+    runs.train_run(RunConfig("dt", "tiny/log-v0", out=str(dt_run), preset="small", **common))
+    fqe = FQEConfig(steps=60, gamma=0.9, hidden=(32, 32), bootstrap=20)
+    result = select_runs([str(trained["good"]), str(dt_run)], "tiny/log-v0", minari_path=str(trained["minari"]),
+                         fqe=fqe, progress=False, log=lambda _: None)
+    row = next(r for r in result.ranked if r["algo"] == "dt")
+    agent, _, _ = runs.load_run(dt_run)
+    log = OfflineDataset.from_minari("tiny/log-v0", minari_path=str(trained["minari"]))
+    direct = selection.fit_fqe(selection.target_policy(agent, "dt"), log, fqe, progress=False)
+    assert isinstance(selection.target_policy(agent, "dt"), selection.DTLogPolicy)
+    assert row["value"] == pytest.approx(direct.value, rel=1e-5, abs=1e-5)
+    assert any("Decision Transformer" in n and "approximation" in n for n in result.notes)
